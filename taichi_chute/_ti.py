@@ -1,0 +1,86 @@
+"""The only module that imports taichi and calls ``ti.init``.
+
+Taichi's ``ti.init`` is per process: after a second init, touching a field made before it aborts
+the interpreter. So init happens once, and a second call with different settings is refused with
+an error instead of a crash. Moving to a Taichi fork later is a change to this file only.
+"""
+from __future__ import annotations
+
+import os
+
+import taichi as ti  # noqa: F401  (re-exported: ``from taichi_chute._ti import ti``)
+
+_ARCHS = {"cpu": "cpu", "cuda": "cuda", "vulkan": "vulkan", "metal": "metal", "auto": None}
+_settings: dict | None = None
+
+
+def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
+         debug: bool = False) -> dict:
+    """Initialise Taichi once for this process and return the settings in force.
+
+    Calling again with the same settings is a no-op; different settings raise RuntimeError,
+    because Taichi cannot re-initialise without invalidating every field made so far.
+    """
+    global _settings
+    if arch not in _ARCHS:
+        raise ValueError(f"engine.arch must be one of {sorted(_ARCHS)}, got {arch!r}")
+    if precision not in ("f32", "f64"):
+        raise ValueError(f"engine.precision must be 'f32' or 'f64', got {precision!r}")
+    if threads is not None and threads < 1:
+        raise ValueError(f"engine.threads must be >= 1 or unset, got {threads}")
+    wanted = {"arch": arch, "precision": precision, "threads": threads, "debug": debug}
+    if _settings is not None:
+        if wanted != {k: _settings[k] for k in wanted}:
+            raise RuntimeError(
+                f"Taichi is already initialised with {_settings}; one simulation setting per "
+                "process (run another configuration in a new process)")
+        return _settings
+    kwargs = dict(
+        default_fp=ti.f64 if precision == "f64" else ti.f32,
+        default_ip=ti.i32,
+        random_seed=0,
+        debug=debug,
+        log_level=ti.WARN,
+        offline_cache=True,
+    )
+    cache = os.environ.get("TAICHI_CHUTE_CACHE")
+    if cache:
+        kwargs["offline_cache_file_path"] = cache
+    if threads is not None:
+        kwargs["cpu_max_num_threads"] = int(threads)
+    target = _ARCHS[arch]
+    if target is None:
+        ti.init(arch=ti.gpu, **kwargs) if _gpu_available() else ti.init(arch=ti.cpu, **kwargs)
+    else:
+        if precision == "f64" and target == "metal":
+            raise ValueError("engine.precision f64 is not available on metal; use f32")
+        ti.init(arch=getattr(ti, target), **kwargs)
+    actual = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+    if target is not None and actual != {"cpu": "x64"}.get(target, target) and not (
+            target == "cpu" and actual in ("x64", "arm64")):
+        raise RuntimeError(f"engine.arch={arch!r} requested but Taichi started on {actual!r}")
+    _settings = dict(wanted, actual_arch=actual,
+                     threads_used=threads if threads is not None else os.cpu_count())
+    return _settings
+
+
+def _gpu_available() -> bool:
+    # ti.gpu falls back to cpu silently; that is what 'auto' means.
+    return True
+
+
+def settings() -> dict | None:
+    return _settings
+
+
+def real():
+    """The float type of this process (after init)."""
+    if _settings is None:
+        raise RuntimeError("taichi_chute._ti.init() must be called first")
+    return ti.f64 if _settings["precision"] == "f64" else ti.f32
+
+
+def np_real():
+    """The numpy float type matching ``real()``."""
+    import numpy as np
+    return np.float64 if real() == ti.f64 else np.float32

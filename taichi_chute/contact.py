@@ -1,0 +1,46 @@
+"""The contact law: linear spring-dashpot normal force, Coulomb-capped tangential spring.
+
+Written so that evaluating the pair (j, i) gives exactly the negated force and history of the
+pair (i, j) in IEEE arithmetic (every term is antisymmetric under n -> -n, v_rel -> -v_rel),
+which is what lets the engine gather forces over a full neighbour list without float atomics
+and still conserve momentum to round-off.
+"""
+from ._ti import real, ti
+
+
+@ti.func
+def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, mu, xi, dt,
+               friction: ti.template()):
+    """Force on i and torque on i from a contact with j, and the updated tangential spring.
+
+    dx = x_i - x_j (minimum image), r = |dx| < rsum, v_rel = v_i - v_j,
+    spin_sum = R_i w_i + R_j w_j, so the contact-point slip is v_rel - spin_sum x n.
+    """
+    n = dx / r
+    delta = rsum - r
+    vn = v_rel.dot(n)
+    # no clamp of an attractive damping force at the end of the contact: that keeps the
+    # analytic restitution and contact time exact and matches LAMMPS gran/hooke
+    fn = k_n * delta - m_eff * gamma_n * vn
+    force = fn * n
+    torque = ti.Vector([0.0, 0.0, 0.0])
+    xi_new = ti.Vector([0.0, 0.0, 0.0])
+    if ti.static(friction):
+        vt = v_rel - vn * n - spin_sum.cross(n)
+        # rotate the stored spring into the current tangent plane keeping its length
+        xi_len2 = xi.dot(xi)
+        xi_p = xi - xi.dot(n) * n
+        xp_len2 = xi_p.dot(xi_p)
+        if xp_len2 > 0.0:
+            xi_p *= ti.sqrt(xi_len2 / xp_len2)
+        xi_new = xi_p + vt * dt
+        ft = -k_t * xi_new - m_eff * gamma_t * vt
+        ft_len2 = ft.dot(ft)
+        cap = mu * ti.abs(fn)
+        if ft_len2 > cap * cap:
+            ft *= cap / ti.sqrt(ft_len2)
+            # the spring is reset to the length that produces the Coulomb force (sliding)
+            xi_new = -(ft + m_eff * gamma_t * vt) / k_t
+        force += ft
+        torque = (-R_i * n).cross(ft)
+    return force, torque, xi_new

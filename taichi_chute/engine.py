@@ -1,0 +1,377 @@
+"""The DEM engine: particle state (structure of arrays), forces and time stepping.
+
+Flowing particles are integrated with velocity Verlet (translation and rotation, as LAMMPS
+``fix nve/sphere``); base particles are fixed, stored separately, never integrated. The kernels
+are specialised at compile time to the scene: friction on/off (a frictionless scene has no spring
+history at all), bumpy or flat base, precision.
+"""
+
+import math
+
+import numpy as np
+
+from . import physics
+from ._ti import np_real, real, ti
+from .contact import pair_force
+from .neighbors import NeighborList
+
+
+@ti.data_oriented
+class Engine:
+    """Low-level engine. Most users build it through :class:`taichi_chute.Simulation`."""
+
+    def __init__(self, positions, species, tables: physics.PairTables, box_x: float,
+                 box_z: float, dt: float, base_positions=None, flat_base: bool = False,
+                 theta_deg: float = 0.0, gravity: float = 1.0, skin: float = 0.3,
+                 capacity: int = 0, y_hi=None, base_diameter: float = 1.0):
+        positions = np.asarray(positions, float).reshape(-1, 3)
+        species = np.asarray(species, np.int32).reshape(-1)
+        if base_positions is None:
+            base_positions = np.zeros((0, 3))
+        base_positions = np.asarray(base_positions, float).reshape(-1, 3)
+        self.n = len(positions)
+        self.n_base = len(base_positions)
+        self.n_species = tables.n_species
+        if self.n < 1:
+            raise ValueError("scene.n_particles must be >= 1")
+        if species.min() < 0 or species.max() >= self.n_species:
+            raise ValueError("species index out of range")
+        self.tables = tables
+        self.box_x, self.box_z = float(box_x), float(box_z)
+        self.dt_value = float(dt)
+        self.friction = tables.mu > 0.0
+        self.flat_base = bool(flat_base)
+        self.skin = float(skin)
+        self.base_radius = 0.5 * float(base_diameter)
+        self.gravity_magnitude = float(gravity)
+        dmax = float(max(tables.diameter.max(), base_diameter))
+        self.cut = dmax + self.skin
+        if min(self.box_x, self.box_z) < 2.0 * self.cut:
+            raise ValueError(
+                f"scene.box_x and scene.box_z must be >= {2*self.cut:.3g} d (twice the "
+                "neighbour cut-off) for the minimum-image convention")
+        R = real()
+        n1 = max(self.n, 1)
+        fb = ti.FieldsBuilder()
+        self.x = ti.Vector.field(3, R)
+        self.v = ti.Vector.field(3, R)
+        self.w = ti.Vector.field(3, R)
+        self.f = ti.Vector.field(3, R)
+        self.tq = ti.Vector.field(3, R)
+        self.x_ref = ti.Vector.field(3, R)
+        self.species = ti.field(ti.i32)
+        fb.dense(ti.i, n1).place(self.x, self.v, self.w, self.f, self.tq, self.x_ref,
+                                 self.species)
+        self.xb = ti.Vector.field(3, R)
+        fb.dense(ti.i, max(self.n_base, 1)).place(self.xb)
+        S = self.n_species
+        self.mass = ti.field(R)
+        self.radius = ti.field(R)
+        self.inv_mass = ti.field(R)
+        self.inv_inertia = ti.field(R)
+        self.gamma_nb = ti.field(R)
+        fb.dense(ti.i, S).place(self.mass, self.radius, self.inv_mass, self.inv_inertia,
+                                self.gamma_nb)
+        self.gamma_n = ti.field(R)
+        self.m_eff = ti.field(R)
+        fb.dense(ti.ij, (S, S)).place(self.gamma_n, self.m_eff)
+        self.wall_xi = None
+        if self.flat_base and self.friction:
+            self.wall_xi = ti.Vector.field(3, R)
+            fb.dense(ti.i, n1).place(self.wall_xi)
+        self.gravity = ti.Vector.field(3, R, shape=())
+        self.params = ti.field(R, shape=5)  # k_n, k_t, gamma_t, mu, dt
+        self.max_disp2 = ti.field(R, shape=())
+        self._tree = fb.finalize()
+
+        self.set_tables(tables)
+        self.set_dt(dt)
+        self.set_theta(theta_deg)
+        self.x.from_numpy(self._pad(positions))
+        self.species.from_numpy(np.pad(species, (0, n1 - self.n)).astype(np.int32))
+        zeros = np.zeros((n1, 3), np_real())
+        for fld in (self.v, self.w, self.f, self.tq):
+            fld.from_numpy(zeros)
+        if self.wall_xi is not None:
+            self.wall_xi.from_numpy(zeros)
+        if self.n_base:
+            self.xb.from_numpy(base_positions.astype(np_real()))
+        self._wrap()
+        if y_hi is None:
+            y_hi = float(positions[:, 1].max()) + dmax
+        y_lo = (float(base_positions[:, 1].min()) if self.n_base else 0.0) - dmax
+        self._grid_range = (y_lo, max(float(y_hi), y_lo + self.cut))
+        if capacity <= 0:
+            capacity = self.default_capacity()
+        self.nl = self._new_list(capacity)
+        self.step_count = 0
+        self.rebuilds = 0
+        self.list_grows = 0
+        self.rebuild(first=True)
+        self._forces(self.nl.nbr, self.nl.count, self._xi_field())
+
+    # ---------------------------------------------------------------- set-up
+    def default_capacity(self) -> int:
+        # neighbours within d + skin at random close packing (phi ~0.64), plus headroom for
+        # transient compression; rows that overflow grow the list anyway
+        dmin = float(self.tables.diameter.min())
+        rc = (float(self.tables.diameter.max()) + self.skin) / dmin
+        return int(math.ceil(0.74 / (math.pi / 6.0) * (4.0 / 3.0) * math.pi * rc ** 3 * 1.4)) + 4
+
+    def _new_list(self, capacity: int) -> NeighborList:
+        return NeighborList(self.n, self.n_base, capacity, self.box_x, self.box_z, self.cut,
+                            self._grid_range[0], self._grid_range[1], self.friction)
+
+    def _pad(self, a):
+        out = np.zeros((max(self.n, 1), 3), np_real())
+        out[: self.n] = a
+        return out
+
+    def _xi_field(self):
+        return self.nl.xi if self.friction else self.nl.nbr  # placeholder when frictionless
+
+    def set_tables(self, t: physics.PairTables):
+        if t.n_species != self.n_species:
+            raise ValueError("species count is fixed when the engine is built")
+        if (t.mu > 0.0) != self.friction:
+            raise ValueError("friction on/off is compiled in; build a new engine to change it")
+        self.tables = t
+        R = np_real()
+        self.mass.from_numpy(t.mass.astype(R))
+        self.radius.from_numpy((0.5 * t.diameter).astype(R))
+        self.inv_mass.from_numpy((1.0 / t.mass).astype(R))
+        inertia = 0.4 * t.mass * (0.5 * t.diameter) ** 2
+        self.inv_inertia.from_numpy((1.0 / inertia).astype(R))
+        self.gamma_nb.from_numpy(t.gamma_n_base.astype(R))
+        self.gamma_n.from_numpy(t.gamma_n.astype(R))
+        self.m_eff.from_numpy(t.m_eff.astype(R))
+        self._params_to_device()
+
+    def _params_to_device(self):
+        t = self.tables
+        self.params.from_numpy(np.array([t.k_n, t.k_t, t.gamma_t, t.mu, self.dt_value],
+                                        np_real()))
+
+    def set_dt(self, dt: float):
+        self.dt_value = float(dt)
+        self._params_to_device()
+
+    def set_theta(self, theta_deg: float):
+        th = math.radians(theta_deg)
+        self.theta_deg = float(theta_deg)
+        g = self.gravity_magnitude
+        self.gravity[None] = [g * math.sin(th), -g * math.cos(th), 0.0]
+
+    def set_gravity(self, g: float):
+        self.gravity_magnitude = float(g)
+        self.set_theta(self.theta_deg)
+
+    # --------------------------------------------------------------- kernels
+    @ti.func
+    def min_image(self, d):
+        d[0] -= self.box_x * ti.round(d[0] / self.box_x)
+        d[2] -= self.box_z * ti.round(d[2] / self.box_z)
+        return d
+
+    @ti.kernel
+    def _wrap(self):
+        for i in range(self.n):
+            p = self.x[i]
+            p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
+            p[2] -= self.box_z * ti.floor(p[2] / self.box_z)
+            self.x[i] = p
+
+    @ti.kernel
+    def _kick_drift(self):
+        dt = self.params[4]
+        for i in range(self.n):
+            s = self.species[i]
+            v = self.v[i] + 0.5 * dt * self.f[i] * self.inv_mass[s]
+            self.w[i] += 0.5 * dt * self.tq[i] * self.inv_inertia[s]
+            p = self.x[i] + dt * v
+            p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
+            p[2] -= self.box_z * ti.floor(p[2] / self.box_z)
+            self.v[i] = v
+            self.x[i] = p
+            d = self.min_image(p - self.x_ref[i])
+            ti.atomic_max(self.max_disp2[None], d.dot(d))
+
+    @ti.kernel
+    def _kick(self):
+        dt = self.params[4]
+        for i in range(self.n):
+            s = self.species[i]
+            self.v[i] += 0.5 * dt * self.f[i] * self.inv_mass[s]
+            self.w[i] += 0.5 * dt * self.tq[i] * self.inv_inertia[s]
+
+    @ti.kernel
+    def _set_reference(self):
+        self.max_disp2[None] = 0.0
+        for i in range(self.n):
+            self.x_ref[i] = self.x[i]
+
+    @ti.kernel
+    def _forces(self, nbr: ti.template(), count: ti.template(), xi: ti.template()):
+        k_n = self.params[0]
+        k_t = self.params[1]
+        gamma_t = self.params[2]
+        mu = self.params[3]
+        dt = self.params[4]
+        g = self.gravity[None]
+        for i in range(self.n):
+            si = self.species[i]
+            Ri = self.radius[si]
+            xi_pos = self.x[i]
+            vi = self.v[i]
+            wi = self.w[i]
+            force = self.mass[si] * g
+            torque = ti.Vector([0.0, 0.0, 0.0])
+            for k in range(count[i]):
+                j = nbr[i, k]
+                xj = ti.Vector([0.0, 0.0, 0.0])
+                vj = ti.Vector([0.0, 0.0, 0.0])
+                wj = ti.Vector([0.0, 0.0, 0.0])
+                Rj = self.base_radius * 1.0
+                m_eff = self.mass[si]
+                gamma_n = self.gamma_nb[si]
+                if j < self.n:
+                    sj = self.species[j]
+                    xj = self.x[j]
+                    vj = self.v[j]
+                    wj = self.w[j]
+                    Rj = self.radius[sj]
+                    m_eff = self.m_eff[si, sj]
+                    gamma_n = self.gamma_n[si, sj]
+                else:
+                    xj = self.xb[j - self.n]
+                d = self.min_image(xi_pos - xj)
+                r2 = d.dot(d)
+                rsum = Ri + Rj
+                if r2 < rsum * rsum:
+                    h = ti.Vector([0.0, 0.0, 0.0])
+                    if ti.static(self.friction):
+                        h = xi[i, k]
+                    fc, tc, h_new = pair_force(d, ti.sqrt(r2), rsum, Ri, vi - vj,
+                                               Ri * wi + Rj * wj, m_eff, gamma_n, k_n, k_t,
+                                               gamma_t, mu, h, dt, self.friction)
+                    force += fc
+                    torque += tc
+                    if ti.static(self.friction):
+                        xi[i, k] = h_new
+                else:
+                    if ti.static(self.friction):
+                        xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(self.flat_base):
+                # frictional flat wall at y = 0 (used for the rolling test and flat-base chutes)
+                if xi_pos[1] < Ri:
+                    d = ti.Vector([0.0, xi_pos[1], 0.0])
+                    r = ti.max(xi_pos[1], 1e-12 * Ri)
+                    d[1] = r
+                    h = ti.Vector([0.0, 0.0, 0.0])
+                    if ti.static(self.friction):
+                        h = self.wall_xi[i]
+                    fc, tc, h_new = pair_force(d, r, Ri, Ri, vi, Ri * wi, self.mass[si],
+                                               self.gamma_nb[si], k_n, k_t, gamma_t, mu, h,
+                                               dt, self.friction)
+                    force += fc
+                    torque += tc
+                    if ti.static(self.friction):
+                        self.wall_xi[i] = h_new
+                else:
+                    if ti.static(self.friction):
+                        self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
+            self.f[i] = force
+            self.tq[i] = torque
+
+    # ------------------------------------------------------------- stepping
+    def rebuild(self, first: bool = False):
+        ok = self.nl.build(self.x, self.xb, self.species, self.radius, self.base_radius,
+                           self.skin, save_old=not first)
+        while not ok:
+            need = int(self.nl.max_count[None])
+            old = self.nl.export_old()
+            self.nl.destroy()
+            self.nl = self._new_list(int(math.ceil(need * 1.25)) + 2)
+            self.nl.load(old, into_old=True)
+            self.list_grows += 1
+            ok = self.nl.build(self.x, self.xb, self.species, self.radius, self.base_radius,
+                               self.skin, save_old=False)
+        self._set_reference()
+        self.rebuilds += 1
+
+    def step(self, n: int = 1):
+        """Advance n time steps."""
+        half_skin2 = (0.5 * self.skin) ** 2
+        nl = self.nl
+        for _ in range(int(n)):
+            self._kick_drift()
+            if self.max_disp2[None] > half_skin2:
+                self.rebuild()
+                nl = self.nl
+            self._forces(nl.nbr, nl.count, self._xi_field())
+            self._kick()
+            self.step_count += 1
+
+    # -------------------------------------------------------------- host I/O
+    def get_state(self, history: bool = False) -> dict:
+        n = self.n
+        out = {
+            "positions": self.x.to_numpy()[:n].astype(np.float64),
+            "velocities": self.v.to_numpy()[:n].astype(np.float64),
+            "omegas": self.w.to_numpy()[:n].astype(np.float64),
+            "species": self.species.to_numpy()[:n],
+        }
+        if history:
+            out["forces"] = self.f.to_numpy()[:n]
+            out["torques"] = self.tq.to_numpy()[:n]
+            out["x_ref"] = self.x_ref.to_numpy()[:n]
+            out["max_disp2"] = np.array(self.max_disp2[None])
+            for k, a in self.nl.export().items():
+                out["nbr_" + k] = a[:n]
+            if self.wall_xi is not None:
+                out["wall_xi"] = self.wall_xi.to_numpy()[:n]
+        return out
+
+    def set_state(self, positions=None, velocities=None, omegas=None, recompute=True):
+        """Overwrite state (host arrays); by default rebuild the list and recompute forces."""
+        if positions is not None:
+            self.x.from_numpy(self._pad(np.asarray(positions, float)))
+            self._wrap()
+        if velocities is not None:
+            self.v.from_numpy(self._pad(np.asarray(velocities, float)))
+        if omegas is not None:
+            self.w.from_numpy(self._pad(np.asarray(omegas, float)))
+        if recompute:
+            self.rebuild()
+            self._forces(self.nl.nbr, self.nl.count, self._xi_field())
+
+    def restore(self, state: dict):
+        """Restore an exact state saved with ``get_state(history=True)`` (bit-exact resume)."""
+        R = np_real()
+        self.x.from_numpy(self._pad(state["positions"]).astype(R))
+        self.v.from_numpy(self._pad(state["velocities"]).astype(R))
+        self.w.from_numpy(self._pad(state["omegas"]).astype(R))
+        self.f.from_numpy(self._pad(state["forces"]).astype(R))
+        self.tq.from_numpy(self._pad(state["torques"]).astype(R))
+        self.x_ref.from_numpy(self._pad(state["x_ref"]).astype(R))
+        self.max_disp2[None] = float(state["max_disp2"])
+        rows = {k[4:]: state[k] for k in state if k.startswith("nbr_")}
+        need = int(rows["count"].max(initial=0))
+        if need > self.nl.capacity or rows["nbr"].shape[1] != self.nl.capacity:
+            self.nl.destroy()
+            self.nl = self._new_list(max(need, rows["nbr"].shape[1]))
+        self.nl.load(rows)
+        # the cell grid is only needed at the next rebuild, which re-bins anyway
+        if self.wall_xi is not None and "wall_xi" in state:
+            self.wall_xi.from_numpy(self._pad(state["wall_xi"]).astype(R))
+
+    def kinetic_energy(self) -> float:
+        s = self.get_state()
+        m = self.tables.mass[s["species"]]
+        inertia = 0.4 * m * (0.5 * self.tables.diameter[s["species"]]) ** 2
+        return float(0.5 * (m * (s["velocities"] ** 2).sum(1)).sum()
+                     + 0.5 * (inertia * (s["omegas"] ** 2).sum(1)).sum())
+
+    def destroy(self):
+        self.nl.destroy()
+        self._tree.destroy()

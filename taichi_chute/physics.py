@@ -1,0 +1,113 @@
+"""Contact parameters per species pair, contact times and the time step (numpy only).
+
+Linear spring-dashpot: F_n = k_n delta - m_eff gamma_n v_n, m_eff = m_i m_j / (m_i + m_j); a
+contact with a fixed base particle uses the flowing particle's mass (m_eff = m_i, as LAMMPS does
+with frozen atoms). For x'' + gamma x' + (k/m) x = 0 the damped frequency is
+w = sqrt(k/m_eff - gamma^2/4), the contact lasts t_c = pi/w and the restitution is
+e = exp(-gamma pi / (2 w)).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: below this many steps per contact the linear spring-dashpot is badly under-resolved
+MIN_STEPS_PER_CONTACT = 10.0
+
+
+@dataclass
+class PairTables:
+    """[S, S] tables for flowing pairs and [S] tables for flowing-base contacts."""
+    mass: np.ndarray          # [S]
+    diameter: np.ndarray      # [S]
+    gamma_n: np.ndarray       # [S, S]  (force -m_eff gamma_n v_n)
+    gamma_n_base: np.ndarray  # [S]
+    m_eff: np.ndarray         # [S, S]
+    k_n: float
+    k_t: float
+    gamma_t: float
+    mu: float
+
+    @property
+    def n_species(self) -> int:
+        return len(self.mass)
+
+
+def species_masses(densities, diameters) -> np.ndarray:
+    """Sphere masses in units of the lightest particle."""
+    raw = np.asarray(densities, float) * np.asarray(diameters, float) ** 3
+    return raw / raw.min()
+
+
+def gamma_from_restitution(e: float, k_n: float, m_eff):
+    """gamma_n giving restitution e for a pair of effective mass m_eff (force -m_eff gamma v_n)."""
+    ln_e = np.log(e)
+    return -2.0 * ln_e * np.sqrt(k_n / np.asarray(m_eff, float)) / np.sqrt(np.pi ** 2 + ln_e ** 2)
+
+
+def damped_frequency(k_n: float, m_eff, gamma_n):
+    w2 = k_n / np.asarray(m_eff, float) - np.asarray(gamma_n, float) ** 2 / 4.0
+    return np.sqrt(np.where(w2 > 0, w2, np.nan))
+
+
+def contact_time(k_n: float, m_eff, gamma_n):
+    """Duration of a head-on contact, pi/w (NaN when overdamped)."""
+    return np.pi / damped_frequency(k_n, m_eff, gamma_n)
+
+
+def restitution(k_n: float, m_eff, gamma_n):
+    w = damped_frequency(k_n, m_eff, gamma_n)
+    return np.exp(-np.asarray(gamma_n, float) * np.pi / (2.0 * w))
+
+
+def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=50.0,
+                 e=0.88, gamma_t=0.0, mu=0.5) -> PairTables:
+    mass = species_masses(densities, diameters)
+    mi, mj = np.meshgrid(mass, mass, indexing="ij")
+    m_eff = mi * mj / (mi + mj)
+    if damping == "gamma":
+        g = np.full_like(m_eff, float(gamma_n))
+        gb = np.full_like(mass, float(gamma_n))
+    elif damping == "restitution":
+        g = gamma_from_restitution(e, k_n, m_eff)
+        gb = gamma_from_restitution(e, k_n, mass)
+    else:
+        raise ValueError(f"contact.damping must be 'gamma' or 'restitution', got {damping!r}")
+    if np.any(~np.isfinite(damped_frequency(k_n, m_eff, g))) or np.any(
+            ~np.isfinite(damped_frequency(k_n, mass, gb))):
+        raise ValueError(
+            f"contact.gamma_n={gamma_n} overdamps some pair (needs gamma_n < 2 sqrt(k_n/m_eff) = "
+            f"{2*np.sqrt(k_n/m_eff.max()):.4g} for the heaviest pair)")
+    return PairTables(mass=mass, diameter=np.asarray(diameters, float), gamma_n=g,
+                      gamma_n_base=gb, m_eff=m_eff, k_n=float(k_n),
+                      k_t=float(2.0 / 7.0 * k_n if k_t is None else k_t),
+                      gamma_t=float(gamma_t), mu=float(mu))
+
+
+def shortest_contact_time(t: PairTables, with_base: bool = True) -> float:
+    tc = contact_time(t.k_n, t.m_eff, t.gamma_n).min()
+    if with_base:
+        tc = min(tc, contact_time(t.k_n, t.mass, t.gamma_n_base).min())
+    # the tangential spring oscillates too; with k_t = 2/7 k_n its period is longer (safe)
+    return float(tc)
+
+
+def choose_dt(t: PairTables, dt=None, steps_per_contact: float = 50.0) -> float:
+    """dt = t_c/N of the lightest pair by default; refuse an unstable or under-resolved dt."""
+    tc = shortest_contact_time(t)
+    if steps_per_contact < MIN_STEPS_PER_CONTACT:
+        raise ValueError(
+            f"time.steps_per_contact={steps_per_contact} under-resolves the contact; allowed "
+            f">= {MIN_STEPS_PER_CONTACT:g}")
+    if dt is None:
+        return tc / steps_per_contact
+    limit = tc / MIN_STEPS_PER_CONTACT
+    if not (dt > 0):
+        raise ValueError(f"time.dt must be > 0, got {dt}")
+    if dt > limit:
+        raise ValueError(
+            f"time.dt={dt:g} is unstable or badly under-resolved: the shortest contact time is "
+            f"t_c={tc:.4g} (lightest pair), so dt must be <= t_c/{MIN_STEPS_PER_CONTACT:g} = "
+            f"{limit:.4g} (default t_c/50 = {tc/50:.4g})")
+    return float(dt)

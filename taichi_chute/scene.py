@@ -1,0 +1,142 @@
+"""Scene set-up (numpy only): bumpy base, initial lattice, species arrangements.
+
+All randomness comes from one ``numpy.random.Generator`` seeded by ``scene.seed``, so a scene is
+reproducible on every backend (``ti.random`` streams depend on backend and thread count).
+
+Geometry: y = 0 is the top of the bumpy base. The base is a ``base_thickness`` slice of a random
+dense packing of unit spheres; its centres lie in [-base_thickness - 0.5, -0.5], so the highest
+base spheres touch y = 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: packing fraction of the generated random packing (between random loose 0.55 and close 0.64;
+#: overlap removal converges quickly here and the result has no visible order)
+BASE_PACKING_FRACTION = 0.60
+
+
+@dataclass
+class SceneArrays:
+    positions: np.ndarray       # [N, 3]
+    velocities: np.ndarray      # [N, 3]
+    species: np.ndarray         # [N] int32
+    base_positions: np.ndarray  # [Nb, 3]
+    lattice_top: float          # highest initial centre
+
+
+def random_dense_packing(box_x: float, box_y: float, box_z: float, rng: np.random.Generator,
+                         packing_fraction: float = BASE_PACKING_FRACTION, tol: float = 1e-3,
+                         max_iter: int = 20000) -> np.ndarray:
+    """Random packing of unit spheres, periodic in all three directions.
+
+    Random positions are relaxed by pairwise overlap removal (Jacobi sweeps with a KD-tree) until
+    the largest overlap is below ``tol``. Deterministic for a given generator state.
+    """
+    box = np.array([box_x, box_y, box_z], float)
+    n = int(round(packing_fraction * box.prod() / (np.pi / 6.0)))
+    p = rng.random((n, 3)) * box
+    for it in range(max_iter):
+        p %= box
+        tree = cKDTree(p, boxsize=box)
+        pairs = tree.query_pairs(1.0, output_type="ndarray")
+        if len(pairs) == 0:
+            break
+        i, j = pairs[:, 0], pairs[:, 1]
+        d = p[i] - p[j]
+        d -= box * np.round(d / box)
+        r = np.linalg.norm(d, axis=1)
+        overlap = 1.0 - r
+        if overlap.max() < tol:
+            break
+        nrm = d / np.maximum(r, 1e-12)[:, None]
+        # push slightly past contact so sweeps do not stall on the last few 1e-3 overlaps
+        step = 0.5 * (overlap + 0.2 * tol)[:, None] * nrm * 0.9
+        disp = np.zeros_like(p)
+        np.add.at(disp, i, step)
+        np.add.at(disp, j, -step)
+        p += disp
+    else:
+        raise RuntimeError("random_dense_packing did not converge")
+    return p % box
+
+
+def bumpy_base(box_x: float, box_z: float, thickness: float, rng: np.random.Generator):
+    """A ``thickness`` slice of a random dense packing, periodic in x and z."""
+    depth = thickness + 3.0
+    pack = random_dense_packing(box_x, depth, box_z, rng)
+    y0 = 1.5
+    keep = (pack[:, 1] >= y0) & (pack[:, 1] < y0 + thickness)
+    base = pack[keep]
+    base[:, 1] -= y0 + thickness + 0.5
+    order = np.lexsort((base[:, 0], base[:, 2], base[:, 1]))
+    return base[order]
+
+
+def species_counts(n: int, fractions) -> np.ndarray:
+    """Particle counts per species summing to n (largest remainder)."""
+    f = np.asarray(fractions, float)
+    raw = f * n
+    counts = np.floor(raw).astype(int)
+    rest = n - counts.sum()
+    order = np.argsort(-(raw - counts), kind="stable")
+    counts[order[:rest]] += 1
+    return counts
+
+
+def assign_species(n: int, fractions, densities, arrangement: str,
+                   rng: np.random.Generator) -> np.ndarray:
+    """Species index per lattice site; sites are ordered from the bottom up."""
+    counts = species_counts(n, fractions)
+    if arrangement == "mixed":
+        labels = np.repeat(np.arange(len(counts)), counts)
+        return rng.permutation(labels).astype(np.int32)
+    if arrangement == "heavy_near_base":
+        order = np.argsort(-np.asarray(densities, float), kind="stable")
+    elif arrangement == "light_near_base":
+        order = np.argsort(np.asarray(densities, float), kind="stable")
+    elif arrangement == "tagged":
+        order = np.arange(len(counts))  # species listed first sits at the bottom
+    else:
+        raise ValueError(f"scene.arrangement {arrangement!r} is not one of mixed, "
+                         "heavy_near_base, light_near_base, tagged")
+    labels = np.concatenate([np.full(counts[s], s) for s in order])
+    return labels.astype(np.int32)
+
+
+def lattice(n: int, box_x: float, box_z: float, spacing: float, y0: float) -> np.ndarray:
+    """n sites of a cubic lattice filling x-z layers from y0 upward, bottom layer first."""
+    nx = max(1, int(box_x // spacing))
+    nz = max(1, int(box_z // spacing))
+    sx, sz = box_x / nx, box_z / nz
+    per_layer = nx * nz
+    layers = -(-n // per_layer)
+    k = np.arange(n)
+    layer, rem = divmod(k, per_layer)
+    iz, ix = divmod(rem, nx)
+    return np.stack([(ix + 0.5) * sx, y0 + layer * spacing, (iz + 0.5) * sz], axis=1), layers
+
+
+def build_scene(scene, rng: np.random.Generator | None = None) -> SceneArrays:
+    """Base and initial flowing particles for a :class:`~taichi_chute.config.SceneConfig`."""
+    rng = np.random.default_rng(scene.seed) if rng is None else rng
+    dmax = max(s.diameter for s in scene.species)
+    if scene.base == "bumpy":
+        base = bumpy_base(scene.box_x, scene.box_z, scene.base_thickness, rng)
+    else:
+        base = np.zeros((0, 3))
+    spacing = scene.lattice_spacing
+    if min(scene.box_x / max(1, int(scene.box_x // spacing)),
+           scene.box_z / max(1, int(scene.box_z // spacing)), spacing) <= dmax:
+        raise ValueError(f"scene.lattice_spacing={spacing} must exceed the largest diameter "
+                         f"{dmax} so the initial lattice has no contacts")
+    pos, _ = lattice(scene.n_particles, scene.box_x, scene.box_z, spacing,
+                     y0=0.5 * dmax + 0.5 * (spacing - dmax) + 0.05)
+    species = assign_species(scene.n_particles, [s.fraction for s in scene.species],
+                             [s.density for s in scene.species], scene.arrangement, rng)
+    vel = rng.normal(0.0, scene.initial_speed, size=pos.shape)
+    return SceneArrays(positions=pos, velocities=vel, species=species, base_positions=base,
+                       lattice_top=float(pos[:, 1].max()))
