@@ -1,0 +1,145 @@
+"""Neighbour search against an O(N^2) brute force, with the skin, periodic images, overflow."""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from taichi_chute import physics
+
+BOX = 7.0
+SKIN = 0.3
+
+
+def brute_force_pairs(pos, base, box_x, box_z, cut):
+    """Directed pairs (i, j) with |r_ij| < cut; base items are numbered n + b."""
+    allp = np.concatenate([pos, base]) if len(base) else pos
+    n = len(pos)
+    d = pos[:, None, :] - allp[None, :, :]
+    d[..., 0] -= box_x * np.round(d[..., 0] / box_x)
+    d[..., 2] -= box_z * np.round(d[..., 2] / box_z)
+    r2 = (d ** 2).sum(-1)
+    i, j = np.nonzero(r2 < cut * cut)
+    keep = i != j
+    return set(zip(i[keep].tolist(), j[keep].tolist())), d
+
+
+def listed_pairs(engine):
+    rows = engine.nl.export()
+    out = set()
+    for i in range(engine.n):
+        for k in range(rows["count"][i]):
+            out.add((i, int(rows["nbr"][i, k])))
+    return out
+
+
+def random_scene(rng, n, n_base):
+    pos = rng.random((n, 3)) * [BOX, 6.0, BOX]
+    base = rng.random((n_base, 3)) * [BOX, 1.0, BOX] - [0, 1.2, 0]
+    return pos, base
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return physics.build_tables([1.0, 2.0], [1.0, 1.0], 2e5, mu=0.5)
+
+
+def make_engine(pos, species, base, tables, capacity=0, gravity=0.0):
+    from taichi_chute.engine import Engine
+    return Engine(pos, species, tables, BOX, BOX, physics.choose_dt(tables), base_positions=base,
+                  skin=SKIN, capacity=capacity, gravity=gravity, y_hi=7.0)
+
+
+def test_random_configuration_equals_brute_force(taichi_cpu, tables):
+    rng = np.random.default_rng(1)
+    pos, base = random_scene(rng, 300, 60)
+    e = make_engine(pos, rng.integers(0, 2, 300), base, tables)
+    want, d = brute_force_pairs(e.get_state()["positions"], base, BOX, BOX, 1.0 + SKIN)
+    got = listed_pairs(e)
+    assert got == want
+    # the scene really exercises the periodic images and the base
+    across = [(i, j) for i, j in want if j < 300 and (
+        abs(pos[i, 0] - pos[j, 0]) > BOX / 2 or abs(pos[i, 2] - pos[j, 2]) > BOX / 2)]
+    assert len(across) > 5
+    assert any(j >= 300 for _, j in want)
+    e.destroy()
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(1, 250))
+def test_property_list_equals_brute_force(taichi_cpu, tables, seed, n):
+    rng = np.random.default_rng(seed)
+    pos, base = random_scene(rng, n, 20)
+    e = make_engine(pos, rng.integers(0, 2, n), base, tables, capacity=40)
+    want, _ = brute_force_pairs(e.get_state()["positions"], base, BOX, BOX, 1.0 + SKIN)
+    assert listed_pairs(e) == want
+    e.destroy()
+
+
+def test_overflow_grows_and_never_drops(taichi_cpu, tables):
+    rng = np.random.default_rng(2)
+    pos, base = random_scene(rng, 300, 60)
+    e = make_engine(pos, rng.integers(0, 2, 300), base, tables, capacity=2)
+    assert e.list_grows >= 1 and e.nl.capacity > 2
+    want, _ = brute_force_pairs(e.get_state()["positions"], base, BOX, BOX, 1.0 + SKIN)
+    assert listed_pairs(e) == want
+    e.destroy()
+
+
+def test_skin_list_stays_complete_while_moving(taichi_cpu, tables):
+    """Every touching pair is listed at every step; each rebuild equals the brute force."""
+    rng = np.random.default_rng(3)
+    # a dense gas: lattice with small random shifts and fast random velocities
+    g = np.stack(np.meshgrid(np.arange(6) * 1.16 + 0.4, np.arange(5) * 1.16 + 0.6,
+                             np.arange(6) * 1.16 + 0.4, indexing="ij"), -1).reshape(-1, 3)
+    n = len(g)
+    base = random_scene(rng, 0, 60)[1]
+    e = make_engine(g, rng.integers(0, 2, n), base, tables, gravity=1.0)
+    e.set_state(velocities=rng.normal(0, 2.0, (n, 3)))
+    rebuilds = e.rebuilds
+    checked = 0
+    for _ in range(600):
+        e.step(1)
+        s = e.get_state()
+        listed = listed_pairs(e)
+        touching, _ = brute_force_pairs(s["positions"], base, BOX, BOX, 1.0)
+        assert touching <= listed
+        if e.rebuilds != rebuilds:
+            rebuilds = e.rebuilds
+            want, _ = brute_force_pairs(s["positions"], base, BOX, BOX, 1.0 + SKIN)
+            assert listed == want
+            checked += 1
+    assert checked >= 3
+    e.destroy()
+
+
+def test_particle_far_above_surface_is_safe(taichi_cpu, tables):
+    rng = np.random.default_rng(4)
+    pos, base = random_scene(rng, 100, 30)
+    pos[0] = [1.0, 1e4, 1.0]   # ejected far above the grid
+    pos[1] = [1.2, 1e4 + 0.5, 1.1]  # with a close neighbour up there
+    pos[2] = [1.0, -50.0, 1.0]  # and one far below
+    e = make_engine(pos, rng.integers(0, 2, 100), base, tables)
+    want, _ = brute_force_pairs(e.get_state()["positions"], base, BOX, BOX, 1.0 + SKIN)
+    assert listed_pairs(e) == want
+    assert (0, 1) in want
+    e.destroy()
+
+
+def test_spring_history_survives_rebuilds(taichi_cpu):
+    """A sphere held by static friction on a base sphere: forced rebuilds change nothing."""
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0], [1.0], 2e5, mu=0.5)
+    runs = []
+    for forced in (False, True):
+        e = Engine([[3.05, 0.999, 3.0]], [0], t, BOX, BOX, physics.choose_dt(t),
+                   base_positions=[[3.0, 0.0, 3.0]], theta_deg=5.0, skin=SKIN)
+        traj = []
+        for k in range(3000):
+            e.step(1)
+            if forced and k % 7 == 0:
+                e.rebuild()
+            traj.append(e.get_state()["positions"][0].copy())
+        runs.append(np.array(traj))
+        e.destroy()
+    # static friction held it: moved far less than a sliding sphere would
+    assert np.abs(runs[0][-1] - runs[0][0]).max() < 0.05
+    np.testing.assert_array_equal(runs[0], runs[1])
