@@ -82,6 +82,8 @@ class Engine:
         self.gravity = ti.Vector.field(3, R, shape=())
         self.params = ti.field(R, shape=5)  # k_n, k_t, gamma_t, mu, dt
         self.max_disp2 = ti.field(R, shape=())
+        self.health_i = ti.field(ti.i32, shape=3)  # first non-finite, first below base, worst
+        self.health_f = ti.field(R, shape=())      # largest overlap / min diameter
         self._tree = fb.finalize()
 
         self.set_tables(tables)
@@ -282,6 +284,70 @@ class Engine:
                         self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
             self.f[i] = force
             self.tq[i] = torque
+
+    @ti.kernel
+    def _health(self, nbr: ti.template(), count: ti.template(), y_floor: ti.f64):
+        big = 2147483647
+        self.health_i[0] = big
+        self.health_i[1] = big
+        self.health_i[2] = -1
+        self.health_f[None] = 0.0
+        for i in range(self.n):
+            p = self.x[i]
+            v = self.v[i]
+            ok = True
+            for c in ti.static(range(3)):
+                if not (ti.abs(p[c]) < 1e30 and ti.abs(v[c]) < 1e30):
+                    ok = False
+            if not ok:
+                ti.atomic_min(self.health_i[0], i)
+            if p[1] < y_floor:
+                ti.atomic_min(self.health_i[1], i)
+            Ri = self.radius[self.species[i]]
+            worst = 0.0
+            for k in range(count[i]):
+                j = nbr[i, k]
+                xj = ti.Vector([0.0, 0.0, 0.0])
+                Rj = self.base_radius * 1.0
+                if j < self.n:
+                    xj = self.x[j]
+                    Rj = self.radius[self.species[j]]
+                else:
+                    xj = self.xb[j - self.n]
+                d = self.min_image(p - xj)
+                worst = ti.max(worst, (Ri + Rj - d.norm()) / (Ri + Rj))
+            ti.atomic_max(self.health_f[None], worst)
+        for i in range(self.n):
+            Ri = self.radius[self.species[i]]
+            worst = 0.0
+            for k in range(count[i]):
+                j = nbr[i, k]
+                xj = ti.Vector([0.0, 0.0, 0.0])
+                Rj = self.base_radius * 1.0
+                if j < self.n:
+                    xj = self.x[j]
+                    Rj = self.radius[self.species[j]]
+                else:
+                    xj = self.xb[j - self.n]
+                d = self.min_image(self.x[i] - xj)
+                worst = ti.max(worst, (Ri + Rj - d.norm()) / (Ri + Rj))
+            if worst == self.health_f[None] and worst > 0.0:
+                ti.atomic_max(self.health_i[2], i)
+
+    def health(self) -> dict:
+        """Run-time guard data: first non-finite particle, first particle below the base
+        (centre under the lowest base centre), largest relative overlap and its particle."""
+        y_floor = (float(self.xb.to_numpy()[: self.n_base, 1].min()) if self.n_base
+                   else -float(self.tables.diameter.max()))
+        if not hasattr(self, "_y_floor"):
+            self._y_floor = y_floor
+        self._health(self.nl.nbr, self.nl.count, self._y_floor)
+        big = 2147483647
+        hi = self.health_i.to_numpy()
+        return {"nonfinite": None if hi[0] == big else int(hi[0]),
+                "below_base": None if hi[1] == big else int(hi[1]),
+                "max_overlap": float(self.health_f[None]),
+                "max_overlap_particle": int(hi[2]) if hi[2] >= 0 else None}
 
     # ------------------------------------------------------------- stepping
     def rebuild(self, first: bool = False):

@@ -46,9 +46,8 @@ class Simulation:
             skin=cfg.engine.skin, capacity=cfg.engine.neighbor_capacity,
             y_hi=arrays.lattice_top + dmax)
         self.engine.set_state(velocities=arrays.velocities)
-        self.time = 0.0          # simulated time since the start of settling
         self.phase = "settle"    # settle -> tilt -> flow
-        self.flow_start = None   # simulated time at which the box reached theta
+        self.flow_start_step = None  # step at which the box reached theta
 
     # ----------------------------------------------------------- properties
     @property
@@ -60,9 +59,16 @@ class Simulation:
         return self.engine.step_count
 
     @property
+    def time(self) -> float:
+        """Simulated time since the start of settling (from the step count: no drift)."""
+        return self.engine.step_count * self.dt
+
+    @property
     def flow_time(self) -> float:
         """Time since tilting finished (0 before)."""
-        return 0.0 if self.flow_start is None else self.time - self.flow_start
+        if self.flow_start_step is None:
+            return 0.0
+        return (self.engine.step_count - self.flow_start_step) * self.dt
 
     @property
     def theta(self) -> float:
@@ -74,7 +80,6 @@ class Simulation:
 
     def step(self, n: int = 1):
         self.engine.step(n)
-        self.time += n * self.dt
 
     def advance(self, duration: float, chunk: int = 1000, callback=None):
         """Advance by ``duration`` time units, calling ``callback(self)`` every ``chunk`` steps."""
@@ -105,7 +110,7 @@ class Simulation:
             done += k
         self.engine.set_theta(theta)
         self.phase = "flow"
-        self.flow_start = self.time
+        self.flow_start_step = self.engine.step_count
 
     # ---------------------------------------------------------------- state
     def state(self) -> dict:
@@ -124,7 +129,7 @@ class Simulation:
         """Everything needed to continue bit for bit: arrays and JSON-able metadata."""
         arrays = self.engine.get_state(history=True)
         meta = {
-            "time": self.time, "phase": self.phase, "flow_start": self.flow_start,
+            "time": self.time, "phase": self.phase, "flow_start_step": self.flow_start_step,
             "step_count": self.engine.step_count, "theta": self.engine.theta_deg,
             "rebuilds": self.engine.rebuilds, "rng": self.rng.bit_generator.state,
             "dt": self.dt,
@@ -138,9 +143,8 @@ class Simulation:
         self.engine.set_theta(meta["theta"])
         self.engine.step_count = int(meta["step_count"])
         self.engine.rebuilds = int(meta["rebuilds"])
-        self.time = float(meta["time"])
         self.phase = meta["phase"]
-        self.flow_start = meta["flow_start"]
+        self.flow_start_step = meta["flow_start_step"]
         self.rng.bit_generator.state = meta["rng"]
 
     def close(self):

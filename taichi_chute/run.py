@@ -1,0 +1,272 @@
+"""Batch runner: ``python -m taichi_chute.run [CONFIG] [--set key=value ...] [--resume]``.
+
+Settles the bed at theta = 0, tilts it, then samples the flow every ``sampling.sample_interval``
+and writes one averaged window every ``sampling.window`` to ``OUTPUT/profiles.nc``. A checkpoint
+of the full state (including the partial window's accumulators) is written atomically every
+``output.checkpoint_interval``; ``--resume`` continues bit for bit from it.
+
+Exit status: 0 finished, 2 bad configuration (nothing written), 3 stopped by a run-time guard
+(NaN/inf, overlap, particle below the base; the last good checkpoint is kept), 1 other errors.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time as _time
+
+import numpy as np
+
+from . import io as tio
+from .config import ConfigError, config_to_toml, load_config
+from .steady import SteadyStateDetector
+
+#: a relative overlap (of the contact's diameter sum) beyond this stops the run
+MAX_RELATIVE_OVERLAP = 0.1
+
+
+class GuardError(RuntimeError):
+    """A run-time guard tripped; the message names the particle and the step."""
+
+
+def _parse(argv):
+    p = argparse.ArgumentParser(
+        prog="python -m taichi_chute.run",
+        description="Run a periodic chute scene and write its (time, y, species) Dataset.")
+    p.add_argument("config", nargs="?", help="TOML scene file (default: the embedded default "
+                   "scene, runs/default.toml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. --set scene.theta=29 (repeatable)")
+    p.add_argument("--resume", action="store_true", help="continue from OUTPUT/checkpoint.npz")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (batch logs)")
+    p.add_argument("--output", help="output directory (overrides output.directory)")
+    p.add_argument("--stop-at-steady", action="store_true",
+                   help="stop once the steady state is detected")
+    return p.parse_args(argv)
+
+
+class Progress:
+    """Prints simulated time, steps/s, particle-steps/s, ETA and kinetic energy."""
+
+    def __init__(self, sim, total_steps: int, quiet: bool, every: float = 10.0):
+        self.sim, self.total, self.quiet, self.every = sim, total_steps, quiet, every
+        self.t0 = _time.perf_counter()
+        self.s0 = sim.step_count
+        self.last = self.t0
+
+    def __call__(self, phase: str, force: bool = False):
+        now = _time.perf_counter()
+        if self.quiet or (not force and now - self.last < self.every):
+            return
+        self.last = now
+        done = self.sim.step_count - self.s0
+        rate = done / max(now - self.t0, 1e-9)
+        left = max(self.total - self.sim.step_count, 0)
+        eta = left / rate if rate > 0 else float("inf")
+        print(f"[{phase:>6}] t={self.sim.time:9.3f}  flow t={self.sim.flow_time:9.3f}  "
+              f"{rate:8.0f} steps/s  {rate * self.sim.n_particles / 1e6:6.2f} M particle-steps/s"
+              f"  ETA {_fmt(eta)}  KE={self.sim.kinetic_energy():.5g}", flush=True)
+
+
+def _fmt(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "--:--"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h:d}:{m:02d}:{s:02d}"
+
+
+def n_strips_for(cfg) -> int:
+    """Strips covering the dense bed plus a margin; particles above it are not profiled."""
+    sc = cfg.scene
+    vol = sum(s.fraction * math.pi / 6.0 * s.diameter ** 3 for s in sc.species)
+    height = sc.n_particles * vol / (0.5 * sc.box_x * sc.box_z) + 3.0
+    return max(1, int(math.ceil(height / cfg.sampling.strip_width)))
+
+
+def check_health(sim):
+    h = sim.engine.health()
+    step = sim.step_count
+    if h["nonfinite"] is not None:
+        raise GuardError(f"particle {h['nonfinite']} has a non-finite position or velocity at "
+                         f"step {step} (t={sim.time:.4f})")
+    if h["below_base"] is not None:
+        raise GuardError(f"particle {h['below_base']} fell below the base at step {step} "
+                         f"(t={sim.time:.4f})")
+    if h["max_overlap"] > MAX_RELATIVE_OVERLAP:
+        raise GuardError(f"particle {h['max_overlap_particle']} overlaps by "
+                         f"{h['max_overlap']:.3g} of the contact diameter (> "
+                         f"{MAX_RELATIVE_OVERLAP}) at step {step} (t={sim.time:.4f})")
+    return h
+
+
+def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool = False,
+        log=print) -> dict:
+    """Run ``cfg`` to completion (or steady state); return a summary dict."""
+    from .reduce import StripReducer
+    from .simulation import Simulation
+
+    out = cfg.output.directory
+    paths = tio.run_paths(out)
+    os.makedirs(out, exist_ok=True)
+    tio.write_text_atomic(paths.config, config_to_toml(cfg))
+    wall0 = _time.perf_counter()
+
+    sim = Simulation(cfg)
+    dt = sim.dt
+    tc = cfg.time
+    smp = cfg.sampling
+    sample_steps = max(1, int(round(smp.sample_interval / dt)))
+    samples_per_window = max(1, int(round(smp.window / smp.sample_interval)))
+    n_windows = int(math.floor(tc.duration / smp.window + 1e-9))
+    settle_steps = sim.steps_for(tc.settle_time)
+    tilt_steps = sim.steps_for(tc.tilt_time)
+    checkpoint_steps = max(1, sim.steps_for(cfg.output.checkpoint_interval))
+    flow_steps = n_windows * samples_per_window * sample_steps
+    total_steps = settle_steps + tilt_steps + flow_steps
+    lag_samples = [max(1, int(round(l / smp.sample_interval))) for l in smp.msd_lags]
+    reducer = StripReducer(sim.engine, n_strips_for(cfg), smp.strip_width, smp.fields,
+                           lag_samples)
+    K = reducer.n_strips
+    yb = np.stack([np.arange(K), np.arange(1, K + 1)], 1) * smp.strip_width
+    attrs = tio.global_attrs(cfg, dt=dt, threads=sim.settings["threads_used"],
+                             arch=sim.settings["actual_arch"], precision=cfg.engine.precision)
+    attrs.update({"n_particles": sim.n_particles, "n_base_particles": sim.engine.n_base,
+                  "sample_interval": sample_steps * dt, "window": samples_per_window *
+                  sample_steps * dt, "contact_time_min": float(
+                      __import__("taichi_chute.physics", fromlist=["x"]).shortest_contact_time(
+                          sim.tables))})
+    coords = dict(y=yb.mean(1), y_bounds=yb, species=sim.species_names,
+                  density=[s.density / min(q.density for q in cfg.scene.species)
+                           for s in cfg.scene.species],
+                  mass=sim.tables.mass, diameter=sim.tables.diameter,
+                  lag=(np.array(lag_samples) * sample_steps * dt) if reducer.want_msd else None)
+    variables = tio.variables_for_fields(smp.fields)
+    if not reducer.want_msd:
+        variables = [v for v in variables if v != "msd_y"]
+
+    windows_done = 0
+    steady = SteadyStateDetector()
+    resumed = False
+    if resume and os.path.exists(paths.checkpoint):
+        arrays, meta = tio.read_checkpoint(paths.checkpoint)
+        sim.restore(arrays, meta["simulation"])
+        reducer.load(arrays, meta["reducer"])
+        windows_done = int(meta["windows_done"])
+        steady = SteadyStateDetector.from_dict(meta["steady"])
+        writer = tio.ProfileWriter.resume(paths.profiles, windows_done)
+        resumed = True
+    else:
+        writer = tio.ProfileWriter(paths.profiles, attrs=attrs, variables=variables, **coords)
+    tio.write_status(out, "running", step=sim.step_count, windows=windows_done)
+    log(f"taichi-chute: {sim.n_particles} particles + {sim.engine.n_base} base, "
+        f"{len(sim.species_names)} species, dt={dt:.4g}, {cfg.engine.arch}/"
+        f"{cfg.engine.precision}, output -> {os.path.abspath(out)}"
+        + (f" (resumed at step {sim.step_count})" if resumed else ""))
+    progress = Progress(sim, total_steps, quiet)
+    last_ck = sim.step_count
+
+    def checkpoint():
+        nonlocal last_ck
+        arrays, smeta = sim.checkpoint_state()
+        rarr, rmeta = reducer.export()
+        arrays.update(rarr)
+        tio.write_checkpoint(paths.checkpoint, arrays, {
+            "simulation": smeta, "reducer": rmeta, "windows_done": windows_done,
+            "steady": steady.to_dict()})
+        last_ck = sim.step_count
+        tio.write_status(out, "running", step=sim.step_count, windows=windows_done,
+                         time=sim.time)
+
+    # ---- settle at theta = 0
+    while sim.step_count < settle_steps:
+        k = min(1000, settle_steps - sim.step_count, last_ck + checkpoint_steps - sim.step_count)
+        sim.step(k)
+        check_health(sim)
+        progress("settle")
+        if sim.step_count - last_ck >= checkpoint_steps:
+            checkpoint()
+    # ---- tilt (not checkpointed mid-ramp: a kill there resumes from the settled bed)
+    if sim.phase != "flow":
+        sim.tilt(cfg.scene.theta, tc.tilt_time)
+        check_health(sim)
+        checkpoint()
+    # ---- flow: sample, average, write
+    steady_time = steady.steady_time
+    while windows_done < n_windows:
+        sim.step(sample_steps)
+        reducer.sample()
+        if reducer.n_samples >= samples_per_window:
+            check_health(sim)
+            data = reducer.window(cfg.scene.box_x * cfg.scene.box_z)
+            t1 = sim.flow_time
+            t0 = t1 - samples_per_window * sample_steps * dt
+            writer.append([t0, t1], {k: data[k] for k in writer.variables})
+            windows_done += 1
+            ke = 0.0
+            if "kinetic_energy_translational" in data:
+                ke = float(data["kinetic_energy_translational"].sum()
+                           + data["kinetic_energy_rotational"].sum())
+            com = data.get("center_of_mass_y")
+            steady_time = steady.update(t1, ke, com)
+            reducer.reset()
+            progress("flow", force=False)
+            if steady_time is not None and (stop_at_steady or tc.stop_at_steady):
+                checkpoint()
+                break
+        if sim.step_count - last_ck >= checkpoint_steps:
+            check_health(sim)
+            checkpoint()
+    checkpoint()
+    wall = _time.perf_counter() - wall0
+    summary = {"output": os.path.abspath(paths.profiles), "windows": windows_done,
+               "steps": sim.step_count, "wall_time": wall, "steady_state_time": steady_time,
+               "neighbor_rebuilds": sim.engine.rebuilds,
+               "steps_per_rebuild": sim.step_count / max(sim.engine.rebuilds, 1)}
+    tio.write_status(out, "finished", **summary)
+    if steady_time is None:
+        log(f"steady state not reached within {windows_done * smp.window:g} time units")
+    else:
+        log(f"steady state reached at t = {steady_time:g} (kinetic energy and every species' "
+            "centre of mass on a plateau)")
+    log(f"wrote {summary['output']} ({windows_done} windows) in {wall:.1f} s")
+    sim.close()
+    return summary
+
+
+def main(argv=None) -> int:
+    args = _parse(sys.argv[1:] if argv is None else argv)
+    overrides = list(args.overrides)
+    if args.output:
+        overrides.append(f"output.directory={args.output}")
+    if args.quiet:
+        overrides.append("output.quiet=true")
+    try:
+        cfg = load_config(args.config, overrides)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = cfg.output.directory
+    try:
+        run(cfg, resume=args.resume, quiet=cfg.output.quiet, stop_at_steady=args.stop_at_steady)
+    except GuardError as e:
+        print(f"error: run stopped by a guard: {e}; last good checkpoint kept in {out}",
+              file=sys.stderr)
+        tio.write_status(out, "failed", error=str(e))
+        return 3
+    except KeyboardInterrupt:
+        tio.write_status(out, "failed", error="interrupted")
+        return 130
+    except Exception as e:  # noqa: BLE001 - reported in status.json for sweeps
+        if os.path.isdir(out):
+            tio.write_status(out, "failed", error=f"{type(e).__name__}: {e}")
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
