@@ -23,7 +23,8 @@ class Engine:
     def __init__(self, positions, species, tables: physics.PairTables, box_x: float,
                  box_z: float, dt: float, base_positions=None, flat_base: bool = False,
                  theta_deg: float = 0.0, gravity: float = 1.0, skin: float = 0.3,
-                 capacity: int = 0, y_hi=None, base_diameter: float = 1.0):
+                 capacity: int = 0, y_hi=None, base_diameter: float = 1.0,
+                 track_energy: bool = False):
         positions = np.asarray(positions, float).reshape(-1, 3)
         species = np.asarray(species, np.int32).reshape(-1)
         if base_positions is None:
@@ -40,6 +41,9 @@ class Engine:
         self.box_x, self.box_z = float(box_x), float(box_z)
         self.dt_value = float(dt)
         self.friction = tables.mu > 0.0
+        # energy bookkeeping (gravity work, dissipation, elastic energy) is compiled in only
+        # when asked for: the stability tests and energy guards need it, production runs don't
+        self.track_energy = bool(track_energy)
         self.flat_base = bool(flat_base)
         self.skin = float(skin)
         self.base_radius = 0.5 * float(base_diameter)
@@ -62,6 +66,11 @@ class Engine:
         self.species = ti.field(ti.i32)
         fb.dense(ti.i, n1).place(self.x, self.v, self.w, self.f, self.tq, self.x_ref,
                                  self.species)
+        if self.track_energy:
+            self.e_gravity = ti.field(ti.f64)  # work done by gravity on i (accumulated)
+            self.e_dissipated = ti.field(ti.f64)  # energy dissipated in i's contacts
+            self.e_elastic = ti.field(ti.f64)  # i's share of the current elastic energy
+            fb.dense(ti.i, n1).place(self.e_gravity, self.e_dissipated, self.e_elastic)
         self.xb = ti.Vector.field(3, R)
         fb.dense(ti.i, max(self.n_base, 1)).place(self.xb)
         S = self.n_species
@@ -191,6 +200,8 @@ class Engine:
             v = self.v[i] + 0.5 * dt * self.f[i] * self.inv_mass[s]
             self.w[i] += 0.5 * dt * self.tq[i] * self.inv_inertia[s]
             p = self.x[i] + dt * v
+            if ti.static(self.track_energy):
+                self.e_gravity[i] += self.mass[s] * self.gravity[None].dot(dt * v)
             p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
             p[2] -= self.box_z * ti.floor(p[2] / self.box_z)
             self.v[i] = v
@@ -228,6 +239,8 @@ class Engine:
             wi = self.w[i]
             force = self.mass[si] * g
             torque = ti.Vector([0.0, 0.0, 0.0])
+            diss = 0.0
+            elastic = 0.0
             for k in range(count[i]):
                 j = nbr[i, k]
                 xj = ti.Vector([0.0, 0.0, 0.0])
@@ -253,11 +266,17 @@ class Engine:
                     h = ti.Vector([0.0, 0.0, 0.0])
                     if ti.static(self.friction):
                         h = xi[i, k]
-                    fc, tc, h_new = pair_force(d, ti.sqrt(r2), rsum, Ri, vi - vj,
-                                               Ri * wi + Rj * wj, m_eff, gamma_n, k_n, k_t,
-                                               gamma_t, mu, h, dt, self.friction)
+                    fc, tc, h_new, dr, el = pair_force(d, ti.sqrt(r2), rsum, Ri, vi - vj,
+                                                       Ri * wi + Rj * wj, m_eff, gamma_n, k_n,
+                                                       k_t, gamma_t, mu, h, dt, self.friction)
                     force += fc
                     torque += tc
+                    if ti.static(self.track_energy):
+                        share = 1.0  # a pair appears in both rows; a base contact in one
+                        if j < self.n:
+                            share = 0.5
+                        diss += share * dr
+                        elastic += share * el
                     if ti.static(self.friction):
                         xi[i, k] = h_new
                 else:
@@ -272,11 +291,13 @@ class Engine:
                     h = ti.Vector([0.0, 0.0, 0.0])
                     if ti.static(self.friction):
                         h = self.wall_xi[i]
-                    fc, tc, h_new = pair_force(d, r, Ri, Ri, vi, Ri * wi, self.mass[si],
-                                               self.gamma_nb[si], k_n, k_t, gamma_t, mu, h,
-                                               dt, self.friction)
+                    fc, tc, h_new, dr, el = pair_force(d, r, Ri, Ri, vi, Ri * wi,
+                                                       self.mass[si], self.gamma_nb[si], k_n,
+                                                       k_t, gamma_t, mu, h, dt, self.friction)
                     force += fc
                     torque += tc
+                    diss += dr
+                    elastic += el
                     if ti.static(self.friction):
                         self.wall_xi[i] = h_new
                 else:
@@ -284,6 +305,9 @@ class Engine:
                         self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
             self.f[i] = force
             self.tq[i] = torque
+            if ti.static(self.track_energy):
+                self.e_dissipated[i] += dt * diss
+                self.e_elastic[i] = elastic
 
     @ti.kernel
     def _health(self, nbr: ti.template(), count: ti.template(), y_floor: ti.f64):
@@ -430,6 +454,17 @@ class Engine:
         # the cell grid is only needed at the next rebuild, which re-bins anyway
         if self.wall_xi is not None and "wall_xi" in state:
             self.wall_xi.from_numpy(self._pad(state["wall_xi"]).astype(R))
+
+    def energy_balance(self) -> dict:
+        """Totals since the engine was built (needs ``track_energy=True``): work done by
+        gravity, dissipated energy, current elastic energy and kinetic energy."""
+        if not self.track_energy:
+            raise RuntimeError("build the Engine with track_energy=True")
+        n = self.n
+        return {"gravity_work": float(self.e_gravity.to_numpy()[:n].sum()),
+                "dissipated": float(self.e_dissipated.to_numpy()[:n].sum()),
+                "elastic": float(self.e_elastic.to_numpy()[:n].sum()),
+                "kinetic": self.kinetic_energy()}
 
     def kinetic_energy(self) -> float:
         s = self.get_state()

@@ -194,8 +194,15 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         checkpoint()
     # ---- flow: sample, average, write
     steady_time = steady.steady_time
+    fault = os.environ.get("TAICHI_CHUTE_INJECT_NAN")  # "STEP:PARTICLE", for the guard tests
+    fault = tuple(int(x) for x in fault.split(":")) if fault else None
     while windows_done < n_windows:
         sim.step(sample_steps)
+        if fault is not None and sim.step_count >= fault[0]:
+            v = sim.engine.v.to_numpy()
+            v[fault[1]] = np.nan
+            sim.engine.v.from_numpy(v)
+            fault = None
         reducer.sample()
         if reducer.n_samples >= samples_per_window:
             check_health(sim)
@@ -222,10 +229,15 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
     wall = _time.perf_counter() - wall0
     summary = {"output": os.path.abspath(paths.profiles), "windows": windows_done,
                "steps": sim.step_count, "wall_time": wall, "steady_state_time": steady_time,
+               "flow_regime": steady.regime,
+               "accelerating_since": steady.accelerating_since,
                "neighbor_rebuilds": sim.engine.rebuilds,
                "steps_per_rebuild": sim.step_count / max(sim.engine.rebuilds, 1)}
     tio.write_status(out, "finished", **summary)
-    if steady_time is None:
+    if steady.regime == "accelerating":
+        log(f"unsteady flow: kinetic energy keeps rising since t = {steady.accelerating_since:g}"
+            f" (theta = {cfg.scene.theta:g} is above the steady-flow range of this material?)")
+    elif steady_time is None:
         log(f"steady state not reached within {windows_done * smp.window:g} time units")
     else:
         log(f"steady state reached at t = {steady_time:g} (kinetic energy and every species' "

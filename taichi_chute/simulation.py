@@ -21,10 +21,16 @@ from .config import Config
 from .scene import build_scene
 
 
+#: initial overlaps above this (relative to the contact diameter) are refused: a linear spring
+#: released from a large overlap launches particles at speeds ~ delta sqrt(k_n/m)
+MAX_INITIAL_OVERLAP = 0.01
+
+
 class Simulation:
     """One chute simulation (one per process: Taichi's init is per process)."""
 
-    def __init__(self, config: Config | None = None, scene_arrays=None):
+    def __init__(self, config: Config | None = None, scene_arrays=None,
+                 track_energy: bool = False):
         self.config = copy.deepcopy(config) if config is not None else Config()
         cfg = self.config
         sc, ct = cfg.scene, cfg.contact
@@ -44,8 +50,17 @@ class Simulation:
             arrays.positions, arrays.species, self.tables, sc.box_x, sc.box_z, self.dt,
             base_positions=arrays.base_positions, flat_base=(sc.base == "flat"), theta_deg=0.0,
             skin=cfg.engine.skin, capacity=cfg.engine.neighbor_capacity,
-            y_hi=arrays.lattice_top + dmax)
+            y_hi=arrays.lattice_top + dmax, track_energy=track_energy)
         self.engine.set_state(velocities=arrays.velocities)
+        h = self.engine.health()
+        if h["max_overlap"] > MAX_INITIAL_OVERLAP or h["nonfinite"] is not None:
+            worst = h["max_overlap_particle"] if h["nonfinite"] is None else h["nonfinite"]
+            self.engine.destroy()
+            raise ValueError(
+                f"initial positions overlap: particle {worst} overlaps a neighbour by "
+                f"{h['max_overlap']:.3g} of the contact diameter (allowed <= "
+                f"{MAX_INITIAL_OVERLAP}); place particles without contact (scene.lattice_spacing"
+                " > largest diameter)")
         self.phase = "settle"    # settle -> tilt -> flow
         self.flow_start_step = None  # step at which the box reached theta
 
