@@ -113,7 +113,7 @@ class EngineConfig:
     arch: str = "cpu"
     precision: str = "f64"
     threads: Optional[int] = None  # CPU threads; None -> all cores
-    skin: float = 0.3  # neighbour-list skin, d
+    skin: float = 0.15  # neighbour-list skin, d (benchmarks/throughput: speed only, no error)
     neighbor_capacity: int = 0  # 0 -> sized from the scene; grows on overflow
 
 

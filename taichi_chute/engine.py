@@ -64,8 +64,11 @@ class Engine:
         self.tq = ti.Vector.field(3, R)
         self.x_ref = ti.Vector.field(3, R)
         self.species = ti.field(ti.i32)
-        fb.dense(ti.i, n1).place(self.x, self.v, self.w, self.f, self.tq, self.x_ref,
-                                 self.species)
+        # what a neighbour's contact reads (x, v, w, species) sits together in one record;
+        # forces and reference positions live apart so they do not dilute those cache lines
+        fb.dense(ti.i, n1).place(self.x, self.v, self.w, self.species)
+        fb.dense(ti.i, n1).place(self.f, self.tq)
+        fb.dense(ti.i, n1).place(self.x_ref)
         if self.track_energy:
             self.e_gravity = ti.field(ti.f64)  # work done by gravity on i (accumulated)
             self.e_dissipated = ti.field(ti.f64)  # energy dissipated in i's contacts
@@ -119,7 +122,7 @@ class Engine:
         self.rebuilds = 0
         self.list_grows = 0
         self.rebuild(first=True)
-        self._forces(self.nl.nbr, self.nl.count, self._xi_field())
+        self.compute_forces()
 
     # ---------------------------------------------------------------- set-up
     def default_capacity(self) -> int:
@@ -224,7 +227,9 @@ class Engine:
             self.x_ref[i] = self.x[i]
 
     @ti.kernel
-    def _forces(self, nbr: ti.template(), count: ti.template(), xi: ti.template()):
+    def _forces_pairs(self, nbr: ti.template(), count: ti.template(), xi: ti.template(),
+                      pf: ti.template(), ptj: ti.template()):
+        """Pass 1: each pair once, in the row of its lower index (base contacts always)."""
         k_n = self.params[0]
         k_t = self.params[1]
         gamma_t = self.params[2]
@@ -243,51 +248,56 @@ class Engine:
             elastic = 0.0
             for k in range(count[i]):
                 j = nbr[i, k]
-                xj = ti.Vector([0.0, 0.0, 0.0])
-                vj = ti.Vector([0.0, 0.0, 0.0])
-                wj = ti.Vector([0.0, 0.0, 0.0])
-                Rj = self.base_radius * 1.0
-                m_eff = self.mass[si]
-                gamma_n = self.gamma_nb[si]
-                if j < self.n:
-                    sj = self.species[j]
-                    xj = self.x[j]
-                    vj = self.v[j]
-                    wj = self.w[j]
-                    Rj = self.radius[sj]
-                    m_eff = self.m_eff[si, sj]
-                    gamma_n = self.gamma_n[si, sj]
-                else:
-                    xj = self.xb[j - self.n]
-                d = self.min_image(xi_pos - xj)
-                r2 = d.dot(d)
-                rsum = Ri + Rj
-                if r2 < rsum * rsum:
-                    h = ti.Vector([0.0, 0.0, 0.0])
-                    if ti.static(self.friction):
-                        h = xi[i, k]
-                    fc, tc, h_new, dr, el = pair_force(d, ti.sqrt(r2), rsum, Ri, vi - vj,
-                                                       Ri * wi + Rj * wj, m_eff, gamma_n, k_n,
-                                                       k_t, gamma_t, mu, h, dt, self.friction)
-                    force += fc
-                    torque += tc
-                    if ti.static(self.track_energy):
-                        share = 1.0  # a pair appears in both rows; a base contact in one
-                        if j < self.n:
-                            share = 0.5
-                        diss += share * dr
-                        elastic += share * el
-                    if ti.static(self.friction):
-                        xi[i, k] = h_new
-                else:
-                    if ti.static(self.friction):
-                        xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
+                if j > i:
+                    xj = ti.Vector([0.0, 0.0, 0.0])
+                    vj = ti.Vector([0.0, 0.0, 0.0])
+                    wj = ti.Vector([0.0, 0.0, 0.0])
+                    Rj = self.base_radius * 1.0
+                    m_eff = self.mass[si]
+                    gamma_n = self.gamma_nb[si]
+                    flowing = j < self.n
+                    if flowing:
+                        sj = self.species[j]
+                        xj = self.x[j]
+                        vj = self.v[j]
+                        wj = self.w[j]
+                        Rj = self.radius[sj]
+                        m_eff = self.m_eff[si, sj]
+                        gamma_n = self.gamma_n[si, sj]
+                    else:
+                        xj = self.xb[j - self.n]
+                    d = self.min_image(xi_pos - xj)
+                    r2 = d.dot(d)
+                    rsum = Ri + Rj
+                    fc = ti.Vector([0.0, 0.0, 0.0])
+                    tc = ti.Vector([0.0, 0.0, 0.0])
+                    if r2 < rsum * rsum:
+                        h = ti.Vector([0.0, 0.0, 0.0])
+                        if ti.static(self.friction):
+                            h = xi[i, k]
+                        fc, tc, h_new, dr, el = pair_force(d, ti.sqrt(r2), rsum, Ri, vi - vj,
+                                                           Ri * wi + Rj * wj, m_eff, gamma_n,
+                                                           k_n, k_t, gamma_t, mu, h, dt,
+                                                           self.friction)
+                        force += fc
+                        torque += tc
+                        if ti.static(self.friction):
+                            xi[i, k] = h_new
+                        if ti.static(self.track_energy):
+                            diss += dr
+                            elastic += el
+                    else:
+                        if ti.static(self.friction):
+                            xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
+                    if flowing:
+                        pf[i, k] = fc
+                        # torque on j: (-R_j (-n)) x (-F_t) = (R_j / R_i) (-R_i n) x F_t
+                        ptj[i, k] = (Rj / Ri) * tc
             if ti.static(self.flat_base):
                 # frictional flat wall at y = 0 (used for the rolling test and flat-base chutes)
                 if xi_pos[1] < Ri:
-                    d = ti.Vector([0.0, xi_pos[1], 0.0])
                     r = ti.max(xi_pos[1], 1e-12 * Ri)
-                    d[1] = r
+                    d = ti.Vector([0.0, r, 0.0])
                     h = ti.Vector([0.0, 0.0, 0.0])
                     if ti.static(self.friction):
                         h = self.wall_xi[i]
@@ -308,6 +318,27 @@ class Engine:
             if ti.static(self.track_energy):
                 self.e_dissipated[i] += dt * diss
                 self.e_elastic[i] = elastic
+
+    @ti.kernel
+    def _forces_gather(self, nbr: ti.template(), count: ti.template(), rev: ti.template(),
+                       pf: ti.template(), ptj: ti.template()):
+        """Pass 2: the higher index takes the opposite of the stored pair force."""
+        for i in range(self.n):
+            force = self.f[i]
+            torque = self.tq[i]
+            for k in range(count[i]):
+                j = nbr[i, k]
+                if j < i:
+                    m = rev[i, k]
+                    force -= pf[j, m]
+                    torque += ptj[j, m]
+            self.f[i] = force
+            self.tq[i] = torque
+
+    def compute_forces(self):
+        nl = self.nl
+        self._forces_pairs(nl.nbr, nl.count, self._xi_field(), nl.pair_force, nl.pair_torque_j)
+        self._forces_gather(nl.nbr, nl.count, nl.rev, nl.pair_force, nl.pair_torque_j)
 
     @ti.kernel
     def _health(self, nbr: ti.template(), count: ti.template(), y_floor: ti.f64):
@@ -398,7 +429,7 @@ class Engine:
             if self.max_disp2[None] > half_skin2:
                 self.rebuild()
                 nl = self.nl
-            self._forces(nl.nbr, nl.count, self._xi_field())
+            self.compute_forces()
             self._kick()
             self.step_count += 1
 
@@ -433,7 +464,7 @@ class Engine:
             self.w.from_numpy(self._pad(np.asarray(omegas, float)))
         if recompute:
             self.rebuild()
-            self._forces(self.nl.nbr, self.nl.count, self._xi_field())
+            self.compute_forces()
 
     def restore(self, state: dict):
         """Restore an exact state saved with ``get_state(history=True)`` (bit-exact resume)."""

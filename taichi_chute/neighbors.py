@@ -5,8 +5,10 @@
   row, which keeps every search correct (distances are still checked) with fixed memory.
 * Binning uses integer atomics only, then each cell's slice is sorted by index, so the list order
   (and with it the force summation order) is the same on every run.
-* The list is full (each pair appears in both particles' rows) so forces can be gathered without
-  float atomics. Base particles are items ``n + b`` in the same grid; they have no rows.
+* The list is full (each pair appears in both particles' rows). Forces are computed once per
+  pair, in the row of the lower index, stored per slot, and gathered by the higher index through
+  ``rev`` (the slot of i in row j), so no float atomics are needed and sums have a fixed order.
+  Base particles are items ``n + b`` in the same grid; they have no rows.
 * The tangential spring history lives in the list slots and is carried over each rebuild by
   looking each new partner up in the particle's previous row.
 * Capacity is checked: a row that would overflow is detected, the list grows and is rebuilt.
@@ -46,15 +48,24 @@ class NeighborList:
         fb.dense(ti.i, max(items, 1)).place(self.cell_items, self.item_cell)
         self.nbr = ti.field(ti.i32)
         self.nbr_old = ti.field(ti.i32)
-        rows = fb.dense(ti.i, max(self.n, 1))
-        rows.dense(ti.j, self.capacity).place(self.nbr, self.nbr_old)
+        # separate blocks: the hot loops stream nbr (and xi) row by row, and interleaving them
+        # with the previous list's copies would halve the useful bytes per cache line
+        shape = (max(self.n, 1), self.capacity)
+        fb.dense(ti.ij, shape).place(self.nbr)
+        fb.dense(ti.ij, shape).place(self.nbr_old)
         self.count = ti.field(ti.i32)
         self.count_old = ti.field(ti.i32)
-        rows.place(self.count, self.count_old)
+        fb.dense(ti.i, max(self.n, 1)).place(self.count, self.count_old)
+        self.rev = ti.field(ti.i32)
+        self.pair_force = ti.Vector.field(3, real())
+        self.pair_torque_j = ti.Vector.field(3, real())
+        fb.dense(ti.ij, (max(self.n, 1), self.capacity)).place(self.rev, self.pair_force,
+                                                             self.pair_torque_j)
         if self.friction:
             self.xi = ti.Vector.field(3, real())
             self.xi_old = ti.Vector.field(3, real())
-            fb.dense(ti.ij, (max(self.n, 1), self.capacity)).place(self.xi, self.xi_old)
+            fb.dense(ti.ij, (max(self.n, 1), self.capacity)).place(self.xi)
+            fb.dense(ti.ij, (max(self.n, 1), self.capacity)).place(self.xi_old)
         else:
             self.xi = self.xi_old = None
         self.max_count = ti.field(ti.i32, shape=())
@@ -175,6 +186,26 @@ class NeighborList:
             self.count[i] = ti.min(cnt, self.capacity)
             ti.atomic_max(self.max_count[None], cnt)
 
+    @ti.kernel
+    def _build_reverse(self) -> ti.i32:
+        missing = 0
+        for i in range(self.n):
+            for k in range(self.count[i]):
+                j = self.nbr[i, k]
+                m = -1
+                if j < i:
+                    for q in range(self.count[j]):
+                        if self.nbr[j, q] == i:
+                            m = q
+                    if m < 0:
+                        missing += 1
+                self.rev[i, k] = m
+        return missing
+
+    def build_reverse(self):
+        if self._build_reverse() != 0:
+            raise RuntimeError("neighbour list is not symmetric (internal error)")
+
     def bin(self, x, xb):
         self._bin(x, xb)
         self._scan()
@@ -186,7 +217,10 @@ class NeighborList:
             self._save_old()
         self.bin(x, xb)
         self._build(x, xb, species, radius, base_radius, skin)
-        return self.max_count[None] <= self.capacity
+        if self.max_count[None] > self.capacity:
+            return False
+        self.build_reverse()
+        return True
 
     # ------------------------------------------------------- host transfers
     def export(self) -> dict:
@@ -212,6 +246,8 @@ class NeighborList:
         cnt = np.zeros(max(self.n, 1), np.int32)
         cnt[: self.n] = data["count"][: self.n]
         (self.count_old if into_old else self.count).from_numpy(cnt)
+        if not into_old:
+            self.build_reverse()
         if self.friction:
             xi = np.zeros((max(self.n, 1), self.capacity, 3))
             if "xi" in data:

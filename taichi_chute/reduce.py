@@ -154,50 +154,50 @@ class StripReducer:
                     if y1 - reach < yc < y2 + reach:
                         for c in range(count[i]):
                             j = nbr[i, c]
-                            xj = ti.Vector([0.0, 0.0, 0.0])
-                            vj = ti.Vector([0.0, 0.0, 0.0])
-                            wj = ti.Vector([0.0, 0.0, 0.0])
-                            Rj = self.e.base_radius * 1.0
-                            m_eff = self.e.mass[s]
-                            gamma_n = self.e.gamma_nb[s]
-                            weight = 1.0  # base contacts appear once, flowing pairs twice
-                            if j < self.e.n:
-                                sj = self.e.species[j]
-                                xj = self.e.x[j]
-                                vj = self.e.v[j]
-                                wj = self.e.w[j]
-                                Rj = self.e.radius[sj]
-                                m_eff = self.e.m_eff[s, sj]
-                                gamma_n = self.e.gamma_n[s, sj]
-                                weight = 0.5
-                            else:
-                                xj = self.e.xb[j - self.e.n]
-                            d = self.e.min_image(self.e.x[i] - xj)
-                            r2 = d.dot(d)
-                            rsum = Ri + Rj
-                            if r2 < rsum * rsum:
-                                r = ti.sqrt(r2)
-                                nrm = d / r
-                                vrel = self.e.v[i] - vj
-                                vn = vrel.dot(nrm)
-                                fn = k_n * (rsum - r) - m_eff * gamma_n * vn
-                                f = fn * nrm
-                                if ti.static(self.e.friction):
-                                    vt = vrel - vn * nrm - (Ri * self.e.w[i] + Rj * wj).cross(nrm)
-                                    ft = -k_t * xi[i, c] - m_eff * gamma_t * vt
-                                    cap = mu * ti.abs(fn)
-                                    ftl = ft.norm()
-                                    if ftl > cap:
-                                        ft *= cap / ftl
-                                    f += ft
-                                lo = ti.min(yc, yc - d[1])
-                                hi = ti.max(yc, yc - d[1])
-                                g = 0.0
-                                if hi - lo > 1e-12:
-                                    g = ti.max(0.0, ti.min(hi, y2) - ti.max(lo, y1)) / (hi - lo)
-                                elif y1 <= lo < y2:
-                                    g = 1.0
-                                sig += weight * g * f.outer_product(d)
+                            # each pair once (its spring history lives in the lower index's row)
+                            if j > i:
+                                xj = ti.Vector([0.0, 0.0, 0.0])
+                                vj = ti.Vector([0.0, 0.0, 0.0])
+                                wj = ti.Vector([0.0, 0.0, 0.0])
+                                Rj = self.e.base_radius * 1.0
+                                m_eff = self.e.mass[s]
+                                gamma_n = self.e.gamma_nb[s]
+                                if j < self.e.n:
+                                    sj = self.e.species[j]
+                                    xj = self.e.x[j]
+                                    vj = self.e.v[j]
+                                    wj = self.e.w[j]
+                                    Rj = self.e.radius[sj]
+                                    m_eff = self.e.m_eff[s, sj]
+                                    gamma_n = self.e.gamma_n[s, sj]
+                                else:
+                                    xj = self.e.xb[j - self.e.n]
+                                d = self.e.min_image(self.e.x[i] - xj)
+                                r2 = d.dot(d)
+                                rsum = Ri + Rj
+                                if r2 < rsum * rsum:
+                                    r = ti.sqrt(r2)
+                                    nrm = d / r
+                                    vrel = self.e.v[i] - vj
+                                    vn = vrel.dot(nrm)
+                                    fn = k_n * (rsum - r) - m_eff * gamma_n * vn
+                                    f = fn * nrm
+                                    if ti.static(self.e.friction):
+                                        vt = vrel - vn * nrm - (Ri * self.e.w[i] + Rj * wj).cross(nrm)
+                                        ft = -k_t * xi[i, c] - m_eff * gamma_t * vt
+                                        cap = mu * ti.abs(fn)
+                                        ftl = ft.norm()
+                                        if ftl > cap:
+                                            ft *= cap / ftl
+                                        f += ft
+                                    lo = ti.min(yc, yc - d[1])
+                                    hi = ti.max(yc, yc - d[1])
+                                    g = 0.0
+                                    if hi - lo > 1e-12:
+                                        g = ti.max(0.0, ti.min(hi, y2) - ti.max(lo, y1)) / (hi - lo)
+                                    elif y1 <= lo < y2:
+                                        g = 1.0
+                                    sig += g * f.outer_product(d)
             self.a_temp[k] += temp
             if ti.static(self.want_stress):
                 self.a_stress[k] += sig

@@ -62,6 +62,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -77,6 +78,10 @@ from .io import read_status, run_paths, write_text_atomic
 INPUT_NAME = "sweep-input.toml"  # the expanded config handed to the runner
 LOG_NAME = "sweep.log"           # the runner's stdout + stderr, appended per attempt
 LOCK_NAME = ".sweep.lock"
+ATTEMPT_NAME = ".sweep-attempt"  # token of the last attempt that got as far as starting
+# A worker's death also fails the tasks merely queued on it; those are resubmitted without
+# counting an attempt, up to this many times per run.
+MAX_UNSTARTED_LOSSES = 5
 INDEX_JSON = "index.json"
 INDEX_CSV = "index.csv"
 MAX_NAME = 80
@@ -474,6 +479,13 @@ _LIVE: set = set()
 _LIVE_LOCK = threading.Lock()
 
 
+def _mtime(path: str) -> Optional[int]:
+    try:
+        return os.stat(path).st_mtime_ns
+    except OSError:
+        return None
+
+
 def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
     """Run one config to completion (or failure) in a subprocess; returns a plain dict.
 
@@ -496,12 +508,15 @@ def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             fcntl.flock(fd, fcntl.LOCK_EX)
+        if task.get("token"):
+            write_text_atomic(os.path.join(d, ATTEMPT_NAME), task["token"])
         status = read_status(d)
         if status and status.get("state") == "finished":
             res.update(skipped=True, returncode=0, status=status,
                        wall_time=status.get("wall_time"))
             return res
         resume = os.path.exists(paths.checkpoint)
+        before = _mtime(paths.status)
         cmd = list(runner) + [task["config"]] + (["--resume"] if resume else []) + ["--quiet"]
         with open(log, "ab") as fh:
             start = fh.tell()
@@ -527,7 +542,9 @@ def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
                 with _LIVE_LOCK:
                     _LIVE.discard(proc)
             elapsed = time.monotonic() - t0
-        status = read_status(d)
+        # a status.json this attempt never rewrote (it died first) holds an earlier attempt's
+        # error, which must not be reported as this one's
+        status = read_status(d) if _mtime(paths.status) != before else None
         res.update(returncode=rc, status=status, resumed=resume)
         state = status.get("state") if status else None
         res["wall_time"] = (status or {}).get("wall_time") if state == "finished" else elapsed
@@ -846,28 +863,43 @@ def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[s
     say(f"{len(sweep.runs)} runs, {n_skip} already finished, {total} to run on "
         f"{executor.describe()}")
     attempts_now = {r.name: 0 for r in todo}
+    unstarted = {r.name: 0 for r in todo}
     futures = {}
 
-    def submit(r: RunSpec):
-        attempts_now[r.name] += 1
+    def submit(r: RunSpec, count: bool = True):
+        if count:
+            attempts_now[r.name] += 1
+            index.runs[r.name]["attempts"] += 1
         e = index.runs[r.name]
-        e["attempts"] += 1
         task = {"name": r.name, "directory": r.directory,
                 "config": os.path.join(r.directory, INPUT_NAME), "runner": runner,
-                "attempt": e["attempts"], "env": env}
-        futures[executor.submit(run_one, task)] = r
+                "attempt": e["attempts"], "env": env, "token": uuid.uuid4().hex}
+        futures[executor.submit(run_one, task)] = (r, task["token"])
+
+    def started(r: RunSpec, token: str) -> bool:
+        try:
+            with open(os.path.join(r.directory, ATTEMPT_NAME), encoding="utf-8") as fh:
+                return fh.read() == token
+        except OSError:
+            return False
 
     for r in todo:
         submit(r)
+    index.write()  # the attempt counts, should the sweep itself be killed
     try:
         while futures:
             for fut in executor.wait_any(list(futures)):
-                r = futures.pop(fut)
+                r, token = futures.pop(fut)
                 e = index.runs[r.name]
                 try:
                     res = fut.result()
                 except Exception as exc:  # the worker died, or the cluster went away
-                    msg = str(exc).splitlines()[0] if str(exc) else ""
+                    if not started(r, token) and unstarted[r.name] < MAX_UNSTARTED_LOSSES:
+                        unstarted[r.name] += 1
+                        say(f"{r.name} was queued on a worker that died; resubmitted")
+                        submit(r, count=False)
+                        continue
+                    msg = str(exc).splitlines()[0].split(". ")[0] if str(exc) else ""
                     res = {"returncode": None, "error": f"worker lost: {type(exc).__name__}"
                                                         + (f": {msg}" if msg else ""),
                            "wall_time": None, "host": None, "skipped": False}
@@ -893,7 +925,7 @@ def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[s
                     say(f"[{n_done}/{total}] {r.name} FAILED: {e['error']} (log: {e['log']})")
                 index.write()
     except BaseException as exc:
-        _mark_interrupted(index, [r.name for r in futures.values()], exc)
+        _mark_interrupted(index, [r.name for r, _ in futures.values()], exc)
         raise
     return index
 

@@ -107,7 +107,7 @@ BAD = [
     ("k_t < 0", lambda d: _set(d, "contact.k_t", -1.0), "contact.k_t", "0 <= k_t"),
     ("overdamped", lambda d: _set(d, "contact.gamma_n", 1000.0), "contact.gamma_n", "overdamps"),
     ("box_x small", lambda d: _set(d, "scene.box_x", 2.0), "scene.box_x", "3 neighbour cells"),
-    ("box_z small", lambda d: _set(d, "scene.box_z", 3.5), "scene.box_z", "3 neighbour cells"),
+    ("box_z small", lambda d: _set(d, "scene.box_z", 3.0), "scene.box_z", "3 neighbour cells"),
     ("lattice in contact", lambda d: _set(d, "scene.lattice_spacing", 1.0),
      "scene.lattice_spacing", "max diameter"),
     ("n_particles 0", lambda d: _set(d, "scene.n_particles", 0), "scene.n_particles",
@@ -323,7 +323,10 @@ def test_load_config_file_errors(tmp_path):
 # ---- runs/ --------------------------------------------------------------------------------
 
 def _run_files():
-    return sorted(glob.glob(os.path.join(RUNS, "**", "*.toml"), recursive=True))
+    # runs/sweeps/ holds sweep files for taichi_chute.sweep (tests/test_sweep.py), not scenes
+    sweeps = os.path.join(RUNS, "sweeps") + os.sep
+    return sorted(p for p in glob.glob(os.path.join(RUNS, "**", "*.toml"), recursive=True)
+                  if not p.startswith(sweeps))
 
 
 def test_runs_directory_complete():
@@ -403,7 +406,7 @@ def test_config_fields_unchanged():
         "sampling": dict(sample_interval=0.1, window=20.0, strip_width=1.0,
                          fields=list(SAMPLING_FIELDS[:-1]), msd_lags=[0.5, 1.0, 2.0, 4.0]),
         "output": dict(directory="out/default", checkpoint_interval=50.0, quiet=False),
-        "engine": dict(arch="cpu", precision="f64", threads=None, skin=0.3, neighbor_capacity=0),
+        "engine": dict(arch="cpu", precision="f64", threads=None, skin=0.15, neighbor_capacity=0),
     }
     cfg = Config()
     assert [f.name for f in dataclasses.fields(cfg)] == list(snapshot)

@@ -1,0 +1,402 @@
+"""Sweeps: grid expansion and names, the study's sweep files, and execution on the embedded Dask
+cluster and the local pool: skip finished runs, resume killed ones, report failures.
+
+Execution tests use tests/fake_runner.py (the runner's contract without physics) so they take
+seconds; one slow test sends three tiny scenes through the real ``taichi_chute.run``."""
+import contextlib
+import csv
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from taichi_chute import sweep as sw
+from taichi_chute.config import load_config
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FAKE = os.path.join(ROOT, "tests", "fake_runner.py")
+FAKE_RUNNER = shlex.join([sys.executable, FAKE])
+SWEEPS = os.path.join(ROOT, "runs", "sweeps")
+
+# The smallest scene config_from_dict accepts; the fake runner never simulates it.
+TINY_BASE = {
+    "scene": {"n_particles": 60, "box_x": 4.0, "box_z": 4.0},
+    "time": {"settle_time": 0.05, "duration": 0.1},
+    "sampling": {"window": 0.05, "sample_interval": 0.01, "msd_lags": [0.01, 0.02]},
+    "output": {"checkpoint_interval": 0.05},
+}
+TINY_SET = ["scene.n_particles=60", "scene.box_x=4.0", "scene.box_z=4.0",
+            "time.settle_time=0.05", "time.duration=0.1", "sampling.window=0.05",
+            "sampling.sample_interval=0.01", "sampling.msd_lags=[0.01, 0.02]",
+            "output.checkpoint_interval=0.05"]
+
+
+def _sweep(doc, **kw):
+    doc = {"base": TINY_BASE, "root": "/tmp/unused-sweep-root", **doc}
+    return sw.parse_sweep(doc, **kw)
+
+
+def _write_sweep(tmp_path, body: str, plan=None, name="s.toml"):
+    root = tmp_path / "out"
+    path = tmp_path / name
+    path.write_text(f'root = "{root}"\n' + textwrap.dedent(body))
+    if plan is not None:
+        root.mkdir(exist_ok=True)
+        (root / "fake_plan.json").write_text(json.dumps(plan))
+    return str(path), root
+
+
+THREE = """
+[base]
+scene = {n_particles = 60, box_x = 4.0, box_z = 4.0}
+time = {settle_time = 0.05, duration = 0.1}
+sampling = {window = 0.05, sample_interval = 0.01, msd_lags = [0.01, 0.02]}
+output = {checkpoint_interval = 0.05}
+[[grid]]
+product = {"scene.theta" = [20.0, 25.0, 29.0]}
+"""
+NAMES = ["theta20", "theta25", "theta29"]
+
+
+def _cli(path, *extra, executor="dask", runner=FAKE_RUNNER, timeout=120):
+    workers = [] if "--workers" in extra else ["--workers", "2"]
+    cmd = [sys.executable, "-m", "taichi_chute.sweep", path, "--runner", runner,
+           "--threads-per-run", "1", *workers, "--executor", executor, *extra]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def _index(root):
+    with open(root / "index.json") as fh:
+        return json.load(fh)["runs"]
+
+
+def _starts(root, name):
+    with open(root / name / "starts.jsonl") as fh:
+        return [json.loads(line) for line in fh]
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _wait_for(pred, timeout, what):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _step(root, name):
+    with contextlib.suppress(OSError, ValueError):
+        with open(root / name / "status.json") as fh:
+            return json.load(fh).get("step", 0)
+    return 0
+
+
+# ---- expansion ------------------------------------------------------------------------------
+
+def test_product_is_cartesian_in_key_order_with_stable_names():
+    doc = {"grid": [{"product": {"scene.species[1].density": [1.5, 3.0],
+                                 "scene.theta": [25.0, 29]}}]}
+    s = _sweep(doc)
+    assert [r.name for r in s.runs] == ["density11.5_theta25", "density11.5_theta29",
+                                        "density13_theta25", "density13_theta29"]
+    assert s.runs[1].parameters == {"scene.species[1].density": 1.5, "scene.theta": 29}
+    cfg = s.runs[3].config
+    assert cfg.scene.species[1].density == 3.0 and cfg.scene.theta == 29.0
+    assert cfg.output.directory == os.path.join("/tmp/unused-sweep-root", "density13_theta29")
+    # the same file gives the same names (no hash of anything unstable, no dict-order noise)
+    assert [r.name for r in _sweep(doc).runs] == [r.name for r in s.runs]
+
+
+def test_zip_varies_together_labels_order_names_and_blocks_concatenate():
+    doc = {"labels": {"scene.species[1].density": "rho", "scene.species[0].fraction": "fL",
+                      "scene.species[1].fraction": "", "scene.theta": "theta"},
+           "grid": [{"product": {"scene.species[1].density": [2.0], "scene.theta": [25.0]},
+                     "zip": {"scene.species[0].fraction": [0.2, 0.5],
+                             "scene.species[1].fraction": [0.8, 0.5]}},
+                    {"set": {"scene.arrangement": "heavy_near_base"},
+                     "name": "seg_{rho}_{fL:.1f}",
+                     "product": {"scene.species[1].density": [10.0]},
+                     "zip": {"scene.species[0].fraction": [0.3],
+                             "scene.species[1].fraction": [0.7]}}]}
+    s = _sweep(doc)
+    assert [r.name for r in s.runs] == ["rho2_fL0.2_theta25", "rho2_fL0.5_theta25",
+                                        "seg_10_0.3"]
+    fr = [(r.config.scene.species[0].fraction, r.config.scene.species[1].fraction)
+          for r in s.runs]
+    assert fr == [(0.2, 0.8), (0.5, 0.5), (0.3, 0.7)]
+    assert s.runs[2].config.scene.arrangement == "heavy_near_base"
+    assert s.runs[2].parameters["scene.arrangement"] == "heavy_near_base"
+
+
+def test_bare_dotted_keys_and_sweep_wide_set():
+    # TOML turns {scene.theta = [...]} into nested tables; both spellings mean the same key
+    s = _sweep({"set": {"scene": {"seed": 7}},
+                "grid": [{"product": {"scene": {"theta": [21.0, 22.5]}}}]})
+    assert [r.name for r in s.runs] == ["theta21", "theta22.5"]
+    assert all(r.config.scene.seed == 7 for r in s.runs)
+
+
+def test_a_sweep_without_grid_is_the_base_alone():
+    (r,) = sw.parse_sweep({"base": TINY_BASE, "root": "/tmp/x", "set": {"scene.theta": 20.0}},
+                          path="/somewhere/my sweep.toml").runs
+    assert r.name == "my-sweep" and r.config.scene.theta == 20.0
+    with pytest.raises(sw.SweepError, match=r"grid\[1\]: varies nothing; give it a name"):
+        _sweep({"grid": [{"product": {"scene.theta": [20.0]}}, {"set": {"scene.seed": 3}}]})
+
+
+def test_names_are_sanitised_unique_and_hashed_when_long():
+    s = _sweep({"grid": [{"product": {"sampling.fields": [["packing_fraction", "velocity"]],
+                                      "output.checkpoint_interval": [0.05]}}]})
+    (r,) = s.runs
+    assert r.name == "fieldspacking_fraction-velocity_checkpoint_interval0.05"
+    long = {"grid": [{"product": {"sampling.msd_lags": [[0.01 * i for i in range(1, 5)]],
+                                  "sampling.fields": [["packing_fraction", "velocity", "stress",
+                                                       "granular_temperature", "msd"]]}}]}
+    (r,) = _sweep(long).runs
+    assert len(r.name) <= sw.MAX_NAME and r.name == _sweep(long).runs[0].name
+    assert all(c.isalnum() or c in "._+=-" for c in r.name)
+    (r,) = _sweep({"grid": [{"product": {"scene.seed": [1], "time.dt": [1e-5]},
+                             "set": {"scene.box_x": 4.0}}]}).runs
+    assert r.name == "seed1_dt1e-05"
+    with pytest.raises(sw.SweepError, match="name used twice"):
+        _sweep({"labels": {"scene.theta": "", "scene.seed": "s"},
+                "grid": [{"product": {"scene.seed": [1], "scene.theta": [25.0, 29.0]}}]})
+
+
+def test_bad_grids_fail_before_anything_runs():
+    with pytest.raises(sw.SweepError, match=r"zip: lists must have equal lengths"):
+        _sweep({"grid": [{"zip": {"scene.theta": [20.0, 25.0], "scene.seed": [1]}}]})
+    with pytest.raises(sw.SweepError, match=r"grid\[0\]: scene.thetaa: unknown key; did you "
+                                            r"mean scene.theta"):
+        _sweep({"grid": [{"product": {"scene.thetaa": [20.0]}}]})
+    with pytest.raises(sw.SweepError, match="expected a non-empty list"):
+        _sweep({"grid": [{"product": {"scene.theta": 20.0}}]})
+    with pytest.raises(sw.SweepError, match="output.directory is set by the sweep"):
+        _sweep({"grid": [{"product": {"output.directory": ["a", "b"]}}]})
+    with pytest.raises(sw.SweepError, match=r"grid\[0\].prodcut: unknown key"):
+        _sweep({"grid": [{"prodcut": {"scene.theta": [20.0]}}]})
+    # every expanded config is validated, and the message names the run and the key
+    with pytest.raises(sw.SweepError, match=r"^run theta95: scene.theta: 95 is out of range"):
+        _sweep({"grid": [{"product": {"scene.theta": [25.0, 95.0]}}]})
+    # fractions varied alone no longer sum to one
+    with pytest.raises(sw.SweepError, match=r"run fraction00.3: scene.species\[1\].fraction: "
+                                            r"species fractions sum to 0.8"):
+        _sweep({"grid": [{"product": {"scene.species[0].fraction": [0.3]}}]})
+    with pytest.raises(sw.SweepError, match="--set scene.theta: is varied by the grid"):
+        _sweep({"grid": [{"product": {"scene.theta": [25.0]}}]}, cli_overrides=["scene.theta=1"])
+
+
+# ---- the study's sweep files ----------------------------------------------------------------
+
+@pytest.mark.parametrize("name,n,folders", [("binary", 50, ["binary"]),
+                                             ("configuration", 4, ["arrangement", "control",
+                                                                   "binary"]),
+                                             ("ternary", 4, ["ternary"])])
+def test_study_sweep_files_dry_run_and_match_runs_configs(name, n, folders, capsys, tmp_path):
+    path = os.path.join(SWEEPS, f"{name}.toml")
+    assert sw.main([path, "--dry-run", "--root", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == f"{n} runs under {tmp_path}"
+    assert len(lines) == n + 1 and all("[new]" in ln for ln in lines[1:])
+    assert not os.listdir(tmp_path)  # a dry run writes nothing
+    # the sweep reproduces the scene files of runs/ (they differ only in seed and directory)
+    s = sw.load_sweep(path, root=str(tmp_path))
+    for r in s.runs:
+        src = [os.path.join(ROOT, "runs", f, r.name + ".toml") for f in folders]
+        src = [p for p in src if os.path.exists(p)]
+        if r.name.endswith("_mixed"):
+            src = [os.path.join(ROOT, "runs", "binary", r.name[:-len("_mixed")] + ".toml")]
+        assert src, f"no runs/ config for {r.name}"
+        ref = load_config(src[0])
+        diff = sw.changed_keys(ref, r.config)
+        assert set(diff) <= {"scene.seed"}, (r.name, diff)
+
+
+# ---- execution ------------------------------------------------------------------------------
+
+def test_three_runs_on_local_cluster_complete_then_are_skipped(tmp_path):
+    path, root = _write_sweep(tmp_path, THREE, plan={"default": {"steps": 3}})
+    p = _cli(path)
+    assert p.returncode == 0, p.stderr
+    assert "dask local cluster, 2 workers x 1 threads" in p.stdout
+    idx = _index(root)
+    assert list(idx) == NAMES
+    for name, e in idx.items():
+        assert e["status"] == "finished" and e["attempts"] == 1 and e["error"] is None
+        assert e["output"] == str(root / name / "profiles.nc") and os.path.exists(e["output"])
+        assert e["wall_time"] > 0
+        assert e["parameters"] == {"scene.theta": float(name[5:])}
+        assert load_config(str(root / name / "config.toml")).scene.theta == float(name[5:])
+    with open(root / "index.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["name"] for r in rows] == NAMES and {r["status"] for r in rows} == {"finished"}
+    assert [float(r["scene.theta"]) for r in rows] == [20.0, 25.0, 29.0]
+
+    p = _cli(path)
+    assert p.returncode == 0, p.stderr
+    assert "all finished already" in p.stdout
+    for name in NAMES:
+        assert len(_starts(root, name)) == 1  # not run again
+    assert all(e["status"] == "finished" for e in _index(root).values())
+
+    # results of another config under the same names are never skipped or resumed silently
+    changed = path.replace(".toml", "_changed.toml")
+    with open(path) as src, open(changed, "w") as dst:
+        dst.write(src.read().replace("settle_time = 0.05", "settle_time = 0.06"))
+    p = _cli(changed)
+    assert p.returncode == 2 and "hold results of a different config" in p.stderr
+    assert "time.settle_time" in p.stderr
+
+
+def test_failing_and_worker_crashing_runs_are_reported_and_retried(tmp_path):
+    plan = {"default": {"steps": 3},
+            "runs": {"theta20": {"fail": "boom: the bed exploded", "fail_at": 2},
+                     "theta25": {"kill_parent": True, "steps": 4}}}
+    path, root = _write_sweep(tmp_path, THREE, plan=plan)
+    # One worker: every task is queued on it, so its death also fails tasks that never
+    # started; those must be resubmitted without being counted or reported as failures.
+    p = _cli(path, "--retries", "1", "--workers", "1")
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "theta20: boom: the bed exploded" in p.stderr
+    idx = _index(root)
+    assert idx["theta20"]["status"] == "failed"
+    assert idx["theta20"]["error"] == "boom: the bed exploded"
+    assert idx["theta20"]["attempts"] == 2  # retried once, failed again
+    assert idx["theta20"]["returncode"] == 1
+    # the run that took its worker down was retried on a fresh worker, from its checkpoint
+    assert idx["theta25"]["status"] == "finished" and idx["theta25"]["attempts"] == 2
+    starts = _starts(root, "theta25")
+    assert len(starts) == 2 and starts[1]["resume"] and starts[1]["step"] == 2
+    assert "theta25 failed (worker lost: KilledWorker" in p.stdout
+    assert idx["theta29"]["status"] == "finished" and idx["theta29"]["attempts"] == 1
+    with open(root / "index.csv") as fh:
+        rows = {r["name"]: r for r in csv.DictReader(fh)}
+    assert rows["theta20"]["error"] == "boom: the bed exploded"
+    # a later invocation tries the failed run again and leaves the finished ones alone
+    plan["runs"].pop("theta20")
+    (root / "fake_plan.json").write_text(json.dumps(plan))
+    p = _cli(path, "--retries", "0", executor="pool")
+    assert p.returncode == 0, p.stderr
+    idx = _index(root)
+    assert idx["theta20"]["status"] == "finished" and idx["theta20"]["attempts"] == 3
+    assert _starts(root, "theta20")[-1] == {**_starts(root, "theta20")[-1], "resume": True}
+    assert len(_starts(root, "theta29")) == 1
+
+
+def test_sigkilled_sweep_is_resumed_by_the_next_invocation(tmp_path):
+    plan = {"default": {"steps": 3}, "runs": {"theta25": {"steps": 40, "sleep": 0.05}}}
+    path, root = _write_sweep(tmp_path, THREE, plan=plan)
+    cmd = [sys.executable, "-m", "taichi_chute.sweep", path, "--runner", FAKE_RUNNER,
+           "--threads-per-run", "1", "--workers", "2", "--executor", "dask"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: _step(root, "theta25") >= 5, 60, "theta25 to checkpoint")
+    finally:
+        proc.kill()
+        proc.wait()
+    pid = _starts(root, "theta25")[0]["pid"]
+    # the run dies with its sweep rather than racing the next one for the directory
+    _wait_for(lambda: not _alive(pid), 20, "the orphaned run to die")
+    killed_at = _step(root, "theta25")
+    assert 5 <= killed_at < 40
+    with open(root / "theta25" / "status.json") as fh:
+        assert json.load(fh)["state"] == "running"  # as the kill left it
+
+    p = _cli(path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    starts = _starts(root, "theta25")
+    assert len(starts) == 2 and starts[1]["resume"] and starts[1]["step"] >= killed_at - 1
+    idx = _index(root)
+    assert all(e["status"] == "finished" for e in idx.values())
+
+
+def test_killed_run_is_retried_with_resume_on_the_local_pool(tmp_path):
+    """The no-Dask path; SIGKILL of the run subprocess, not of the sweep."""
+    plan = {"default": {"steps": 2}, "runs": {"theta29": {"steps": 40, "sleep": 0.05}}}
+    path, root = _write_sweep(tmp_path, THREE, plan=plan)
+    cmd = [sys.executable, "-m", "taichi_chute.sweep", path, "--runner", FAKE_RUNNER,
+           "--threads-per-run", "1", "--workers", "2", "--executor", "pool", "--retries", "2"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        _wait_for(lambda: _step(root, "theta29") >= 4, 60, "theta29 to checkpoint")
+        os.kill(_starts(root, "theta29")[0]["pid"], signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, out + err
+    assert "local pool, 2 concurrent runs" in out
+    assert "theta29 failed (killed by SIGKILL" in out
+    idx = _index(root)
+    assert idx["theta29"]["status"] == "finished" and idx["theta29"]["attempts"] == 2
+    starts = _starts(root, "theta29")
+    assert len(starts) == 2 and starts[1]["resume"] and starts[1]["step"] >= 4
+
+
+def test_pool_fallback_without_dask_in_process(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sw, "have_dask", lambda: False)
+    path, root = _write_sweep(tmp_path, THREE, plan={"default": {"steps": 1}})
+    rc = sw.main([path, "--runner", FAKE_RUNNER, "--threads-per-run", "1", "--quiet"])
+    assert rc == 0
+    assert capsys.readouterr().out == ""
+    assert all(e["status"] == "finished" for e in _index(root).values())
+    # --scheduler without Dask is a usage error, not a silent local run
+    assert sw.main([path, "--scheduler", "tcp://127.0.0.1:1"]) == 2
+
+
+def test_existing_scheduler_by_scheduler_file(tmp_path, capsys):
+    distributed = pytest.importorskip("distributed")
+    import logging
+    path, root = _write_sweep(tmp_path, THREE, plan={"default": {"steps": 1}})
+    # in-process workers are enough: the sweep only needs the scheduler's address
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  resources={"run": 1}, dashboard_address=None,
+                                  silence_logs=logging.CRITICAL) as cluster, \
+            distributed.Client(cluster) as client:
+        sched = str(tmp_path / "scheduler.json")
+        client.write_scheduler_file(sched)
+        rc = sw.main([path, "--runner", FAKE_RUNNER, "--threads-per-run", "1",
+                      "--scheduler", sched])
+    assert rc == 0
+    assert "dask scheduler" in capsys.readouterr().out
+    assert all(e["status"] == "finished" for e in _index(root).values())
+
+
+@pytest.mark.slow
+def test_three_tiny_real_runs_through_the_runner(tmp_path):
+    path, root = _write_sweep(tmp_path, """
+        base = "%s"
+        [[grid]]
+        product = {"scene.theta" = [20.0, 25.0, 29.0]}
+        """ % os.path.join(ROOT, "runs", "default.toml"))
+    sets = [a for s in TINY_SET for a in ("--set", s)]
+    real = shlex.join([sys.executable, "-m", "taichi_chute.run"])
+    p = _cli(path, *sets, runner=real, timeout=240)
+    assert p.returncode == 0, p.stdout + p.stderr
+    import xarray as xr
+    idx = _index(root)
+    for name, e in idx.items():
+        assert e["status"] == "finished" and e["attempts"] == 1
+        with xr.open_dataset(e["output"]) as ds:
+            assert ds.sizes["time"] == 2
+        cfg = load_config(str(root / name / "config.toml"))
+        assert cfg.scene.theta == float(name[5:]) and cfg.scene.n_particles == 60
+    p = _cli(path, *sets, runner=real)
+    assert p.returncode == 0 and "all finished already" in p.stdout
