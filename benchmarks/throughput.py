@@ -25,8 +25,8 @@ from benchmarks._common import (CACHE, HERE, Timer, median, peak_rss_mb, run_chi
 STATE = os.path.join(CACHE, "flow_n10000_box20_theta25.npz")
 
 
-def measure_taichi(state_path, precision, steps, repeats, threads, out_path, skin=0.3,
-                   friction=0.5):
+def measure_taichi(state_path, precision, steps, repeats, threads, out_path, skin=0.15,
+                   friction=0.5, track_energy=False, reductions=None):
     """Child process: load the flowing state, time ``repeats`` x ``steps`` steps."""
     from taichi_chute import Simulation
     from taichi_chute.scene import SceneArrays
@@ -39,7 +39,7 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
     arrays = SceneArrays(st["positions"], st["velocities"], st["species"], st["base_positions"],
                          float(st["positions"][:, 1].max()))
     with Timer() as t_build:
-        sim = Simulation(cfg, scene_arrays=arrays)
+        sim = Simulation(cfg, scene_arrays=arrays, track_energy=track_energy)
         sim.engine.set_state(omegas=st["omegas"])
         sim.engine.set_theta(float(st["theta"]))
     rss0 = peak_rss_mb()
@@ -65,7 +65,21 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
             first = s
     np.savez(out_path, positions=first["positions"], velocities=first["velocities"])
     n = sim.n_particles
+    sample_ms = None
+    if reductions is not None:
+        from taichi_chute.reduce import StripReducer
+        red = StripReducer(sim.engine, 30, 1.0, reductions, [5, 10])
+        red.sample()  # compile
+        ts = []
+        for _ in range(5):
+            with Timer() as t:
+                for _ in range(20):
+                    red.sample()
+            ts.append(t.elapsed / 20 * 1e3)
+        sample_ms = median(ts)
     return {"code": "taichi", "precision": precision, "threads": threads, "steps": steps,
+            "friction": friction, "track_energy": track_energy, "sample_ms": sample_ms,
+            "reductions": reductions,
             "wall_s": times, "median_wall_s": median(times),
             "particle_steps_per_s": n * steps / median(times),
             "steps_per_rebuild": steps / max(median(rebuilds), 1), "compile_s": t_compile.elapsed,
@@ -84,7 +98,7 @@ def measure_lammps(state_path, steps, repeats, cores, out_path):
         runs.append(run_lammps_chute(
             st["base_positions"], st["positions"], st["velocities"], st["omegas"], masses,
             float(st["box"]), float(st["box"]), float(st["theta"]), 2e5, t.k_t, 50.0, 0.0, 0.5,
-            float(st["dt"]), steps, cores=cores, skin=0.3))
+            float(st["dt"]), steps, cores=cores, skin=0.15, warmup_steps=0))
     walls = [r["loop_time_s"] for r in runs]
     r0 = runs[0]
     np.savez(out_path, positions=r0["positions"], velocities=r0["velocities"])
@@ -93,7 +107,8 @@ def measure_lammps(state_path, steps, repeats, cores, out_path):
             "wall_s": walls, "median_wall_s": median(walls),
             "particle_steps_per_s": n * steps / median(walls),
             "steps_per_rebuild": steps / max(r0.get("neighbor_builds", 0), 1),
-            "lammps_version": r0.get("lammps_version"), "n": n, "skin": 0.3}
+            "lammps_version": r0.get("lammps_version"), "n": n, "skin": 0.15,
+            "foreign_cpu_cores": [r.get("foreign_cpu_cores") for r in runs]}
 
 
 def rms_diff(a_path, b_path, box):
@@ -114,12 +129,15 @@ def child_main(argv):
     ap.add_argument("--threads", type=int)
     ap.add_argument("--out")
     ap.add_argument("--state")
-    ap.add_argument("--skin", type=float, default=0.3)
+    ap.add_argument("--skin", type=float, default=0.15)
     ap.add_argument("--friction", type=float, default=0.5)
+    ap.add_argument("--track-energy", action="store_true")
+    ap.add_argument("--reductions", default=None, help="comma-separated sampling fields")
     a = ap.parse_args(argv)
     if a.child == "taichi":
+        red = a.reductions.split(",") if a.reductions else None
         res = measure_taichi(a.state, a.precision, a.steps, a.repeats, a.threads, a.out,
-                             a.skin, a.friction)
+                             a.skin, a.friction, a.track_energy, red)
     else:
         res = measure_lammps(a.state, a.steps, a.repeats, a.threads, a.out)
     print(json.dumps(res, default=float))

@@ -64,11 +64,10 @@ class Engine:
         self.tq = ti.Vector.field(3, R)
         self.x_ref = ti.Vector.field(3, R)
         self.species = ti.field(ti.i32)
-        # what a neighbour's contact reads (x, v, w, species) sits together in one record;
-        # forces and reference positions live apart so they do not dilute those cache lines
-        fb.dense(ti.i, n1).place(self.x, self.v, self.w, self.species)
-        fb.dense(ti.i, n1).place(self.f, self.tq)
-        fb.dense(ti.i, n1).place(self.x_ref)
+        # structure of arrays: one block per quantity (interleaving x, v, w measured no faster
+        # on the CPU backend, and separate blocks keep host transfers contiguous)
+        for fld in (self.x, self.v, self.w, self.f, self.tq, self.x_ref, self.species):
+            fb.dense(ti.i, n1).place(fld)
         if self.track_energy:
             self.e_gravity = ti.field(ti.f64)  # work done by gravity on i (accumulated)
             self.e_dissipated = ti.field(ti.f64)  # energy dissipated in i's contacts

@@ -235,8 +235,9 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
                "steps_per_rebuild": sim.step_count / max(sim.engine.rebuilds, 1)}
     tio.write_status(out, "finished", **summary)
     if steady.regime == "accelerating":
-        log(f"unsteady flow: kinetic energy keeps rising since t = {steady.accelerating_since:g}"
-            f" (theta = {cfg.scene.theta:g} is above the steady-flow range of this material?)")
+        log(f"unsteady flow: kinetic energy has risen window after window since t = "
+            f"{steady.accelerating_since:g}: the flow is still developing, or theta = "
+            f"{cfg.scene.theta:g} is above this material's steady-flow range (run longer to tell)")
     elif steady_time is None:
         log(f"steady state not reached within {windows_done * smp.window:g} time units")
     else:
