@@ -38,8 +38,9 @@ def test_shear_rate_methods_on_polynomials():
 
 def test_concentration_and_mixture_velocity(run):
     f = profiles.concentration(run)
-    s = f.sum("species")
+    s = f.sum("species", min_count=1)
     assert np.allclose(s.where(s.notnull(), 1.0), 1.0)
+    assert bool(s.isnull().any())  # strips above the free surface stay undefined
     assert f.attrs["units"] == "1"
     # rebuilt mixture velocity agrees with the stored one
     v_stored = profiles.mixture_velocity(run, "x")

@@ -1,0 +1,132 @@
+r"""Segregation time scale from the centre-of-mass history of each species.
+
+.. math:: y_{com}(t) = y^0_{com} + (y^\infty_{com} - y^0_{com})\left(1 - e^{-(t-t_0)/\tau}\right),
+          \quad t \ge t_0,
+
+t0 being the dilation time after which the heavy species' centre of mass starts to fall.  For
+t >= t0 the model is degenerate in (y0, t0) (shifting t0 rescales y0 - y_inf by e^{dt0/tau}),
+so t0 is located first, as the time of the maximum of the centre of mass of the species that
+sinks most, and then (y0, y_inf, tau) are fitted with t0 fixed.  tau does not depend on that
+degeneracy; the uncertainty of t0 (half the window spacing) is propagated into y0.
+"""
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+from scipy.optimize import curve_fit
+
+from . import _checks
+
+
+def center_of_mass_model(t, y0, y_inf, t0, tau):
+    r""":math:`y_0 + (y_\infty - y_0)(1 - e^{-(t-t_0)/\tau})` for t >= t0, y0 before."""
+    t = np.asarray(t, dtype=float)
+    return np.where(t >= t0, y0 + (y_inf - y0) * (-np.expm1(-(t - t0) / tau)), y0)
+
+
+def dilation_time(com, species=None, smooth=3):
+    r"""Dilation time t0: the time of the maximum of the centre of mass of the sinking species.
+
+    Parameters
+    ----------
+    com : xarray.DataArray
+        ``center_of_mass_y`` (time, species).
+    species : str, optional
+        Species whose maximum defines t0 (default: the one whose centre of mass falls most
+        between the first and last quarter of the record).
+    smooth : int
+        Running-mean width (windows) applied before locating the maximum.
+
+    Returns
+    -------
+    (t0, t0_stderr) : tuple of float
+        t0_stderr is half the window spacing (the resolution of the record).
+    """
+    if "species" not in com.dims:
+        com = com.expand_dims(species=["s0"])
+    if species is None:
+        q = max(com.sizes["time"] // 4, 1)
+        drop = com.isel(time=slice(0, q)).mean("time") - com.isel(time=slice(-q, None)).mean("time")
+        species = str(com["species"].values[int(np.argmax(drop.values))])
+    c = com.sel(species=species)
+    if smooth and smooth > 1:
+        c = c.rolling(time=int(smooth), center=True, min_periods=1).mean()
+    k = int(np.nanargmax(c.values))
+    t = com["time"].values
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    return float(t[k]), 0.5 * dt
+
+
+def fit_center_of_mass(com, t0=None, t_max=None):
+    r"""Fit :math:`y_{com}(t)` per species; returns values with standard errors.
+
+    Parameters
+    ----------
+    com : xarray.DataArray
+        ``center_of_mass_y`` (time, species) in d.
+    t0 : float, optional
+        Dilation time; located by :func:`dilation_time` if None.
+    t_max : float, optional
+        Last time used in the fit.
+
+    Returns
+    -------
+    xarray.Dataset
+        (species,) variables ``y0``, ``y_inf``, ``tau`` and ``*_stderr``; scalar ``t0``,
+        ``t0_stderr``, ``tau_mixture``, ``tau_mixture_stderr``.  Standard errors are from the
+        least-squares covariance scaled by the residual variance.
+    """
+    if not isinstance(com, xr.DataArray) or "time" not in com.dims:
+        raise ValueError("com must be a DataArray with a 'time' dimension "
+                         "(the Dataset's center_of_mass_y)")
+    if "species" not in com.dims:
+        com = com.expand_dims(species=["s0"])
+    t0_se = 0.0
+    if t0 is None:
+        t0, t0_se = dilation_time(com)
+    t = com["time"].values.astype(float)
+    sel = t >= t0
+    if t_max is not None:
+        sel &= t <= t_max
+    if sel.sum() < 5:
+        raise ValueError(f"need >= 5 windows after t0={t0} to fit, got {int(sel.sum())}")
+    names = [str(s) for s in com["species"].values]
+    out = {k: [] for k in ("y0", "y_inf", "tau", "y0_stderr", "y_inf_stderr", "tau_stderr")}
+    span = t[sel].max() - t0
+    for s in names:
+        y = com.sel(species=s).values.astype(float)[sel]
+        ts = t[sel]
+        ok = np.isfinite(y)
+        ts, y = ts[ok], y[ok]
+        model = lambda tt, y0, yi, tau: y0 + (yi - y0) * (-np.expm1(-(tt - t0) / tau))
+        p0 = [y[0], y[-max(len(y) // 10, 1):].mean(), max(span / 3, 1e-6)]
+        popt, pcov = curve_fit(model, ts, y, p0=p0, maxfev=20000,
+                               bounds=([-np.inf, -np.inf, 1e-9], [np.inf, np.inf, np.inf]))
+        perr = np.sqrt(np.diag(pcov))
+        # y0 is the value at t0, so an error in t0 moves it by the initial slope times dt0.
+        slope0 = (popt[1] - popt[0]) / popt[2]
+        out["y0"].append(popt[0])
+        out["y_inf"].append(popt[1])
+        out["tau"].append(popt[2])
+        out["y0_stderr"].append(float(np.hypot(perr[0], slope0 * t0_se)))
+        out["y_inf_stderr"].append(perr[1])
+        out["tau_stderr"].append(perr[2])
+    tau = np.array(out["tau"])
+    tse = np.array(out["tau_stderr"])
+    ds = xr.Dataset({k: ("species", np.asarray(v), {"units": "d" if k.startswith("y") else "sqrt(d/g)"})
+                     for k, v in out.items()},
+                    coords={"species": names})
+    ds["t0"] = ((), float(t0), {"units": "sqrt(d/g)"})
+    ds["t0_stderr"] = ((), float(t0_se), {"units": "sqrt(d/g)"})
+    ds["tau_mixture"] = ((), float(tau.mean()), {"units": "sqrt(d/g)",
+                                                  "definition": "mean of species tau"})
+    ds["tau_mixture_stderr"] = ((), float(np.sqrt(np.sum(tse ** 2)) / tau.size),
+                                {"units": "sqrt(d/g)"})
+    ds.attrs = {"model": "y(t) = y0 + (y_inf - y0)(1 - exp(-(t - t0)/tau))",
+                "fit_range": f"{t0}..{t[sel].max()}"}
+    return ds
+
+
+def mixture_timescale(fit):
+    r"""Mixture segregation time scale :math:`\tau = \frac1N\sum_i\tau_i` and its standard error."""
+    return float(fit["tau_mixture"]), float(fit["tau_mixture_stderr"])

@@ -1,0 +1,225 @@
+"""The reproduction report (python -m analysis.report) built from synthetic run directories.
+
+The runs look like the issue's reduced subset: rho = 3 at f_L = 0.2, 0.5, 0.8 and rho = 1.5, 5
+at f_L = 0.5, all at 25 degrees from a mixed start, each a run directory with profiles.nc,
+config.toml and status.json, generated from known parameters (analysis.synthetic).
+"""
+import json
+import os
+import re
+import subprocess
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from analysis import report, synthetic  # noqa: E402
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+C_D = 0.021
+# (rho, f_L, tau): tau falls with f_L as in the study's Table 1
+CASES = [(3.0, 0.2, 330.0), (3.0, 0.5, 270.0), (3.0, 0.8, 190.0), (1.5, 0.5, 270.0),
+         (5.0, 0.5, 270.0)]
+T0 = 40.0
+TABLES = ("timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rmsd")
+
+CONFIG = """[scene]
+box_x = 10.0
+box_z = 10.0
+n_particles = 1500
+theta = 25.0
+arrangement = "mixed"
+seed = {seed}
+
+[[scene.species]]
+name = "light"
+density = 1.0
+fraction = {fL}
+diameter = 1.0
+
+[[scene.species]]
+name = "heavy"
+density = {rho}
+fraction = {fH}
+diameter = 1.0
+
+[contact]
+k_n = 20000.0
+damping = "gamma"
+gamma_n = 50.0
+
+[time]
+duration = {duration}
+
+[sampling]
+window = 20.0
+"""
+
+
+def write_run(root, name, ds, rho, fL, seed, status):
+    d = root / name
+    d.mkdir(parents=True)
+    text = CONFIG.format(seed=seed, fL=fL, fH=round(1 - fL, 6), rho=rho,
+                         duration=float(ds.time_bounds.values[-1, 1]))
+    ds.attrs["config"] = text  # the runner stores the validated config in the Dataset too
+    ds.to_netcdf(d / "profiles.nc")
+    (d / "config.toml").write_text(text)
+    (d / "status.json").write_text(json.dumps(status))
+    return d
+
+
+def segregating(rho, fL, tau, seed, t_end=None):
+    return synthetic.segregating_run(densities=(1.0, rho), fractions=(fL, 1 - fL),
+                                     segregation_length=C_D * np.log(rho), tau=tau, t0=T0,
+                                     t_end=t_end if t_end is not None else T0 + 5 * tau,
+                                     seed=seed)
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    root = tmp_path_factory.mktemp("results") / "sweep"
+    truth = {}
+    for k, (rho, fL, tau) in enumerate(CASES):
+        ds = segregating(rho, fL, tau, seed=k)
+        name = f"rho{rho:g}_fL{fL:g}_theta25"
+        write_run(root, name, ds, rho, fL, k,
+                  {"state": "finished", "wall_time": 100.0 + k,
+                   "steady_state_time": T0 + 3.5 * tau, "flow_regime": "steady"})
+        truth[f"rho={rho:g} f_L={fL:g} theta=25 mixed"] = tau
+    return root, truth
+
+
+@pytest.fixture(scope="module")
+def built(results, tmp_path_factory):
+    root, truth = results
+    out = tmp_path_factory.mktemp("report")
+    rc = report.main([str(root), "--out", str(out)])
+    doc = json.loads((out / "tables.json").read_text())
+    return rc, out, doc, truth
+
+
+def test_cli_entry_exits_zero_and_writes_report_and_pngs(built):
+    rc, out, doc, _ = built
+    assert rc == 0
+    md = (out / "report.md").read_text()
+    links = re.findall(r"\]\((figures/[^)]+\.png)\)", md)
+    assert len(links) >= 10
+    for link in links:
+        p = out / link
+        assert p.exists(), link
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # one figure of each kind the analysis.figures module draws
+    for prefix in ("com_", "vseg_linear_", "vseg_quadratic_", "sd_vs_rho_", "profile_", "rmsd_"):
+        assert any(os.path.basename(link).startswith(prefix) for link in links), prefix
+    assert doc["figure_failures"] == []
+
+
+def test_header_states_runs_fidelity_and_wall_times(built):
+    _, out, doc, _ = built
+    md = (out / "report.md").read_text()
+    assert "**5 run(s) found**" in md
+    assert doc["n_runs"] == 5 and doc["n_groups"] == 5
+    for key in ("k_n", "dt", "box", "n_particles", "duration"):
+        assert f"{key} = " in md
+    assert "k_n = 2.000e+04" in md and "box = 10 x 10" in md and "n_particles = 1500" in md
+    assert "Wall time (status.json): 510 s in total" in md
+    assert sorted(r["wall_time_s"] for r in doc["runs"]) == [100.0, 101.0, 102.0, 103.0, 104.0]
+
+
+def test_every_table_present_with_published_values(built):
+    _, out, doc, _ = built
+    md = (out / "report.md").read_text()
+    for i, key in enumerate(TABLES, 1):
+        t = doc["tables"][key]
+        assert f"## {i}. {t['title']}" in md
+        assert t["rows"], key
+        ok = [r for r in t["rows"] if not str(r.get("notes") or "").startswith("not available")]
+        assert ok, f"{key}: every row is 'not available'"
+    assert "source" in doc["published"]
+    tables = doc["tables"]
+    # Table 1 beside the study's: rho = 3, f_L = 0.2 mixture tau = (1157 + 1237)/2
+    row = next(r for r in tables["timescale"]["rows"]
+               if r["group"] == "rho=3 f_L=0.2 theta=25 mixed" and r["species"] == "mixture")
+    assert row["tau_published"] == pytest.approx(1197.0)
+    # Table 2 beside the study's, for the pooled rho = 3 compositions, at all four t_f
+    pooled = [r for r in tables["segregation_length"]["rows"]
+              if r["family"] == "rho=3 theta=25 mixed" and r["scope"].startswith("pooled")]
+    assert sorted(r["t_f"] for r in pooled) == [1.0, 1.5, 2.0, 2.5]
+    r2 = next(r for r in pooled if r["t_f"] == 2.0)
+    assert r2["pub_mean"] == 0.023
+    assert r2["S_D_light"]["value"] == pytest.approx(C_D * np.log(3), rel=0.05)
+    assert r2["S_D_heavy"]["value"] == pytest.approx(-C_D * np.log(3), rel=0.05)
+    # C_D across rho = 1.5, 3, 5 recovers the generating value
+    cd = next(r for r in tables["c_d"]["rows"] if r["t_f"] == 2.0 and r["c_d"])
+    assert cd["c_d"]["value"] == pytest.approx(C_D, rel=0.03)
+    assert cd["density_ratios"] == "1.5, 3, 5"
+    assert cd["c_d_published"] == pytest.approx(0.023 / np.log(3), abs=1e-4)
+    quad = [r for r in tables["quadratic"]["rows"] if r.get("A_LH")]
+    assert quad and all(r["B_HL"] is not None for r in quad)
+    assert any(r["pub_A_LH"] == 0.082 and r["A_LH"] for r in quad)
+    diff = [r for r in tables["diffusivity"]["rows"] if r.get("D_avg")]
+    assert len(diff) == 5
+    assert all(r["b"]["value"] == pytest.approx(0.041, rel=1e-6) for r in diff)
+    rmsd = tables["rmsd"]["rows"]
+    assert len(rmsd) == 5
+    for r in rmsd:
+        for m in ("linear", "quadratic", "particle_force"):
+            assert r[m] is not None and 0 <= r[m]["value"] < 0.5, (r["group"], m)
+        # data generated from the linear law with C_D: the linear prediction is close
+        assert r["linear"]["value"] < 0.02
+
+
+def test_recovered_tau_within_its_uncertainty(built):
+    _, _, doc, truth = built
+    rows = [r for r in doc["tables"]["timescale"]["rows"]
+            if r["species"] == "mixture" and r["group"] in truth]
+    assert len(rows) == len(CASES)
+    for r in rows:
+        tau, se = r["tau"]["value"], r["tau"]["stderr"]
+        assert 0 < se < 0.05 * tau
+        assert abs(tau - truth[r["group"]]) <= 3 * se, (r["group"], tau, se)
+        assert r["t0"]["value"] == pytest.approx(T0, abs=r["t0"]["stderr"] + 20.0)
+
+
+def test_missing_inputs_give_not_available_rows_via_cli(tmp_path):
+    """One short run that never reached steady state and has no MSD: every table is still
+    there, C_D and the diffusivity say why they are missing, and the profile is flagged."""
+    root = tmp_path / "results"
+    ds = segregating(3.0, 0.5, 270.0, seed=7, t_end=400.0).drop_vars("msd_y")
+    write_run(root, "short", ds, 3.0, 0.5, 7,
+              {"state": "finished", "wall_time": 5.0, "steady_state_time": None})
+    out = tmp_path / "report"
+    p = subprocess.run([sys.executable, "-m", "analysis.report", str(root), "--out", str(out)],
+                       cwd=REPO, capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "PYTHONPATH": REPO, "MPLBACKEND": "Agg"})
+    assert p.returncode == 0, p.stderr
+    assert list((out / "figures").glob("*.png"))
+    md = (out / "report.md").read_text()
+    doc = json.loads((out / "tables.json").read_text())
+    for i, key in enumerate(TABLES, 1):
+        assert f"## {i}. " in md and doc["tables"][key]["rows"], key
+    na = lambda key: [r["notes"] for r in doc["tables"][key]["rows"]
+                      if str(r.get("notes") or "").startswith("not available")]
+    assert any("C_D needs S_D at >= 2 density ratios" in n for n in na("c_d"))
+    assert any("no msd_y" in n for n in na("diffusivity"))
+    assert "NOT STEADY" in md
+    assert not doc["groups"][0]["steady"]
+    rm = doc["tables"]["rmsd"]["rows"][0]
+    assert "NOT STEADY" in rm["notes"] and rm["particle_force"] is not None
+
+
+def test_empty_results_dir_is_a_clear_error(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    p = subprocess.run([sys.executable, "-m", "analysis.report", str(empty), "--out",
+                        str(tmp_path / "out")], cwd=REPO, capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": REPO})
+    assert p.returncode != 0
+    assert "no run directory" in p.stderr and str(empty) in p.stderr
+    assert not (tmp_path / "out" / "report.md").exists()
+    with pytest.raises(report.ReportError, match="does not exist"):
+        report.build_report(str(tmp_path / "missing"), str(tmp_path / "out2"))
