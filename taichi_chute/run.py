@@ -203,9 +203,11 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
             v[fault[1]] = np.nan
             sim.engine.v.from_numpy(v)
             fault = None
+        # the guards cost about one force pass per sample (every ~1000 steps): a fault is
+        # caught within one sample interval, before it reaches a window or a checkpoint
+        check_health(sim)
         reducer.sample()
         if reducer.n_samples >= samples_per_window:
-            check_health(sim)
             data = reducer.window(cfg.scene.box_x * cfg.scene.box_z)
             t1 = sim.flow_time
             t0 = t1 - samples_per_window * sample_steps * dt

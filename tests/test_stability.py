@@ -194,12 +194,15 @@ def test_guards_stop_with_diagnostic_and_keep_checkpoint(tmp_path, taichi_cpu):
     sim = Simulation(cfg)
     sim.step(100)
     x = sim.engine.x.to_numpy()
+    y5 = x[5, 1]
     x[5, 1] = -30.0
     sim.engine.x.from_numpy(x)
     with pytest.raises(GuardError, match=r"particle 5 fell below the base at step 100"):
         check_health(sim)
-    x[5, 1] = 3.0
-    x[9] = x[12] + [0.2, 0.0, 0.0]
+    x[5, 1] = y5
+    # an isolated overlapping pair far above the lattice, so the worst overlap is theirs
+    x[12] = [2.0, 30.0, 2.0]
+    x[9] = [2.2, 30.0, 2.0]
     sim.engine.set_state(positions=x[:60])
     with pytest.raises(GuardError, match=r"particle (9|12) overlaps by"):
         check_health(sim)
@@ -215,7 +218,10 @@ def test_guards_stop_with_diagnostic_and_keep_checkpoint(tmp_path, taichi_cpu):
     p = subprocess.run([sys.executable, "-m", "taichi_chute.run", *args], capture_output=True,
                        text=True, env=env, timeout=600)
     assert p.returncode == 3, p.stderr
-    assert "particle 4 has a non-finite" in p.stderr and "step 12" in p.stderr
+    assert "particle 4 has a non-finite" in p.stderr
+    import re
+    step = int(re.search(r"at step (\d+)", p.stderr).group(1))
+    assert 12000 <= step <= 12000 + 1010  # caught at the first sample after the fault
     from taichi_chute.io import read_checkpoint
     arrays, meta = read_checkpoint(str(out / "checkpoint.npz"))
     assert meta["simulation"]["step_count"] < 12000
