@@ -10,7 +10,7 @@ from ._ti import real, ti
 
 @ti.func
 def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, mu, xi, dt,
-               friction: ti.template()):
+               friction: ti.template(), track_energy: ti.template()):
     """Force and torque on i from a contact with j, the updated tangential spring, the
     dissipation rate m_eff gamma_n v_n^2 - F_t . v_t and the stored elastic energy.
 
@@ -26,8 +26,11 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
     force = fn * n
     torque = ti.Vector([0.0, 0.0, 0.0])
     xi_new = ti.Vector([0.0, 0.0, 0.0])
-    dissipation = m_eff * gamma_n * vn * vn
-    elastic = 0.5 * k_n * delta * delta
+    dissipation = 0.0
+    elastic = 0.0
+    if ti.static(track_energy):
+        dissipation = m_eff * gamma_n * vn * vn
+        elastic = 0.5 * k_n * delta * delta
     if ti.static(friction):
         vt = v_rel - vn * n - spin_sum.cross(n)
         # rotate the stored spring into the current tangent plane keeping its length
@@ -46,12 +49,14 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
             xi_new = -(ft + m_eff * gamma_t * vt) / k_t
         force += ft
         torque = (-R_i * n).cross(ft)
-        # power of the tangential force on the slip over the step: the midpoint of the spring
-        # force before and after the step (the end value alone overcounts 0.5 k_t |v_t dt|^2)
-        ft0 = -k_t * xi_p - m_eff * gamma_t * vt
-        ft0_len2 = ft0.dot(ft0)
-        if ft0_len2 > cap * cap:
-            ft0 *= cap / ti.sqrt(ft0_len2)
-        dissipation -= 0.5 * (ft + ft0).dot(vt)
-        elastic += 0.5 * k_t * xi_new.dot(xi_new)
+        if ti.static(track_energy):
+            # power of the tangential force on the slip over the step: the midpoint of the
+            # spring force before and after the step (the end value alone overcounts
+            # 0.5 k_t |v_t dt|^2)
+            ft0 = -k_t * xi_p - m_eff * gamma_t * vt
+            ft0_len2 = ft0.dot(ft0)
+            if ft0_len2 > cap * cap:
+                ft0 *= cap / ti.sqrt(ft0_len2)
+            dissipation -= 0.5 * (ft + ft0).dot(vt)
+            elastic += 0.5 * k_t * xi_new.dot(xi_new)
     return force, torque, xi_new, dissipation, elastic

@@ -226,7 +226,7 @@ class Engine:
             self.x_ref[i] = self.x[i]
 
     @ti.kernel
-    def _forces_pairs(self, nbr: ti.template(), count: ti.template(), xi: ti.template(),
+    def _forces_pairs(self, nbr: ti.template(), half: ti.template(), xi: ti.template(),
                       pf: ti.template(), ptj: ti.template()):
         """Pass 1: each pair once, in the row of its lower index (base contacts always)."""
         k_n = self.params[0]
@@ -245,9 +245,9 @@ class Engine:
             torque = ti.Vector([0.0, 0.0, 0.0])
             diss = 0.0
             elastic = 0.0
-            for k in range(count[i]):
+            for k in range(half[i]):
                 j = nbr[i, k]
-                if j > i:
+                if True:
                     xj = ti.Vector([0.0, 0.0, 0.0])
                     vj = ti.Vector([0.0, 0.0, 0.0])
                     wj = ti.Vector([0.0, 0.0, 0.0])
@@ -277,7 +277,7 @@ class Engine:
                         fc, tc, h_new, dr, el = pair_force(d, ti.sqrt(r2), rsum, Ri, vi - vj,
                                                            Ri * wi + Rj * wj, m_eff, gamma_n,
                                                            k_n, k_t, gamma_t, mu, h, dt,
-                                                           self.friction)
+                                                           self.friction, self.track_energy)
                         force += fc
                         torque += tc
                         if ti.static(self.friction):
@@ -302,7 +302,8 @@ class Engine:
                         h = self.wall_xi[i]
                     fc, tc, h_new, dr, el = pair_force(d, r, Ri, Ri, vi, Ri * wi,
                                                        self.mass[si], self.gamma_nb[si], k_n,
-                                                       k_t, gamma_t, mu, h, dt, self.friction)
+                                                       k_t, gamma_t, mu, h, dt, self.friction,
+                                                       self.track_energy)
                     force += fc
                     torque += tc
                     diss += dr
@@ -319,25 +320,32 @@ class Engine:
                 self.e_elastic[i] = elastic
 
     @ti.kernel
-    def _forces_gather(self, nbr: ti.template(), count: ti.template(), rev: ti.template(),
-                       pf: ti.template(), ptj: ti.template()):
-        """Pass 2: the higher index takes the opposite of the stored pair force."""
+    def _forces_gather(self, nbr: ti.template(), half: ti.template(), count: ti.template(),
+                       rev: ti.template(), pf: ti.template(), ptj: ti.template(),
+                       kick: ti.template()):
+        """Pass 2: the higher index takes the opposite of the stored pair force; with
+        ``kick`` the second half-kick of velocity Verlet follows in the same pass."""
+        dt = self.params[4]
         for i in range(self.n):
             force = self.f[i]
             torque = self.tq[i]
-            for k in range(count[i]):
+            for k in range(half[i], count[i]):
                 j = nbr[i, k]
-                if j < i:
-                    m = rev[i, k]
-                    force -= pf[j, m]
-                    torque += ptj[j, m]
+                m = rev[i, k]
+                force -= pf[j, m]
+                torque += ptj[j, m]
             self.f[i] = force
             self.tq[i] = torque
+            if ti.static(kick):
+                s = self.species[i]
+                self.v[i] += 0.5 * dt * force * self.inv_mass[s]
+                self.w[i] += 0.5 * dt * torque * self.inv_inertia[s]
 
-    def compute_forces(self):
+    def compute_forces(self, kick: bool = False):
         nl = self.nl
-        self._forces_pairs(nl.nbr, nl.count, self._xi_field(), nl.pair_force, nl.pair_torque_j)
-        self._forces_gather(nl.nbr, nl.count, nl.rev, nl.pair_force, nl.pair_torque_j)
+        self._forces_pairs(nl.nbr, nl.half, self._xi_field(), nl.pair_force, nl.pair_torque_j)
+        self._forces_gather(nl.nbr, nl.half, nl.count, nl.rev, nl.pair_force, nl.pair_torque_j,
+                            kick)
 
     @ti.kernel
     def _health(self, nbr: ti.template(), count: ti.template(), y_floor: ti.f64):
@@ -428,8 +436,7 @@ class Engine:
             if self.max_disp2[None] > half_skin2:
                 self.rebuild()
                 nl = self.nl
-            self.compute_forces()
-            self._kick()
+            self.compute_forces(kick=True)
             self.step_count += 1
 
     # -------------------------------------------------------------- host I/O

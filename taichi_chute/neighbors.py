@@ -56,6 +56,8 @@ class NeighborList:
         self.count = ti.field(ti.i32)
         self.count_old = ti.field(ti.i32)
         fb.dense(ti.i, max(self.n, 1)).place(self.count, self.count_old)
+        self.half = ti.field(ti.i32)  # leading slots of row i hold j > i, the rest j < i
+        fb.dense(ti.i, max(self.n, 1)).place(self.half)
         self.rev = ti.field(ti.i32)
         self.pair_force = ti.Vector.field(3, real())
         self.pair_torque_j = ti.Vector.field(3, real())
@@ -147,42 +149,45 @@ class NeighborList:
             nox = ti.min(self.nx, 3)
             noy = 3
             noz = ti.min(self.nz, 3)
-            for oy in range(noy):
-                yy = cy + oy - 1
-                if 0 <= yy < self.ny:
-                    for oz in range(noz):
-                        zz = oz
-                        if ti.static(self.nz >= 3):
-                            zz = (cz + oz - 1 + self.nz) % self.nz
-                        for ox in range(nox):
-                            xx = ox
-                            if ti.static(self.nx >= 3):
-                                xx = (cx + ox - 1 + self.nx) % self.nx
-                            c = self.cell_index(xx, yy, zz)
-                            for a in range(self.cell_start[c], self.cell_start[c] + self.cell_count[c]):
-                                j = self.cell_items[a]
-                                if j != i:
-                                    pj = ti.Vector([0.0, 0.0, 0.0])
-                                    Rj = base_radius * 1.0
-                                    if j < self.n:
-                                        pj = x[j]
-                                        Rj = radius[species[j]]
-                                    else:
-                                        pj = xb[j - self.n]
-                                    d = pi - pj
-                                    d[0] -= self.box_x * ti.round(d[0] / self.box_x)
-                                    d[2] -= self.box_z * ti.round(d[2] / self.box_z)
-                                    rc = Ri + Rj + skin
-                                    if d.dot(d) < rc * rc:
-                                        if cnt < self.capacity:
-                                            self.nbr[i, cnt] = j
-                                            if ti.static(self.friction):
-                                                h = ti.Vector([0.0, 0.0, 0.0])
-                                                for k in range(self.count_old[i]):
-                                                    if self.nbr_old[i, k] == j:
-                                                        h = self.xi_old[i, k]
-                                                self.xi[i, cnt] = h
-                                        cnt += 1
+            # two sweeps: partners with a higher index first, then lower ones, so the force
+            # kernels loop over contiguous halves instead of branching on j > i per slot
+            for sweep in ti.static(range(2)):
+                for oy in range(noy):
+                    yy = cy + oy - 1
+                    if 0 <= yy < self.ny:
+                        for oz in range(noz):
+                            zz = oz
+                            if ti.static(self.nz >= 3):
+                                zz = (cz + oz - 1 + self.nz) % self.nz
+                            for ox in range(nox):
+                                xx = ox
+                                if ti.static(self.nx >= 3):
+                                    xx = (cx + ox - 1 + self.nx) % self.nx
+                                c = self.cell_index(xx, yy, zz)
+                                for a in range(self.cell_start[c], self.cell_start[c] + self.cell_count[c]):
+                                    j = self.cell_items[a]
+                                    if (sweep == 0 and j > i) or (sweep == 1 and j < i):
+                                        pj = ti.Vector([0.0, 0.0, 0.0])
+                                        Rj = base_radius * 1.0
+                                        if j < self.n:
+                                            pj = x[j]
+                                            Rj = radius[species[j]]
+                                        else:
+                                            pj = xb[j - self.n]
+                                        d = pi - pj
+                                        d[0] -= self.box_x * ti.round(d[0] / self.box_x)
+                                        d[2] -= self.box_z * ti.round(d[2] / self.box_z)
+                                        rc = Ri + Rj + skin
+                                        if d.dot(d) < rc * rc:
+                                            if cnt < self.capacity:
+                                                self.nbr[i, cnt] = j
+                                                if ti.static(self.friction):
+                                                    h = ti.Vector([0.0, 0.0, 0.0])
+                                                    for k in range(self.count_old[i]):
+                                                        if self.nbr_old[i, k] == j:
+                                                            h = self.xi_old[i, k]
+                                                    self.xi[i, cnt] = h
+                                            cnt += 1
             self.count[i] = ti.min(cnt, self.capacity)
             ti.atomic_max(self.max_count[None], cnt)
 
@@ -190,10 +195,16 @@ class NeighborList:
     def _build_reverse(self) -> ti.i32:
         missing = 0
         for i in range(self.n):
+            h = 0
+            while h < self.count[i] and self.nbr[i, h] > i:
+                h += 1
+            self.half[i] = h
             for k in range(self.count[i]):
                 j = self.nbr[i, k]
                 m = -1
-                if j < i:
+                if k >= h:
+                    if j > i:
+                        missing += 1  # rows must be ordered: higher partners first
                     for q in range(self.count[j]):
                         if self.nbr[j, q] == i:
                             m = q

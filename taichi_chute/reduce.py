@@ -152,10 +152,11 @@ class StripReducer:
                         sig += frac * self.e.mass[s] * dv.outer_product(dv)
                 if ti.static(self.want_stress):
                     if y1 - reach < yc < y2 + reach:
-                        for c in range(count[i]):
+                        # each pair once: the leading half of the row (j > i) holds the
+                        # pair's spring history
+                        for c in range(self.e.nl.half[i]):
                             j = nbr[i, c]
-                            # each pair once (its spring history lives in the lower index's row)
-                            if j > i:
+                            if True:
                                 xj = ti.Vector([0.0, 0.0, 0.0])
                                 vj = ti.Vector([0.0, 0.0, 0.0])
                                 wj = ti.Vector([0.0, 0.0, 0.0])
