@@ -340,8 +340,8 @@ def test_runs_directory_complete():
     assert "arrangement/rho3_fL0.5_theta25_light_near_base.toml" in rel
     assert "control/tagged_fL0.5_theta25.toml" in rel
     assert len([r for r in rel if r.startswith("ternary/")]) == 4
-    assert "default.toml" in rel
-    assert len(rel) == 58
+    assert "default.toml" in rel and "fast.toml" in rel
+    assert len(rel) == 59
 
 
 @pytest.mark.parametrize("path", _run_files(), ids=lambda p: os.path.relpath(p, RUNS))
@@ -363,6 +363,8 @@ def test_run_file_contents():
     assert len({c.output.directory for c in cfgs.values()}) == len(cfgs)
     assert len({c.scene.seed for c in study.values()}) == len(study)
 
+    fast = cfgs["fast.toml"]
+    assert (fast.contact.k_n, fast.time.steps_per_contact) == (2.0e4, 20.0)
     c = cfgs["binary/rho10_fL0.2_theta29.toml"]
     assert [(s.name, s.density, s.fraction) for s in c.scene.species] == [
         ("light", 1.0, 0.2), ("heavy", 10.0, 0.8)]
