@@ -30,7 +30,8 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
         raise ValueError(f"engine.threads must be >= 1 or unset, got {threads}")
     wanted = {"arch": arch, "precision": precision, "threads": threads, "debug": debug}
     if _settings is not None:
-        if wanted != {k: _settings[k] for k in wanted}:
+        if {k: wanted[k] for k in ("arch", "precision", "threads", "debug")} != {
+                k: _settings[k] for k in ("arch", "precision", "threads", "debug")}:
             raise RuntimeError(
                 f"Taichi is already initialised with {_settings}; one simulation setting per "
                 "process (run another configuration in a new process)")
@@ -50,7 +51,9 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
         kwargs["cpu_max_num_threads"] = int(threads)
     target = _ARCHS[arch]
     if target is None:
-        ti.init(arch=ti.gpu, **kwargs) if _gpu_available() else ti.init(arch=ti.cpu, **kwargs)
+        target = _auto_arch(precision)
+        wanted["resolved_arch"] = target
+        ti.init(arch=getattr(ti, target), **kwargs)
     else:
         if precision == "f64" and target == "metal":
             raise ValueError("engine.precision f64 is not available on metal; use f32")
@@ -64,9 +67,26 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
     return _settings
 
 
-def _gpu_available() -> bool:
-    # ti.gpu falls back to cpu silently; that is what 'auto' means.
-    return True
+def _auto_arch(precision: str) -> str:
+    """'auto': CUDA when its driver library loads, Metal on macOS (f32 only), else the CPU.
+
+    Probing with ``ti.init(arch=ti.gpu)`` is not safe: on a machine without a GPU driver some
+    backends' probes crash the process (seen: SIGSEGV after 'libcuda.so lib not found').
+    Vulkan is used only when asked for explicitly."""
+    import ctypes
+    import ctypes.util
+    import sys
+    for name in ("libcuda.so.1", "libcuda.so", ctypes.util.find_library("cuda")):
+        if not name:
+            continue
+        try:
+            ctypes.CDLL(name)
+            return "cuda"
+        except OSError:
+            pass
+    if sys.platform == "darwin" and precision == "f32":
+        return "metal"
+    return "cpu"
 
 
 def settings() -> dict | None:

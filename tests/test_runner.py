@@ -218,3 +218,19 @@ def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
     cb, _ = read_checkpoint(str(killed / "checkpoint.npz"))
     for k in ("positions", "velocities", "omegas", "nbr_xi"):
         np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
+
+
+def test_arch_auto_falls_back_to_cpu_without_a_gpu(tmp_path):
+    """'auto' must not crash on a machine without GPU drivers (it once did: SIGSEGV)."""
+    import ctypes.util
+    if ctypes.util.find_library("cuda"):
+        pytest.skip("a CUDA driver is present")
+    out = tmp_path / "auto"
+    p = _run(["--set", "scene.n_particles=60", "--set", "scene.box_x=4", "--set",
+              "scene.box_z=4", "--set", "time.settle_time=0.05", "--set", "time.duration=0.1",
+              "--set", "sampling.window=0.05", "--set", "sampling.msd_lags=[0.01]",
+              "--set", "sampling.sample_interval=0.01", "--set", "engine.arch=auto",
+              "--quiet", "--output", str(out)], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    with xr.open_dataset(out / "profiles.nc") as ds:
+        assert ds.attrs["arch"] == "x64" and ds.sizes["time"] == 2
