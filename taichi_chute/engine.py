@@ -182,8 +182,16 @@ class Engine:
     # --------------------------------------------------------------- kernels
     @ti.func
     def min_image(self, d):
-        d[0] -= self.box_x * ti.round(d[0] / self.box_x)
-        d[2] -= self.box_z * ti.round(d[2] / self.box_z)
+        # positions are wrapped into [0, L), so |d| < L and one conditional shift suffices
+        # (cheaper than a division and a rounding per component in the pair loop)
+        if d[0] > 0.5 * self.box_x:
+            d[0] -= self.box_x
+        elif d[0] < -0.5 * self.box_x:
+            d[0] += self.box_x
+        if d[2] > 0.5 * self.box_z:
+            d[2] -= self.box_z
+        elif d[2] < -0.5 * self.box_z:
+            d[2] += self.box_z
         return d
 
     @ti.kernel
