@@ -220,14 +220,6 @@ class Engine:
             ti.atomic_max(self.max_disp2[None], d.dot(d))
 
     @ti.kernel
-    def _kick(self):
-        dt = self.params[4]
-        for i in range(self.n):
-            s = self.species[i]
-            self.v[i] += 0.5 * dt * self.f[i] * self.inv_mass[s]
-            self.w[i] += 0.5 * dt * self.tq[i] * self.inv_inertia[s]
-
-    @ti.kernel
     def _set_reference(self):
         self.max_disp2[None] = 0.0
         for i in range(self.n):
@@ -355,6 +347,25 @@ class Engine:
         self._forces_gather(nl.nbr, nl.half, nl.count, nl.rev, nl.pair_force, nl.pair_torque_j,
                             kick)
 
+    @ti.func
+    def worst_overlap(self, i, nbr: ti.template(), count: ti.template()):
+        """Largest overlap of particle i with its listed partners, relative to R_i + R_j."""
+        p = self.x[i]
+        Ri = self.radius[self.species[i]]
+        worst = 0.0
+        for k in range(count[i]):
+            j = nbr[i, k]
+            xj = ti.Vector([0.0, 0.0, 0.0])
+            Rj = self.base_radius * 1.0
+            if j < self.n:
+                xj = self.x[j]
+                Rj = self.radius[self.species[j]]
+            else:
+                xj = self.xb[j - self.n]
+            d = self.min_image(p - xj)
+            worst = ti.max(worst, (Ri + Rj - d.norm()) / (Ri + Rj))
+        return worst
+
     @ti.kernel
     def _health(self, nbr: ti.template(), count: ti.template(), y_floor: ti.f64):
         big = 2147483647
@@ -373,34 +384,10 @@ class Engine:
                 ti.atomic_min(self.health_i[0], i)
             if p[1] < y_floor:
                 ti.atomic_min(self.health_i[1], i)
-            Ri = self.radius[self.species[i]]
-            worst = 0.0
-            for k in range(count[i]):
-                j = nbr[i, k]
-                xj = ti.Vector([0.0, 0.0, 0.0])
-                Rj = self.base_radius * 1.0
-                if j < self.n:
-                    xj = self.x[j]
-                    Rj = self.radius[self.species[j]]
-                else:
-                    xj = self.xb[j - self.n]
-                d = self.min_image(p - xj)
-                worst = ti.max(worst, (Ri + Rj - d.norm()) / (Ri + Rj))
+            worst = self.worst_overlap(i, nbr, count)
             ti.atomic_max(self.health_f[None], worst)
         for i in range(self.n):
-            Ri = self.radius[self.species[i]]
-            worst = 0.0
-            for k in range(count[i]):
-                j = nbr[i, k]
-                xj = ti.Vector([0.0, 0.0, 0.0])
-                Rj = self.base_radius * 1.0
-                if j < self.n:
-                    xj = self.x[j]
-                    Rj = self.radius[self.species[j]]
-                else:
-                    xj = self.xb[j - self.n]
-                d = self.min_image(self.x[i] - xj)
-                worst = ti.max(worst, (Ri + Rj - d.norm()) / (Ri + Rj))
+            worst = self.worst_overlap(i, nbr, count)
             if worst == self.health_f[None] and worst > 0.0:
                 ti.atomic_max(self.health_i[2], i)
 

@@ -187,9 +187,9 @@ def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
                              "--output", str(killed)], cwd=tmp_path, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ck = killed / "checkpoint.npz"
-    t0 = time.time()
+    deadline = time.monotonic() + 300  # a timeout, not a speed check
     # kill once the run is in the flow phase with at least one window written
-    while time.time() - t0 < 300:
+    while time.monotonic() < deadline:
         if ck.exists() and (killed / "profiles.nc").exists():
             try:
                 with xr.open_dataset(killed / "profiles.nc") as ds:
