@@ -46,7 +46,11 @@ def chute_child(a):
     cfg.scene.box_x = cfg.scene.box_z = a.box
     cfg.scene.n_particles = a.n
     cfg.scene.seed = a.seed
-    cfg.scene.species = [Species("light", 1.0, 0.5), Species("heavy", 3.0, 0.5)]
+    if a.mono:
+        # identical particles, two tags: f_L and the COM history then measure pure mixing
+        cfg.scene.species = [Species("light", 1.0, 0.5), Species("heavy", 1.0, 0.5)]
+    else:
+        cfg.scene.species = [Species("light", 1.0, 0.5), Species("heavy", 3.0, 0.5)]
     cfg.contact.k_n = a.k_n
     cfg.time.steps_per_contact = a.steps_per_contact
     cfg.engine.precision = a.precision
@@ -158,6 +162,7 @@ def main():
                         ("precision", str, "f64"), ("skin", float, 0.15), ("threads", int, 2),
                         ("settle", float, 6.0), ("flow", float, 30.0), ("window", float, 10.0)):
             ap.add_argument("--" + k, type=t, default=d)
+        ap.add_argument("--mono", action="store_true")
         a = ap.parse_args()
         return chute_child(a) if a.child == "chute" else collision_child(a)
     ap = argparse.ArgumentParser()
@@ -168,14 +173,22 @@ def main():
     ap.add_argument("--window", type=float, default=10.0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="tiny chute, for a smoke run")
+    ap.add_argument("--mono", action="store_true",
+                    help="monodisperse chute (equal densities) instead of rho = 3, 50/50")
+    ap.add_argument("--only", default=None, help="comma-separated setting names to run "
+                    "(the reference always runs)")
     a = ap.parse_args()
+    tag = "_mono" if a.mono else ""
     if a.quick:
         a.n, a.box, a.settle, a.flow, a.window = 150, 5.0, 1.0, 2.0, 1.0
     rows = []
     chute = {}
     common = ["--settle", str(a.settle), "--flow", str(a.flow), "--window", str(a.window),
-              "--threads", str(a.threads)]
+              "--threads", str(a.threads)] + (["--mono"] if a.mono else [])
+    only = None if a.only is None else set(a.only.split(",")) | {"reference t_c/100"}
     for name, k_n, N, prec, skin, boxf in SETTINGS:
+        if only is not None and name not in only:
+            continue
         coll = run_child([me, "--child", "collision", "--k_n", str(k_n), "--steps_per_contact",
                           str(N), "--precision", prec])
         box = a.box * boxf
@@ -193,6 +206,7 @@ def main():
               f"{ch['dt']:.3g}, collision e err {coll['e_rel_err']:.2e}", flush=True)
     noise = run_child([me, "--child", "chute", "--seed", "2", "--box", str(a.box), "--n",
                        str(a.n), "--steps_per_contact", "100", *common])
+    default_name = "t_c/50 (default)"
     ref = chute["reference t_c/100"]
     for r in rows + [{"setting": "noise floor (reference, other seed)"}]:
         ch = chute.get(r["setting"], noise)
@@ -206,9 +220,10 @@ def main():
     rows.append({"setting": "noise floor (reference, other seed)", **{
         k: v for k, v in r.items() if k.startswith("err_")}})
     ref_vx = float(np.nanmax(np.abs(ref["vx"])))
-    default = next(r for r in rows if r["setting"] == "t_c/50 (default)")
-    lines = [f"# Speed against error\n\nChute: {a.n} particles, {a.box:g}d x {a.box:g}d, rho = 3, "
-             f"50/50, 25 degrees; settle {a.settle:g}, flow {a.flow:g}, profiles over the last "
+    default = next((r for r in rows if r["setting"] == default_name), rows[0])
+    mix = "monodisperse (two tags)" if a.mono else "rho = 3, 50/50"
+    lines = [f"# Speed against error\n\nChute: {a.n} particles, {a.box:g}d x {a.box:g}d, {mix}, "
+             f"25 degrees; settle {a.settle:g}, flow {a.flow:g}, profiles over the last "
              f"{a.window:g}; errors are RMS differences from the reference (surface v_x of the "
              f"reference = {ref_vx:.3g}). Cost: particle-steps/s of that run on {a.threads} "
              "threads; study wall s per time unit = 10 000 / rate / dt.\n",
@@ -230,10 +245,10 @@ def main():
     md = "\n".join(lines)
     print(md)
     os.makedirs(RESULTS, exist_ok=True)
-    with open(os.path.join(RESULTS, "speed_vs_error.md"), "w") as f:
+    with open(os.path.join(RESULTS, f"speed_vs_error{tag}.md"), "w") as f:
         f.write(md + "\n")
-    save_json("speed_vs_error.json", {"args": vars(a), "rows": rows, "profiles": chute,
-                                      "noise": noise})
+    save_json(f"speed_vs_error{tag}.json", {"args": vars(a), "rows": rows, "profiles": chute,
+                                            "noise": noise})
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -256,7 +271,7 @@ def main():
         for x in ax:
             x.set_xscale("log")
         fig.tight_layout()
-        fig.savefig(os.path.join(RESULTS, "speed_vs_error.png"), dpi=120)
+        fig.savefig(os.path.join(RESULTS, f"speed_vs_error{tag}.png"), dpi=120)
     except Exception as exc:  # the table and JSON matter most
         print(f"plot skipped: {exc}")
 
