@@ -175,7 +175,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="tiny chute, for a smoke run")
     ap.add_argument("--mono", action="store_true",
                     help="monodisperse chute (equal densities) instead of rho = 3, 50/50")
-    ap.add_argument("--only", default=None, help="comma-separated setting names to run "
+    ap.add_argument("--only", default=None, help="semicolon-separated setting names to run "
                     "(the reference always runs)")
     a = ap.parse_args()
     tag = "_mono" if a.mono else ""
@@ -185,7 +185,7 @@ def main():
     chute = {}
     common = ["--settle", str(a.settle), "--flow", str(a.flow), "--window", str(a.window),
               "--threads", str(a.threads)] + (["--mono"] if a.mono else [])
-    only = None if a.only is None else set(a.only.split(",")) | {"reference t_c/100"}
+    only = None if a.only is None else set(a.only.split(";")) | {"reference t_c/100"}
     for name, k_n, N, prec, skin, boxf in SETTINGS:
         if only is not None and name not in only:
             continue
