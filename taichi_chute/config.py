@@ -649,19 +649,23 @@ def apply_overrides(d: Dict[str, Any], overrides: Iterable[str]) -> Dict[str, An
 def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> Config:
     """Load a TOML scene file (or DEFAULT_SCENE when ``path`` is None), apply ``--set`` style
     overrides and validate. Every failure is a one-line ConfigError."""
-    if path is None:
-        raw = copy.deepcopy(DEFAULT_SCENE)
-    else:
-        try:
-            with open(path, "rb") as fh:
-                raw = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError(str(path), "no such config file") from None
-        except IsADirectoryError:
-            raise ConfigError(str(path), "is a directory, expected a TOML file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(str(path), f"invalid TOML: {str(exc).splitlines()[0]}") from None
+    raw = copy.deepcopy(DEFAULT_SCENE) if path is None else read_toml(path)
     return config_from_dict(apply_overrides(raw, overrides))
+
+
+def read_toml(path, error=None, what: str = "config"):
+    """Parse a TOML file; any failure is one line ``error(path, reason)`` (ConfigError by
+    default), never a traceback."""
+    error = ConfigError if error is None else error
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise error(str(path), f"no such {what} file") from None
+    except IsADirectoryError:
+        raise error(str(path), "is a directory, expected a TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(str(path), f"invalid TOML: {str(exc).splitlines()[0]}") from None
 
 
 def _toml_str(s: str) -> str:

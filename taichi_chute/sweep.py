@@ -72,7 +72,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from .config import (Config, ConfigError, apply_overrides, config_from_dict, config_to_dict,
-                     config_to_toml)
+                     config_to_toml, read_toml)
 from .io import read_status, run_paths, write_text_atomic
 
 INPUT_NAME = "sweep-input.toml"  # the expanded config handed to the runner
@@ -421,15 +421,7 @@ def build_config(sweep: Sweep, run: RunSpec) -> Config:
 
 
 def load_sweep(path: str, **kwargs) -> Sweep:
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise SweepError(str(path), "no such sweep file") from None
-    except IsADirectoryError:
-        raise SweepError(str(path), "is a directory, expected a TOML file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(str(path), f"invalid TOML: {str(exc).splitlines()[0]}") from None
+    doc = read_toml(path, error=SweepError, what="sweep")
     return parse_sweep(doc, path=path, **kwargs)
 
 
