@@ -685,7 +685,8 @@ def _toml_str(s: str) -> str:
     return "".join(out)
 
 
-def _toml_value(v) -> str:
+def toml_value(v) -> str:
+    """A TOML value literal (scalars, arrays, inline tables); floats round-trip exactly."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -700,7 +701,9 @@ def _toml_value(v) -> str:
     if isinstance(v, str):
         return _toml_str(v)
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_str(str(k))} = {toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
@@ -717,12 +720,12 @@ def config_to_toml(cfg: Config) -> str:
             if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
                 tables.append((k, v))  # arrays of tables must follow the section's plain keys
             else:
-                lines.append(f"{k} = {_toml_value(v)}")
+                lines.append(f"{k} = {toml_value(v)}")
         for k, items in tables:
             for item in items:
                 lines.append("")
                 lines.append(f"[[{sec}.{k}]]")
-                lines.extend(f"{ik} = {_toml_value(iv)}" for ik, iv in item.items())
+                lines.extend(f"{ik} = {toml_value(iv)}" for ik, iv in item.items())
     return "\n".join(lines) + "\n"
 
 

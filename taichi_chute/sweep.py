@@ -72,7 +72,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 from .config import (Config, ConfigError, apply_overrides, config_from_dict, config_to_dict,
-                     config_to_toml, read_toml)
+                     config_to_toml, read_toml, toml_value)
 from .io import read_status, run_paths, write_text_atomic
 
 INPUT_NAME = "sweep-input.toml"  # the expanded config handed to the runner
@@ -143,25 +143,11 @@ def _flatten(d: Mapping[str, Any], where: str) -> Dict[str, Any]:
 
 def toml_literal(v: Any) -> str:
     """A TOML value literal for ``apply_overrides`` (which parses ``key=<TOML value>``)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        r = repr(v)
-        return r if any(c in r for c in ".en") else r + ".0"
-    if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a valid TOML basic string
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(toml_literal(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_literal(x)}"
-                               for k, x in v.items()) + "}"
-    raise SweepError("value", f"cannot pass {v!r} ({type(v).__name__}) as a config value")
+    try:
+        return toml_value(v)
+    except TypeError:
+        raise SweepError("value", f"cannot pass {v!r} ({type(v).__name__}) as a config value") \
+            from None
 
 
 def format_value(v: Any) -> str:
