@@ -436,36 +436,10 @@ def _tau(group: Group) -> Tuple[Optional[float], Optional[float]]:
 
 
 def _fit_timescale(com: xr.DataArray, max_shift: int = 4) -> Tuple[xr.Dataset, Tuple[float, float]]:
-    r"""Centre-of-mass fit whose start is moved past the dilation period until tau is stable.
-
-    :func:`analysis.timescale.dilation_time` locates t0 only to a window, and a window that
-    still holds the dilation rise biases tau (those data do not follow the exponential).  The
-    exponential is memoryless, so starting the fit later leaves tau unchanged once past the
-    true t0: the fit start steps by one window spacing from t0 until tau agrees with the next
-    step within the larger of their standard errors (at most ``max_shift`` steps).
-
-    Returns
-    -------
-    (fit, (t0, t0_stderr))
-        ``fit`` from :func:`analysis.timescale.fit_center_of_mass` started at its ``t0``
-        variable (the fit start; y0 is the centre of mass there); the located dilation time.
-    """
-    t0, t0_se = timescale.dilation_time(com)
-    t = com["time"].values
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    fits_ = []
-    for k in range(max_shift + 2):
-        try:
-            fits_.append(timescale.fit_center_of_mass(com, t0=t0 + k * dt))
-        except Exception:  # noqa: BLE001 - too few windows left: stop scanning
-            break
-    if not fits_:
-        return timescale.fit_center_of_mass(com, t0=t0), (t0, t0_se)
-    for a, b in zip(fits_, fits_[1:]):
-        tol = max(float(a["tau_mixture_stderr"]), float(b["tau_mixture_stderr"]))
-        if abs(float(a["tau_mixture"]) - float(b["tau_mixture"])) <= tol:
-            return a, (t0, t0_se)
-    return fits_[min(len(fits_) - 1, max_shift)], (t0, t0_se)
+    """Centre-of-mass fit started past the dilation period (``stable_start``); returns the fit
+    and the located dilation time with its resolution."""
+    fit = timescale.fit_center_of_mass(com, stable_start=True, max_shift=max_shift)
+    return fit, (float(fit["dilation_time"]), float(fit["dilation_time_stderr"]))
 
 
 def analyse_timescale(group: Group) -> None:

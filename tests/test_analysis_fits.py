@@ -145,3 +145,16 @@ def test_drag_calibrated():
     assert within(cal.drag, cal.drag_stderr, 2.5)
     assert float(cal.drag_stderr) < 0.2
     assert np.all(cal.rmsd.values < 0.02)
+
+
+def test_stable_start_removes_dilation_bias():
+    """t0 between two windows: the window holding the dilation rise biases the plain fit; the
+    stable start recovers tau within its error and keeps the located dilation time."""
+    ds = synthetic.segregating_run(tau=300.0, t0=40.0, t_end=1500.0, seed=1)
+    com = ds["center_of_mass_y"]
+    plain = timescale.fit_center_of_mass(com)
+    stable = timescale.fit_center_of_mass(com, stable_start=True)
+    assert not within(plain.tau_mixture, plain.tau_mixture_stderr, 300.0)
+    assert within(stable.tau_mixture, stable.tau_mixture_stderr, 300.0)
+    assert float(stable.t0) >= float(stable.dilation_time)
+    assert float(stable.dilation_time) == float(plain.t0)
