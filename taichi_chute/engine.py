@@ -248,21 +248,17 @@ class Engine:
             for k in range(half[i]):
                 j = nbr[i, k]
                 if True:
+                    # only the position (and radius) of a listed partner is needed to tell
+                    # whether it touches; most listed pairs do not (skin), so its velocity,
+                    # spin and the pair tables are loaded only for actual contacts
                     xj = ti.Vector([0.0, 0.0, 0.0])
-                    vj = ti.Vector([0.0, 0.0, 0.0])
-                    wj = ti.Vector([0.0, 0.0, 0.0])
                     Rj = self.base_radius * 1.0
-                    m_eff = self.mass[si]
-                    gamma_n = self.gamma_nb[si]
+                    sj = 0
                     flowing = j < self.n
                     if flowing:
                         sj = self.species[j]
                         xj = self.x[j]
-                        vj = self.v[j]
-                        wj = self.w[j]
                         Rj = self.radius[sj]
-                        m_eff = self.m_eff[si, sj]
-                        gamma_n = self.gamma_n[si, sj]
                     else:
                         xj = self.xb[j - self.n]
                     d = self.min_image(xi_pos - xj)
@@ -271,6 +267,15 @@ class Engine:
                     fc = ti.Vector([0.0, 0.0, 0.0])
                     tc = ti.Vector([0.0, 0.0, 0.0])
                     if r2 < rsum * rsum:
+                        vj = ti.Vector([0.0, 0.0, 0.0])
+                        wj = ti.Vector([0.0, 0.0, 0.0])
+                        m_eff = self.mass[si]
+                        gamma_n = self.gamma_nb[si]
+                        if flowing:
+                            vj = self.v[j]
+                            wj = self.w[j]
+                            m_eff = self.m_eff[si, sj]
+                            gamma_n = self.gamma_n[si, sj]
                         h = ti.Vector([0.0, 0.0, 0.0])
                         if ti.static(self.friction):
                             h = xi[i, k]
