@@ -64,6 +64,9 @@ class SceneConfig:
     )
     base: str = "bumpy"  # "bumpy": 1.2 d slice of a random dense packing; "flat": frictional wall
     base_thickness: float = 1.2
+    # smallest overlap (d) with which a particle could cross the bumpy base: thinner gaps are
+    # plugged (scene.seal_base); 0 keeps the raw slice, which can leak soft or fast particles
+    base_seal: float = 0.05
     theta: float = 25.0  # degrees
     arrangement: str = "mixed"
     seed: int = 0
@@ -427,6 +430,7 @@ def _check(cfg: Config) -> None:
                               "(3 x (max diameter + engine.skin))")
     _check_choice("scene.base", sc.base, BASE_KINDS)
     _check_range("scene.base_thickness", sc.base_thickness, lo=0.0, lo_open=sc.base == "bumpy")
+    _check_range("scene.base_seal", sc.base_seal, lo=0.0, hi=0.5, hi_open=True)
     _check_range("scene.theta", sc.theta, lo=0.0, hi=90.0, hi_open=True)
     _check_choice("scene.arrangement", sc.arrangement, ARRANGEMENTS)
     if sc.arrangement != "mixed" and len(sc.species) < 2:
