@@ -57,7 +57,7 @@ SETTINGS_MONO = [
     ("f32", 2e5, 50, "f32", 0.15, 1, "full"),
     ("skin 0.3", 2e5, 50, "f64", 0.3, 1, "cost"),
     ("fast, skin 0.3", 2e4, 20, "f64", 0.3, 1, "cost"),
-    ("fast, box x2", 2e4, 20, "f64", 0.15, 2, "full"),
+    ("fast, box x2", 2e4, 20, "f64", 0.15, 2, "box"),
 ]
 SETTINGS_MIX = [
     ("reference t_c/100", 2e5, 100, "f64", 0.15, 1, "full"),
@@ -65,7 +65,7 @@ SETTINGS_MIX = [
     ("t_c/50 (default)", 2e5, 50, "f64", 0.15, 1, "full"),
     ("fast: k_n 2e4, t_c/20", 2e4, 20, "f64", 0.15, 1, "full"),
     ("fast, f32", 2e4, 20, "f32", 0.15, 1, "full"),
-    ("fast, box x2", 2e4, 20, "f64", 0.15, 2, "full"),
+    ("fast, box x2", 2e4, 20, "f64", 0.15, 2, "box"),
 ]
 # the box comparison is made at the fast preset against the fast preset in the small box: the
 # box effect does not depend on the time step, and the large box costs 4x per time unit
@@ -100,6 +100,9 @@ def prepare_child(a):
         t.append(sim.flow_time)
         ke.append(sim.kinetic_energy() / sim.n_particles)
     s = sim.state()
+    lost = int((s["positions"][:, 1] < s["base_positions"][:, 1].min()).sum())
+    if lost:
+        raise RuntimeError(f"{lost} particles fell through the base while preparing the start")
     np.savez(a.out, positions=s["positions"], velocities=s["velocities"], omegas=s["omegas"],
              species=s["species"])
     print(json.dumps({"t": t, "ke": ke}))
@@ -159,10 +162,14 @@ def chute_child(a):
                 next_block += block_len
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     steps = sim.step_count - steps0
+    y_floor = float(sim.state()["base_positions"][:, 1].min())
+    lost_start = int((start["positions"][:, 1] < y_floor).sum())
+    lost = int((sim.state()["positions"][:, 1] < y_floor).sum())
     print(json.dumps({"blocks": blocks, "block_ke": block_ke, "com": com, "com_t": com_t,
                       "dt": sim.dt, "steps": steps, "cpu_s": cpu, "wall_s": wall,
                       "cpu_s_per_particle_step": cpu / (steps * a.n),
-                      "rebuild_interval": steps / max(sim.engine.rebuilds, 1)}))
+                      "rebuild_interval": steps / max(sim.engine.rebuilds, 1),
+                      "lost_particles_at_start": lost_start, "lost_particles_at_end": lost}))
 
 
 def block_stats(ch):
@@ -251,11 +258,38 @@ def main():
     ap.add_argument("--only", default=None)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--tag", default="", help="suffix of the result files (default: none)")
+    ap.add_argument("--box-study", action="store_true",
+                    help="only the box comparison: the fast preset at --box and at 2 x --box "
+                         "(same depth), each from its own developed flow")
+    ap.add_argument("--rebuild", default=None, metavar="JSON",
+                    help="rewrite the table and plot from a result JSON (rows whose run lost "
+                         "particles through the base, and box rows, are dropped)")
     a = ap.parse_args()
+    if a.rebuild:
+        with open(a.rebuild) as fh:
+            old = json.load(fh)
+        for k, v in old["args"].items():
+            if k not in ("rebuild", "tag"):
+                setattr(a, k, v)
+        tag = os.path.basename(a.rebuild)[len("speed_vs_error_steady"):-len(".json")]
+        runs = old["runs"]
+        keep = [r for r in old["rows"] if r["span"] != "box" and r["n"] == old["rows"][0]["n"]
+                and not (runs[r["setting"]].get("lost_particles_at_start")
+                         or runs[r["setting"]].get("lost_particles_at_end"))]
+        dropped = [r["setting"] for r in old["rows"] if r not in keep]
+        if dropped:
+            print(f"dropped: {', '.join(dropped)}")
+        develop = {float(k): v for k, v in old["develop"].items() if float(k) == 1.0}
+        return write_outputs(a, tag, keep, {r["setting"]: runs[r["setting"]] for r in keep},
+                             develop)
     if a.quick:
         a.n, a.box, a.develop, a.relax, a.window, a.blocks = 150, 5.0, 2.0, 0.5, 2.0, 4
     tag = ("_mono" if a.mono else "") + (f"_{a.tag}" if a.tag else "")
     settings = SETTINGS_MONO if a.mono else SETTINGS_MIX
+    if a.box_study:
+        settings = [s for s in settings if s[6] == "box" or s[0] == COMPARE_TO["fast, box x2"]]
+    else:
+        settings = [s for s in settings if s[6] != "box"]
     only = None
     if a.only is not None:
         only = set(a.only.split(";")) | {"reference t_c/100", "t_c/50 (default)"}
@@ -279,6 +313,7 @@ def main():
         if only is not None and name not in only:
             continue
         box, n = a.box * f, int(a.n * f * f)
+        span = "full" if span == "box" else span
         coll = run_child([coll_script, "--child", "collision", "--k_n", str(k_n),
                           "--steps_per_contact", str(N), "--precision", prec])
         args = [me, "--child", "chute", "--k_n", str(k_n), "--steps_per_contact", str(N),
@@ -302,13 +337,22 @@ def main():
                      "child_wall_s": time.perf_counter() - t0})
         print(f"{name}: {1e9 * ch['cpu_s_per_particle_step']:.0f} ns CPU per particle-step, "
               f"dt {ch['dt']:.3g}, {ch['wall_s']:.0f} s wall", flush=True)
-    ref = runs["reference t_c/100"]
+        if ch.get("lost_particles_at_end"):
+            raise RuntimeError(f"{name}: {ch['lost_particles_at_end']} particles fell through "
+                               "the base")
+    write_outputs(a, tag, rows, runs, develop)
+
+
+def write_outputs(a, tag, rows, runs, develop):
+    """Compare every measured setting with its reference; write the table, JSON and plot."""
+    ref = runs.get("reference t_c/100")
     for r in rows:
-        if r["span"] != "full" or r["setting"] == "reference t_c/100":
+        target = COMPARE_TO.get(r["setting"], "reference t_c/100")
+        if r["span"] == "cost" or r["setting"] == target or target not in runs:
             continue
-        base = runs.get(COMPARE_TO.get(r["setting"], "reference t_c/100"), ref)
-        r["compared_to"] = COMPARE_TO.get(r["setting"], "reference t_c/100")
-        r.update(compare(runs[r["setting"]], base))
+        r["compared_to"] = target
+        r.update(compare(runs[r["setting"]], runs[target]))
+    ref = ref or runs[rows[0]["setting"]]
     default = next((r for r in rows if r["setting"] == "t_c/50 (default)"), rows[0])
     # study scene (10 000 particles, 2 cores): the throughput benchmark's measured rate at the
     # default setting, times this setting's per-particle-step cost relative to the default's
@@ -321,6 +365,7 @@ def main():
         r["study_wall_s_per_time_unit"] = (STUDY_N / rate) * rel / r["dt"] if rate else None
     mix = "monodisperse (two tags)" if a.mono else "rho = 3, 50/50"
     ref_stats = block_stats(ref)
+    rep = next((r for r in rows if r["setting"].startswith("replicate")), None)
     lines = [
         f"# Speed against error from a common developed flow\n",
         f"Chute: {a.n} particles, {a.box:g}d x {a.box:g}d, {mix}, 25 degrees. Start: settle 6, "
@@ -338,18 +383,35 @@ def main():
         f"t.u. = 10 000 particles on 2 cores at the throughput benchmark's measured default "
         f"rate ({(rate or float('nan')) / 1e6:.2f} M p-steps/s), scaled by this setting's "
         f"per-particle cost relative to the default and by its dt. The box comparison is "
-        f"against the fast preset in the small box.\n",
+        f"against the fast preset in the small box.\n" + ("" if rep is None else (
+            f"\nThe replicate of the reference (same physics, velocities perturbed by 1e-6) "
+            f"gives the run-to-run noise directly: v_x {rep['err_vx']:.3f}, phi "
+            f"{rep['err_phi']:.4f}, f_L {rep['err_fL']:.4f}, COM {rep['err_com']:.3f} d. Block "
+            f"standard errors miss fluctuations slower than a block (the kinetic energy drifts by "
+            f"up to the last column's amount within a window, and the whole profile moves with "
+            f"it), so **bold** needs both: chi-square-resolved against the block noise and more "
+            f"than twice the replicate's error.\n")),
         "| setting | dt | ns CPU / p-step | scene CPU s per t.u. | speed-up vs default | "
         "study wall s per t.u. | "
         "collision e err | t_c err | v_x err (noise) | v_x bias | phi err (noise) | "
         "f_L err (noise) | COM RMS [d] | KE change in window |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
+    # The replicate (same physics, velocities perturbed by 1e-6) measures the run-to-run noise
+    # directly. Block errors miss fluctuations slower than a block (the whole profile moves with
+    # the kinetic energy, so strips are not independent either): a difference is marked only
+    # when it is resolved against the block noise AND exceeds twice the replicate's error.
+
+    def resolved(r, k):
+        if not r.get(f"resolved_{k}"):
+            return False
+        return rep is None or r is rep or r[f"err_{k}"] > 2.0 * rep[f"err_{k}"]
+
     def cell(r, k, fmt):
         if f"err_{k}" not in r:
             return ""
         s = f"{r[f'err_{k}']:{fmt}} ({r[f'noise_{k}']:{fmt}})"
-        return f"**{s}**" if r[f"resolved_{k}"] else s
+        return f"**{s}**" if resolved(r, k) else s
 
     for r in rows:
         sp = default["scene_cpu_s_per_time_unit"] / r["scene_cpu_s_per_time_unit"]
