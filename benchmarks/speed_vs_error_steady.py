@@ -216,7 +216,8 @@ def study_rate():
         with open(os.path.join(RESULTS, "throughput.json")) as fh:
             rows = json.load(fh)["rows"]
         return next(r["particle_steps_per_s"] for r in rows
-                    if r.get("code") == "taichi" and r.get("precision") == "f64")
+                    if r.get("code") == "taichi" and r.get("precision") == "f64"
+                    and r.get("preset") != "fast")
     except (OSError, KeyError, StopIteration, ValueError):
         return None
 

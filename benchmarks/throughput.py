@@ -26,7 +26,8 @@ STATE = os.path.join(CACHE, "flow_n10000_box20_theta25.npz")
 
 
 def measure_taichi(state_path, precision, steps, repeats, threads, out_path, skin=0.15,
-                   friction=0.5, track_energy=False, reductions=None):
+                   friction=0.5, track_energy=False, reductions=None, k_n=2e5,
+                   steps_per_contact=50.0):
     """Child process: load the flowing state, time ``repeats`` x ``steps`` steps."""
     from taichi_chute import Simulation
     from taichi_chute.scene import SceneArrays
@@ -36,6 +37,8 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
     cfg.engine.threads = threads
     cfg.engine.skin = skin
     cfg.contact.friction = friction
+    cfg.contact.k_n = k_n
+    cfg.time.steps_per_contact = steps_per_contact
     arrays = SceneArrays(st["positions"], st["velocities"], st["species"], st["base_positions"],
                          float(st["positions"][:, 1].max()))
     with Timer() as t_build:
@@ -84,21 +87,22 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
             "particle_steps_per_s": n * steps / median(times),
             "steps_per_rebuild": steps / max(median(rebuilds), 1), "compile_s": t_compile.elapsed,
             "build_s": t_build.elapsed, "peak_rss_mb": peak_rss_mb(), "rss_before_compile_mb": rss0,
-            "dt": sim.dt, "n": n, "skin": skin}
+            "dt": sim.dt, "n": n, "skin": skin, "k_n": k_n}
 
 
-def measure_lammps(state_path, steps, repeats, cores, out_path):
+def measure_lammps(state_path, steps, repeats, cores, out_path, k_n=2e5, dt=None):
     from benchmarks.lammps_peer import run_lammps_chute
     from taichi_chute import physics
     st = np.load(state_path)
-    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, gamma_n=50.0, mu=0.5)
+    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], k_n, gamma_n=50.0, mu=0.5)
     masses = t.mass[st["species"]]
     runs = []
     for _ in range(repeats):
         runs.append(run_lammps_chute(
             st["base_positions"], st["positions"], st["velocities"], st["omegas"], masses,
-            float(st["box"]), float(st["box"]), float(st["theta"]), 2e5, t.k_t, 50.0, 0.0, 0.5,
-            float(st["dt"]), steps, cores=cores, skin=0.15, warmup_steps=0))
+            float(st["box"]), float(st["box"]), float(st["theta"]), k_n, t.k_t, 50.0, 0.0, 0.5,
+            float(st["dt"]) if dt is None else dt, steps, cores=cores, skin=0.15,
+            warmup_steps=0))
     walls = [r["loop_time_s"] for r in runs]
     r0 = runs[0]
     np.savez(out_path, positions=r0["positions"], velocities=r0["velocities"])
@@ -107,7 +111,7 @@ def measure_lammps(state_path, steps, repeats, cores, out_path):
             "wall_s": walls, "median_wall_s": median(walls),
             "particle_steps_per_s": n * steps / median(walls),
             "steps_per_rebuild": steps / max(r0.get("neighbor_builds", 0), 1),
-            "lammps_version": r0.get("lammps_version"), "n": n, "skin": 0.15,
+            "lammps_version": r0.get("lammps_version"), "n": n, "skin": 0.15, "k_n": k_n,
             "foreign_cpu_cores": [r.get("foreign_cpu_cores") for r in runs]}
 
 
@@ -133,13 +137,17 @@ def child_main(argv):
     ap.add_argument("--friction", type=float, default=0.5)
     ap.add_argument("--track-energy", action="store_true")
     ap.add_argument("--reductions", default=None, help="comma-separated sampling fields")
+    ap.add_argument("--k_n", type=float, default=2e5)
+    ap.add_argument("--steps_per_contact", type=float, default=50.0)
+    ap.add_argument("--dt", type=float, default=None)
     a = ap.parse_args(argv)
     if a.child == "taichi":
         red = a.reductions.split(",") if a.reductions else None
         res = measure_taichi(a.state, a.precision, a.steps, a.repeats, a.threads, a.out,
-                             a.skin, a.friction, a.track_energy, red)
+                             a.skin, a.friction, a.track_energy, red, a.k_n,
+                             a.steps_per_contact)
     else:
-        res = measure_lammps(a.state, a.steps, a.repeats, a.threads, a.out)
+        res = measure_lammps(a.state, a.steps, a.repeats, a.threads, a.out, a.k_n, a.dt)
     print(json.dumps(res, default=float))
 
 
@@ -152,6 +160,8 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--state", default=STATE)
     ap.add_argument("--skip-lammps", action="store_true")
+    ap.add_argument("--no-fast", action="store_true",
+                    help="skip the rows at the fast preset (k_n = 2e4, dt = t_c/20)")
     a = ap.parse_args()
     if not os.path.exists(a.state):
         print(f"no cached flowing state; making it (minutes): {a.state}", flush=True)
@@ -172,22 +182,43 @@ def main():
     if have_lammps:
         outs["lammps"] = os.path.join(CACHE, "end_lammps.npz")
         rows.append(run_child([me, "--child", "lammps", "--out", outs["lammps"], *common]))
+    if not a.no_fast:
+        # the fast preset from the same state: its own comparison pair (Taichi f64 vs LAMMPS)
+        outs["fast f64"] = os.path.join(CACHE, "end_fast_f64.npz")
+        fast = run_child([me, "--child", "taichi", "--precision", "f64", "--out",
+                          outs["fast f64"], "--k_n", "2e4", "--steps_per_contact", "20",
+                          *common])
+        fast["preset"] = "fast"
+        rows.append(fast)
+        if have_lammps:
+            outs["fast lammps"] = os.path.join(CACHE, "end_fast_lammps.npz")
+            fl = run_child([me, "--child", "lammps", "--out", outs["fast lammps"], "--k_n",
+                            "2e4", "--dt", repr(fast["dt"]), *common])
+            fl["preset"] = "fast"
+            rows.append(fl)
     box = float(np.load(a.state)["box"])
-    ref = outs["f64"]
     for r in rows:
-        key = r["precision"] if r["code"] == "taichi" else "lammps"
+        fast_row = r.get("preset") == "fast"
+        key = ("fast " if fast_row else "") + (r["precision"] if r["code"] == "taichi"
+                                               else "lammps")
+        ref = outs["fast f64" if fast_row else "f64"]
         r["rms_position_diff_vs_taichi_f64"], r["rms_velocity_diff_vs_taichi_f64"] = rms_diff(
             outs[key], ref, box)
-    base = next((r for r in rows if r["code"] == "lammps"), None)
+    base = next((r for r in rows if r["code"] == "lammps" and r.get("preset") != "fast"), None)
+    fast_base = next((r for r in rows if r["code"] == "lammps" and r.get("preset") == "fast"),
+                     None)
     print(f"\nStudy scene: {rows[0]['n']} flowing particles, {a.steps} steps from the same "
           f"flowing state, {a.threads} threads/cores, medians of {a.repeats}\n")
-    print("| code | precision | M particle-steps/s | ratio vs LAMMPS | steps/rebuild | "
-          "compile s | peak RSS MB | RMS dx vs f64 | RMS dv vs f64 |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| code | precision | contacts | M particle-steps/s | ratio vs LAMMPS | steps/rebuild | "
+          "compile s | peak RSS MB | RMS dx vs Taichi f64 | RMS dv vs Taichi f64 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        ratio = r["particle_steps_per_s"] / base["particle_steps_per_s"] if base else None
+        b = fast_base if r.get("preset") == "fast" else base
+        ratio = r["particle_steps_per_s"] / b["particle_steps_per_s"] if b else None
         r["ratio_vs_lammps"] = ratio
-        print(f"| {r['code']} | {r['precision']} | {r['particle_steps_per_s'] / 1e6:.2f} | "
+        preset = "fast (k_n 2e4, t_c/20)" if r.get("preset") == "fast" else "default"
+        print(f"| {r['code']} | {r['precision']} | {preset} | "
+              f"{r['particle_steps_per_s'] / 1e6:.2f} | "
               f"{'%.2f' % ratio if ratio else 'n/a'} | {r['steps_per_rebuild']:.1f} | "
               f"{r.get('compile_s', float('nan')):.2f} | {r.get('peak_rss_mb', float('nan')):.0f} | "
               f"{r['rms_position_diff_vs_taichi_f64']:.2e} | "

@@ -467,19 +467,24 @@ class ProfileWriter:
         write_dataset_atomic(self.to_dataset(), self.path)
 
     @classmethod
-    def resume(cls, path: str, n_windows: int) -> "ProfileWriter":
+    def resume(cls, path: str, n_windows: int,
+               attrs: Optional[Mapping[str, Any]] = None) -> "ProfileWriter":
         """Reopen a profiles file written by a killed run, keeping its first ``n_windows``
         windows (the number the checkpoint covers) and rewriting the file to match.
 
         A run appends a window before it checkpoints, so the file may hold one more window than
-        the checkpoint; never fewer."""
+        the checkpoint; never fewer. ``attrs`` (the resuming run's) replace the stored ones,
+        except ``created``: a run extended with a longer ``time.duration`` must say so."""
         path = os.fspath(path)
         with xr.open_dataset(path, engine="netcdf4") as src:
             ds = src.load()
         have = ds.sizes.get("time", 0)
         if not 0 <= n_windows <= have:
             raise ValueError(f"{path} holds {have} windows, cannot resume at window {n_windows}")
-        attrs = {k: v for k, v in ds.attrs.items()}
+        attrs_old = {k: v for k, v in ds.attrs.items()}
+        attrs = {**attrs_old, **dict(attrs or {})}
+        if "created" in attrs_old:
+            attrs["created"] = attrs_old["created"]
         w = cls(path, y=ds["y"].values, y_bounds=ds["y_bounds"].values,
                 species=[str(s) for s in ds["species"].values], density=ds["density"].values,
                 mass=ds["mass"].values, diameter=ds["diameter"].values,

@@ -149,13 +149,15 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
     windows_done = 0
     steady = SteadyStateDetector()
     resumed = False
+    wall_before = 0.0  # wall time of earlier invocations that produced the restored state
     if resume and os.path.exists(paths.checkpoint):
         arrays, meta = tio.read_checkpoint(paths.checkpoint)
         sim.restore(arrays, meta["simulation"])
         reducer.load(arrays, meta["reducer"])
         windows_done = int(meta["windows_done"])
         steady = SteadyStateDetector.from_dict(meta["steady"])
-        writer = tio.ProfileWriter.resume(paths.profiles, windows_done)
+        wall_before = float(meta.get("wall_time", 0.0))
+        writer = tio.ProfileWriter.resume(paths.profiles, windows_done, attrs=attrs)
         resumed = True
     else:
         writer = tio.ProfileWriter(paths.profiles, attrs=attrs, variables=variables, **coords)
@@ -174,7 +176,8 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         arrays.update(rarr)
         tio.write_checkpoint(paths.checkpoint, arrays, {
             "simulation": smeta, "reducer": rmeta, "windows_done": windows_done,
-            "steady": steady.to_dict()})
+            "steady": steady.to_dict(),
+            "wall_time": wall_before + _time.perf_counter() - wall0})
         last_ck = sim.step_count
         tio.write_status(out, "running", step=sim.step_count, windows=windows_done,
                          time=sim.time)
@@ -229,8 +232,11 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
             checkpoint()
     checkpoint()
     wall = _time.perf_counter() - wall0
+    # wall_time covers every invocation that produced this record (a resumed or extended run
+    # adds the time up to its checkpoint); wall_time_last_invocation is this one alone
     summary = {"output": os.path.abspath(paths.profiles), "windows": windows_done,
-               "steps": sim.step_count, "wall_time": wall, "steady_state_time": steady_time,
+               "steps": sim.step_count, "wall_time": wall_before + wall,
+               "wall_time_last_invocation": wall, "steady_state_time": steady_time,
                "flow_regime": steady.regime,
                "accelerating_since": steady.accelerating_since,
                "neighbor_rebuilds": sim.engine.rebuilds,

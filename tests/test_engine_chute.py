@@ -31,6 +31,9 @@ def overlaps(state, box):
     span = allp[:, 1].max() + 2
     tree = cKDTree(allp, boxsize=[box, span, box])
     pairs = tree.query_pairs(1.0, output_type="ndarray")
+    # base spheres are fixed and never interact with each other (the base sealing may plug a
+    # gap with a sphere that overlaps its neighbours): only pairs with a flowing particle count
+    pairs = pairs[(pairs < len(p)).any(axis=1)]
     d = allp[pairs[:, 0]] - allp[pairs[:, 1]]
     d -= [box, span, box] * np.round(d / [box, span, box])
     return 1.0 - np.linalg.norm(d, axis=1)

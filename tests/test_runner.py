@@ -1,4 +1,5 @@
 """Reductions on hand-built particle sets, the stress of a settled bed, the CLI, and resume."""
+import json
 import os
 import signal
 import subprocess
@@ -218,6 +219,33 @@ def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
     cb, _ = read_checkpoint(str(killed / "checkpoint.npz"))
     for k in ("positions", "velocities", "omegas", "nbr_xi"):
         np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
+
+
+def test_finished_run_extended_with_resume_equals_longer_run(tmp_path):
+    """A finished run continued with --resume and a longer time.duration gives the same record
+    as running the longer duration at once, and its wall time adds up both invocations."""
+    longer = [a if a != "time.duration=1.2" else "time.duration=1.8" for a in TINY]
+    ref = tmp_path / "long"
+    assert _run([*longer, "--quiet", "--output", str(ref)], cwd=tmp_path).returncode == 0
+    ext = tmp_path / "extended"
+    p = _run([*TINY, "--quiet", "--output", str(ext)], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    first = json.loads((ext / "status.json").read_text())
+    with xr.open_dataset(ext / "profiles.nc") as ds:
+        created = ds.attrs["created"]
+    p = _run([*longer, "--quiet", "--resume", "--output", str(ext)], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    second = json.loads((ext / "status.json").read_text())
+    a = xr.open_dataset(ref / "profiles.nc")
+    b = xr.open_dataset(ext / "profiles.nc")
+    assert a.sizes == b.sizes and a.sizes["time"] == 6
+    for name in a.data_vars:
+        np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
+    from taichi_chute.config import config_from_toml
+    assert config_from_toml(b.attrs["config"]).time.duration == 1.8  # the extended config
+    assert b.attrs["created"] == created  # kept from the first invocation
+    assert second["wall_time"] == pytest.approx(
+        first["wall_time"] + second["wall_time_last_invocation"], rel=0.05)
 
 
 def test_arch_auto_falls_back_to_cpu_without_a_gpu(tmp_path):
