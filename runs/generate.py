@@ -83,7 +83,7 @@ def scenes() -> dict:
               {"name": "medium", "density": 2.0, "fraction": fm, "diameter": 1.0},
               {"name": "heavy", "density": 3.0, "fraction": fh, "diameter": 1.0}]
         out[rel] = (sp, 25.0, "mixed")
-    # the `fast` preset of benchmarks/speed_vs_error.py: softer contacts, dt = t_c/20
+    # the `fast` preset (benchmarks/speed_vs_error_steady.py): softer contacts, dt = t_c/20
     out["fast.toml"] = (binary(3.0, 0.5), 25.0, "mixed")
     result = {"default.toml": copy.deepcopy(DEFAULT_SCENE)}
     for seed, (rel, (sp, theta, arr)) in enumerate(out.items(), start=1):
