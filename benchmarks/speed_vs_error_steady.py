@@ -118,7 +118,7 @@ def chute_child(a):
         raise RuntimeError("prepared state does not match this scene (species differ)")
     v = start["velocities"].copy()
     if a.perturb > 0:
-        v += a.perturb * np.random.default_rng(12345).standard_normal(v.shape)
+        v += a.perturb * np.random.default_rng(a.perturb_seed).standard_normal(v.shape)
     sim.engine.set_theta(25.0)
     sim.engine.set_state(positions=start["positions"], velocities=v, omegas=start["omegas"])
     sim.phase, sim.flow_start_step = "flow", sim.step_count
@@ -242,6 +242,7 @@ def main():
                         ("precision", str, "f64"), ("skin", float, 0.15),
                         ("develop", float, 200.0), ("relax", float, 5.0),
                         ("window", float, 30.0), ("blocks", int, 6), ("perturb", float, 0.0),
+                        ("perturb_seed", int, 12345),
                         ("span", str, "full"), ("cost_span", float, 3.0), ("out", str, ""),
                         ("start", str, "")):
             ap.add_argument("--" + k, type=t, default=d)
@@ -262,6 +263,11 @@ def main():
     ap.add_argument("--box-study", action="store_true",
                     help="only the box comparison: the fast preset at --box and at 2 x --box "
                          "(same depth), each from its own developed flow")
+    ap.add_argument("--replicates", type=int, default=1,
+                    help="replicates of the reference (perturbed start) for the noise floor")
+    ap.add_argument("--merge-into", default=None, metavar="JSON",
+                    help="add the rows run now to an earlier result JSON (same scene; the "
+                         "reference must reproduce exactly) and rewrite its table")
     ap.add_argument("--rebuild", default=None, metavar="JSON",
                     help="rewrite the table and plot from a result JSON (rows whose run lost "
                          "particles through the base, and box rows, are dropped)")
@@ -286,14 +292,19 @@ def main():
     if a.quick:
         a.n, a.box, a.develop, a.relax, a.window, a.blocks = 150, 5.0, 2.0, 0.5, 2.0, 4
     tag = ("_mono" if a.mono else "") + (f"_{a.tag}" if a.tag else "")
-    settings = SETTINGS_MONO if a.mono else SETTINGS_MIX
+    settings = list(SETTINGS_MONO if a.mono else SETTINGS_MIX)
+    k_rep = next(i for i, s_ in enumerate(settings) if s_[0] == "replicate of reference")
+    settings[k_rep + 1:k_rep + 1] = [(f"replicate {k} of reference",) + settings[k_rep][1:]
+                                     for k in range(2, a.replicates + 1)]
     if a.box_study:
         settings = [s for s in settings if s[6] == "box" or s[0] == COMPARE_TO["fast, box x2"]]
     else:
         settings = [s for s in settings if s[6] != "box"]
     only = None
     if a.only is not None:
-        only = set(a.only.split(";")) | {"reference t_c/100", "t_c/50 (default)"}
+        only = set(a.only.split(";")) | {"reference t_c/100"}
+        if not a.merge_into:
+            only.add("t_c/50 (default)")
         only |= {COMPARE_TO[k] for k in list(only) if k in COMPARE_TO}
     os.makedirs(CACHE, exist_ok=True)
     common = ["--mono"] if a.mono else []
@@ -322,7 +333,8 @@ def main():
                 "--relax", str(a.relax), "--window", str(a.window), "--blocks", str(a.blocks),
                 "--start", starts[f], "--span", span, *common]
         if name.startswith("replicate"):
-            args += ["--perturb", "1e-6"]
+            k = 1 if name == "replicate of reference" else int(name.split()[1])
+            args += ["--perturb", "1e-6", "--perturb_seed", str(12344 + k)]
         t0 = time.perf_counter()
         ch = run_child(args, timeout=7200)
         runs[name] = ch
@@ -341,6 +353,20 @@ def main():
         if ch.get("lost_particles_at_end"):
             raise RuntimeError(f"{name}: {ch['lost_particles_at_end']} particles fell through "
                                "the base")
+    if a.merge_into:
+        with open(a.merge_into) as fh:
+            old = json.load(fh)
+        same = old["runs"]["reference t_c/100"]["blocks"] == runs["reference t_c/100"]["blocks"]
+        if not same:
+            raise RuntimeError("the reference did not reproduce the merged file's reference")
+        names = [r["setting"] for r in rows if r["setting"] != "reference t_c/100"]
+        rows = [r for r in old["rows"] if r["setting"] not in names] + [
+            r for r in rows if r["setting"] != "reference t_c/100"]
+        order = [s_[0] for s_ in settings]
+        rows.sort(key=lambda r: order.index(r["setting"]) if r["setting"] in order else 99)
+        runs = {**old["runs"], **runs}
+        develop = {float(k): v for k, v in old["develop"].items()}
+        tag = os.path.basename(a.merge_into)[len("speed_vs_error_steady"):-len(".json")]
     write_outputs(a, tag, rows, runs, develop)
 
 
@@ -366,7 +392,15 @@ def write_outputs(a, tag, rows, runs, develop):
         r["study_wall_s_per_time_unit"] = (STUDY_N / rate) * rel / r["dt"] if rate else None
     mix = "monodisperse (two tags)" if a.mono else "rho = 3, 50/50"
     ref_stats = block_stats(ref)
-    rep = next((r for r in rows if r["setting"].startswith("replicate")), None)
+    reps = [r for r in rows if r["setting"].startswith("replicate") and "err_vx" in r]
+    rep = None
+    if reps:
+        # noise floor: RMS over the replicates of their error against the reference
+        rep = {f"err_{k}": float(np.sqrt(np.mean([r[f"err_{k}"] ** 2 for r in reps])))
+               for k in ("vx", "phi", "fL", "com")}
+        rep["n"] = len(reps)
+        rep["range"] = {k: (min(r[f"err_{k}"] for r in reps), max(r[f"err_{k}"] for r in reps))
+                        for k in ("vx", "phi", "fL", "com")}
     lines = [
         f"# Speed against error from a common developed flow\n",
         f"Chute: {a.n} particles, {a.box:g}d x {a.box:g}d, {mix}, 25 degrees. Start: settle 6, "
@@ -385,13 +419,17 @@ def write_outputs(a, tag, rows, runs, develop):
         f"rate ({(rate or float('nan')) / 1e6:.2f} M p-steps/s), scaled by this setting's "
         f"per-particle cost relative to the default and by its dt. The box comparison is "
         f"against the fast preset in the small box.\n" + ("" if rep is None else (
-            f"\nThe replicate of the reference (same physics, velocities perturbed by 1e-6) "
-            f"gives the run-to-run noise directly: v_x {rep['err_vx']:.3f}, phi "
-            f"{rep['err_phi']:.4f}, f_L {rep['err_fL']:.4f}, COM {rep['err_com']:.3f} d. Block "
+            f"\n{rep['n']} replicate(s) of the reference (same physics, velocities perturbed by "
+            f"1e-6, each with its own random perturbation) give the run-to-run noise directly "
+            f"(RMS over replicates, range in brackets): v_x {rep['err_vx']:.3f} "
+            f"[{rep['range']['vx'][0]:.3f}-{rep['range']['vx'][1]:.3f}], phi "
+            f"{rep['err_phi']:.4f} [{rep['range']['phi'][0]:.4f}-{rep['range']['phi'][1]:.4f}], "
+            f"f_L {rep['err_fL']:.4f} [{rep['range']['fL'][0]:.4f}-"
+            f"{rep['range']['fL'][1]:.4f}], COM {rep['err_com']:.3f} d. Block "
             f"standard errors miss fluctuations slower than a block (the kinetic energy drifts by "
             f"up to the last column's amount within a window, and the whole profile moves with "
             f"it), so **bold** needs both: chi-square-resolved against the block noise and more "
-            f"than twice the replicate's error.\n")),
+            f"than twice the replicates' RMS error.\n")),
         "| setting | dt | ns CPU / p-step | scene CPU s per t.u. | speed-up vs default | "
         "study wall s per t.u. | "
         "collision e err | t_c err | v_x err (noise) | v_x bias | phi err (noise) | "
@@ -406,7 +444,8 @@ def write_outputs(a, tag, rows, runs, develop):
     def resolved(r, k):
         if not r.get(f"resolved_{k}"):
             return False
-        return rep is None or r is rep or r[f"err_{k}"] > 2.0 * rep[f"err_{k}"]
+        return (rep is None or r["setting"].startswith("replicate")
+                or r[f"err_{k}"] > 2.0 * rep[f"err_{k}"])
 
     def cell(r, k, fmt):
         if f"err_{k}" not in r:
