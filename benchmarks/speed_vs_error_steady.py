@@ -43,30 +43,31 @@ from benchmarks._common import CACHE, RESULTS, run_child, save_json  # noqa: E40
 STUDY_N = 10000
 HERE = os.path.dirname(os.path.abspath(__file__))
 
-# name, k_n, steps per contact, precision, skin, box factor, measured span ("full" or "cost")
-SETTINGS_MONO = [
-    ("reference t_c/100", 2e5, 100, "f64", 0.15, 1, "full"),
-    ("replicate of reference", 2e5, 100, "f64", 0.15, 1, "full"),
-    ("t_c/10", 2e5, 10, "f64", 0.15, 1, "full"),
-    ("t_c/20", 2e5, 20, "f64", 0.15, 1, "full"),
-    ("t_c/30", 2e5, 30, "f64", 0.15, 1, "full"),
-    ("t_c/50 (default)", 2e5, 50, "f64", 0.15, 1, "full"),
-    ("k_n 6e4", 6e4, 50, "f64", 0.15, 1, "full"),
-    ("k_n 2e4", 2e4, 50, "f64", 0.15, 1, "full"),
-    ("fast: k_n 2e4, t_c/20", 2e4, 20, "f64", 0.15, 1, "full"),
-    ("f32", 2e5, 50, "f32", 0.15, 1, "full"),
-    ("skin 0.3", 2e5, 50, "f64", 0.3, 1, "cost"),
-    ("fast, skin 0.3", 2e4, 20, "f64", 0.3, 1, "cost"),
-    ("fast, box x2", 2e4, 20, "f64", 0.15, 2, "box"),
-]
-SETTINGS_MIX = [
-    ("reference t_c/100", 2e5, 100, "f64", 0.15, 1, "full"),
-    ("replicate of reference", 2e5, 100, "f64", 0.15, 1, "full"),
-    ("t_c/50 (default)", 2e5, 50, "f64", 0.15, 1, "full"),
-    ("fast: k_n 2e4, t_c/20", 2e4, 20, "f64", 0.15, 1, "full"),
-    ("fast, f32", 2e4, 20, "f32", 0.15, 1, "full"),
-    ("fast, box x2", 2e4, 20, "f64", 0.15, 2, "box"),
-]
+# name -> k_n, steps per contact, precision, skin, box factor, measured span ("full": relax +
+# window with profiles; "cost": a short span for the cost only; "box": only with --box-study)
+SETTING = {
+    "reference t_c/100": (2e5, 100, "f64", 0.15, 1, "full"),
+    "replicate of reference": (2e5, 100, "f64", 0.15, 1, "full"),
+    "t_c/10": (2e5, 10, "f64", 0.15, 1, "full"),
+    "t_c/20": (2e5, 20, "f64", 0.15, 1, "full"),
+    "t_c/30": (2e5, 30, "f64", 0.15, 1, "full"),
+    "t_c/50 (default)": (2e5, 50, "f64", 0.15, 1, "full"),
+    "k_n 6e4": (6e4, 50, "f64", 0.15, 1, "full"),
+    "k_n 2e4": (2e4, 50, "f64", 0.15, 1, "full"),
+    "fast: k_n 2e4, t_c/20": (2e4, 20, "f64", 0.15, 1, "full"),
+    "f32": (2e5, 50, "f32", 0.15, 1, "full"),
+    "fast, f32": (2e4, 20, "f32", 0.15, 1, "full"),
+    "skin 0.3": (2e5, 50, "f64", 0.3, 1, "cost"),
+    "fast, skin 0.3": (2e4, 20, "f64", 0.3, 1, "cost"),
+    "fast, box x2": (2e4, 20, "f64", 0.15, 2, "box"),
+}
+SETTINGS_MONO = [(k,) + SETTING[k] for k in (
+    "reference t_c/100", "replicate of reference", "t_c/10", "t_c/20", "t_c/30",
+    "t_c/50 (default)", "k_n 6e4", "k_n 2e4", "fast: k_n 2e4, t_c/20", "f32", "skin 0.3",
+    "fast, skin 0.3", "fast, box x2")]
+SETTINGS_MIX = [(k,) + SETTING[k] for k in (
+    "reference t_c/100", "replicate of reference", "t_c/50 (default)", "fast: k_n 2e4, t_c/20",
+    "fast, f32", "fast, box x2")]
 # the box comparison is made at the fast preset against the fast preset in the small box: the
 # box effect does not depend on the time step, and the large box costs 4x per time unit
 COMPARE_TO = {"fast, box x2": "fast: k_n 2e4, t_c/20"}
@@ -88,6 +89,11 @@ def make_config(a, k_n, spc, precision, skin):
     return cfg
 
 
+def count_below_base(positions, base_positions) -> int:
+    """Particles whose centre is under the lowest base centre (the runner guard's criterion)."""
+    return int((np.asarray(positions)[:, 1] < np.asarray(base_positions)[:, 1].min()).sum())
+
+
 def prepare_child(a):
     """Settle, tilt and develop the flow with the fast preset; save the state."""
     from taichi_chute import Simulation
@@ -100,7 +106,7 @@ def prepare_child(a):
         t.append(sim.flow_time)
         ke.append(sim.kinetic_energy() / sim.n_particles)
     s = sim.state()
-    lost = int((s["positions"][:, 1] < s["base_positions"][:, 1].min()).sum())
+    lost = count_below_base(s["positions"], s["base_positions"])
     if lost:
         raise RuntimeError(f"{lost} particles fell through the base while preparing the start")
     np.savez(a.out, positions=s["positions"], velocities=s["velocities"], omegas=s["omegas"],
@@ -162,9 +168,9 @@ def chute_child(a):
                 next_block += block_len
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     steps = sim.step_count - steps0
-    y_floor = float(sim.state()["base_positions"][:, 1].min())
-    lost_start = int((start["positions"][:, 1] < y_floor).sum())
-    lost = int((sim.state()["positions"][:, 1] < y_floor).sum())
+    end = sim.state()
+    lost_start = count_below_base(start["positions"], end["base_positions"])
+    lost = count_below_base(end["positions"], end["base_positions"])
     print(json.dumps({"blocks": blocks, "block_ke": block_ke, "com": com, "com_t": com_t,
                       "dt": sim.dt, "steps": steps, "cpu_s": cpu, "wall_s": wall,
                       "cpu_s_per_particle_step": cpu / (steps * a.n),
