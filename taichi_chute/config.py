@@ -109,6 +109,10 @@ class OutputConfig:
     directory: str = "out/default"
     checkpoint_interval: float = 50.0  # simulated time between checkpoints
     quiet: bool = False
+    # flow time between extended-XYZ particle snapshots (taichi_chute/snapshot.py); None or 0:
+    # none. Optional so that configs without snapshots do not carry the keys at all
+    snapshot_interval: Optional[float] = None
+    snapshot_base: Optional[bool] = None  # true: the fixed base particles too (default false)
 
 
 @dataclass
@@ -535,6 +539,13 @@ def _check(cfg: Config) -> None:
     if not out.directory.strip():
         raise ConfigError("output.directory", "must be a non-empty path")
     _check_range("output.checkpoint_interval", out.checkpoint_interval, lo=0.0, lo_open=True)
+    if out.snapshot_interval is not None:
+        _check_range("output.snapshot_interval", out.snapshot_interval, lo=0.0)
+        if out.snapshot_interval > 0 and not _is_multiple(out.snapshot_interval,
+                                                          sa.sample_interval):
+            raise ConfigError("output.snapshot_interval",
+                              f"{_fmt(out.snapshot_interval)}; allowed: 0 (off) or a whole "
+                              f"multiple of sampling.sample_interval = {_fmt(sa.sample_interval)}")
 
 
 # ---- public entry points --------------------------------------------------------------------

@@ -5,12 +5,19 @@ and writes one averaged window every ``sampling.window`` to ``OUTPUT/profiles.nc
 of the full state (including the partial window's accumulators) is written atomically every
 ``output.checkpoint_interval``; ``--resume`` continues bit for bit from it.
 
+``--dry-run`` validates, prints what the config means as one JSON object (the resolved contact
+set per pair, dt, memory and cost estimates; taichi_chute/resources.py) and writes nothing.
+A finished run also leaves ``OUTPUT/summary.png`` (taichi_chute/summary_plot.py; ``--no-plot``
+skips it) and, with ``output.snapshot_interval``, extended XYZ snapshots under
+``OUTPUT/snapshots/`` (taichi_chute/snapshot.py).
+
 Exit status: 0 finished, 2 bad configuration (nothing written), 3 stopped by a run-time guard
 (NaN/inf, overlap, particle below the base; the last good checkpoint is kept), 1 other errors.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import sys
@@ -19,7 +26,8 @@ import time as _time
 import numpy as np
 
 from . import io as tio
-from .config import ConfigError, config_to_toml, load_config
+from . import resources
+from .config import ConfigError, config_to_toml, load_config, read_toml
 from .steady import SteadyStateDetector
 
 #: a relative overlap (of the contact's diameter sum) beyond this stops the run
@@ -43,6 +51,11 @@ def _parse(argv):
     p.add_argument("--output", help="output directory (overrides output.directory)")
     p.add_argument("--stop-at-steady", action="store_true",
                    help="stop once the steady state is detected")
+    p.add_argument("--dry-run", action="store_true",
+                   help="validate, print the resolved contact set, dt and memory/cost "
+                   "estimates as one JSON object, and exit without running or writing")
+    p.add_argument("--no-plot", action="store_true",
+                   help="do not draw OUTPUT/summary.png at the end")
     return p.parse_args(argv)
 
 
@@ -102,11 +115,15 @@ def check_health(sim):
 
 
 def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool = False,
-        log=print) -> dict:
+        log=print, plot: bool = True) -> dict:
     """Run ``cfg`` to completion (or steady state); return a summary dict."""
     from .reduce import StripReducer
     from .simulation import Simulation
+    from .snapshot import write_snapshot
 
+    # before anything is created or allocated: an output path that is a file, or a scene the
+    # machine's memory cannot hold, is a configuration error (ConfigError), not a traceback
+    resources.preflight(cfg)
     out = cfg.output.directory
     paths = tio.run_paths(out)
     os.makedirs(out, exist_ok=True)
@@ -168,6 +185,16 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         + (f" (resumed at step {sim.step_count})" if resumed else ""))
     progress = Progress(sim, total_steps, quiet)
     last_ck = sim.step_count
+    # snapshots every snap_samples samples of the flow phase (the interval is validated to be a
+    # multiple of sample_interval), numbered by flow time / interval so a resumed run rewrites
+    # the same names with the same (bit-exact) content
+    snap_samples = int(round((cfg.output.snapshot_interval or 0.0) / smp.sample_interval))
+    snap_base = bool(cfg.output.snapshot_base)
+
+    def maybe_snapshot():
+        k, r = divmod(sim.step_count - sim.flow_start_step, sample_steps)
+        if snap_samples > 0 and r == 0 and k % snap_samples == 0:
+            write_snapshot(out, k // snap_samples, sim, include_base=snap_base)
 
     def checkpoint():
         nonlocal last_ck
@@ -195,6 +222,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         sim.tilt(cfg.scene.theta, tc.tilt_time)
         check_health(sim)
         checkpoint()
+        maybe_snapshot()
     # ---- flow: sample, average, write
     steady_time = steady.steady_time
     fault = os.environ.get("TAICHI_CHUTE_INJECT_NAN")  # "STEP:PARTICLE", for the guard tests
@@ -209,6 +237,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         # the guards cost about one force pass per sample (every ~1000 steps): a fault is
         # caught within one sample interval, before it reaches a window or a checkpoint
         check_health(sim)
+        maybe_snapshot()
         reducer.sample()
         if reducer.n_samples >= samples_per_window:
             data = reducer.window(cfg.scene.box_x * cfg.scene.box_z)
@@ -253,7 +282,40 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
             "centre of mass on a plateau)")
     log(f"wrote {summary['output']} ({windows_done} windows) in {wall:.1f} s")
     sim.close()
+    if plot:
+        summary["summary_png"] = _plot(paths.profiles, log)
+    if not quiet:
+        _next_steps(cfg, summary, log)
     return summary
+
+
+def _plot(profiles: str, log):
+    from .summary_plot import SUMMARY_NAME, write_summary
+
+    path = os.path.join(os.path.dirname(profiles), SUMMARY_NAME)
+    try:
+        write_summary(profiles, path)
+    except Exception as e:  # noqa: BLE001 - the Dataset is safe; a picture is not worth exit 1
+        print(f"warning: could not draw {path} ({type(e).__name__}: {e}); redraw with "
+              f"python -m taichi_chute.summary_plot {profiles}", file=sys.stderr)
+        return None
+    log(f"picture: {os.path.abspath(path)}")
+    return os.path.abspath(path)
+
+
+def _next_steps(cfg, summary, log):
+    """What a newcomer can do with the run just finished."""
+    out = cfg.output.directory
+    cfg_path = os.path.join(out, "config.toml")
+    longer = 2.0 * cfg.time.duration
+    log("next:")
+    log(f"  run longer (continues from the checkpoint): python -m taichi_chute.run {cfg_path} "
+        f"--resume --set time.duration={longer:g}")
+    log(f"  open the Dataset: python -c \"import xarray as xr; "
+        f"print(xr.open_dataset('{summary['output']}'))\"  (schema: docs/dataset.md)")
+    if cfg.output.snapshot_interval:
+        log(f"  particles: {os.path.join(os.path.abspath(out), 'snapshots')}/snapshot_*.xyz "
+            "(extended XYZ: OVITO, ASE)")
 
 
 def main(argv=None) -> int:
@@ -264,7 +326,25 @@ def main(argv=None) -> int:
     if args.quiet:
         overrides.append("output.quiet=true")
     try:
+        if args.config is not None and not _sets_anything(read_toml(args.config)):
+            # an empty file would run the dataclass defaults, the study's 10 000-particle scene
+            # at k_n 2e5 (hours), not the small default scene: almost surely a mistake
+            raise ConfigError(args.config, "the config file sets nothing (empty or comments "
+                              "only), so it would silently run the built-in study-size "
+                              "defaults; allowed: a file that sets at least one key, or no "
+                              "CONFIG argument for the small default scene")
         cfg = load_config(args.config, overrides)
+        if args.dry_run:
+            # the memory check only warns here: a dry run is also how one sizes a run for a
+            # bigger machine than this one
+            resources.check_output_directory(cfg)
+            report = resources.resolve(cfg)
+            if report["fits_machine_memory"] is False:
+                print(f"warning: {resources.memory_message(cfg)}; a run here would be refused",
+                      file=sys.stderr)
+            print(json.dumps(report, indent=1))
+            return 0
+        resources.preflight(cfg)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -273,7 +353,8 @@ def main(argv=None) -> int:
         return 2
     out = cfg.output.directory
     try:
-        run(cfg, resume=args.resume, quiet=cfg.output.quiet, stop_at_steady=args.stop_at_steady)
+        run(cfg, resume=args.resume, quiet=cfg.output.quiet, stop_at_steady=args.stop_at_steady,
+            plot=not args.no_plot)
     except GuardError as e:
         print(f"error: run stopped by a guard: {e}; last good checkpoint kept in {out}",
               file=sys.stderr)
@@ -287,6 +368,12 @@ def main(argv=None) -> int:
             tio.write_status(out, "failed", error=f"{type(e).__name__}: {e}")
         raise
     return 0
+
+
+def _sets_anything(raw) -> bool:
+    if isinstance(raw, dict):
+        return any(_sets_anything(v) for v in raw.values())
+    return True
 
 
 if __name__ == "__main__":

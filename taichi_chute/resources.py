@@ -1,0 +1,256 @@
+"""What a config means before it runs: the resolved contact set, memory and cost estimates, and
+the checks that refuse a run the machine cannot hold (numpy only; no Taichi).
+
+Used by ``python -m taichi_chute.run CONFIG --dry-run`` and by the runner's pre-flight checks,
+which run before the output directory is created or anything is allocated.
+"""
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+
+from . import physics
+from .config import Config, ConfigError, default_dt, pair_tables
+
+#: particle-steps per second per CPU core used for the cost *estimate*. Measured by
+#: benchmarks/throughput.py on the study scene (10 000 particles, developed flow, f64):
+#: 6.37 M particle-steps/s on 2 threads at k_n 2e5 (3.2 M per core) and 4.70 M/s on 2 threads
+#: with contacts ten times softer (2.35 M per core: the list is rebuilt more often); see
+#: benchmarks/results/throughput.json. Another machine, precision or scene size differs.
+PARTICLE_STEPS_PER_CORE_SECOND = 3.0e6
+
+#: resident memory of a Python process with Taichi, numpy, xarray and the compiled kernels
+#: before particle arrays count (benchmarks/results/throughput.json: 197 MB peak RSS for the
+#: whole 10 000-particle run, of which the arrays below are ~25 MB)
+PROCESS_BASE_BYTES = 200 * 2 ** 20
+
+_I32 = 4
+
+
+def _real_bytes(cfg: Config) -> int:
+    return 8 if cfg.engine.precision == "f64" else 4
+
+
+def neighbor_capacity(cfg: Config) -> int:
+    """Neighbour-list row length the engine allocates (Engine.default_capacity)."""
+    if cfg.engine.neighbor_capacity > 0:
+        return int(cfg.engine.neighbor_capacity)
+    d = [s.diameter for s in cfg.scene.species]
+    rc = (max(d) + cfg.engine.skin) / min(d)
+    return int(math.ceil(0.74 / (math.pi / 6.0) * (4.0 / 3.0) * math.pi * rc ** 3 * 1.4)) + 4
+
+
+def base_particle_count(cfg: Config) -> int:
+    """Expected number of fixed base particles (a base_thickness slice of a random packing at
+    scene.BASE_PACKING_FRACTION, plus ~10 % plugs from sealing); 0 for a flat base."""
+    sc = cfg.scene
+    if sc.base != "bumpy":
+        return 0
+    from .scene import BASE_PACKING_FRACTION
+    n = BASE_PACKING_FRACTION * sc.box_x * sc.box_z * sc.base_thickness / (math.pi / 6.0)
+    return int(math.ceil(1.1 * n))
+
+
+def msd_origins(cfg: Config) -> int:
+    sa = cfg.sampling
+    if "msd" not in sa.fields or not sa.msd_lags:
+        return 0
+    return max(int(round(l / sa.sample_interval)) for l in sa.msd_lags) + 1
+
+
+def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
+    """Bytes of the engine's, neighbour list's and reducer's fields that scale with the particle
+    count, by component (the same shapes Engine, NeighborList and StripReducer allocate)."""
+    n = cfg.scene.n_particles
+    nb = base_particle_count(cfg) if n_base is None else int(n_base)
+    R = _real_bytes(cfg)
+    C = neighbor_capacity(cfg)
+    friction = cfg.contact.friction > 0
+    flat = cfg.scene.base == "flat"
+    # x, v, w, f, tq, x_ref (3 reals each) and species; a frictional flat wall keeps a spring
+    particles = n * (6 * 3 * R + _I32) + (n * 3 * R if flat and friction else 0) + nb * 3 * R
+    # nbr, nbr_old, rev (int32) and pair_force, pair_torque_j (3 reals) per slot; xi, xi_old
+    # (3 reals) per slot with friction; count, count_old, half per row; two ints per item
+    slots = n * C * (3 * _I32 + 2 * 3 * R + (2 * 3 * R if friction else 0))
+    rows = n * 3 * _I32 + (n + nb) * 2 * _I32
+    reducer = msd_origins(cfg) * n * (R + _I32)
+    return {"particles": particles, "neighbor_list": slots + rows, "msd_origins": reducer}
+
+
+def host_bytes(cfg: Config, n_base: Optional[int] = None) -> int:
+    """numpy copies that coexist with the fields at the peak: the scene arrays, and a checkpoint
+    (every field that get_state(history=True) copies out, positions etc. in float64)."""
+    n = cfg.scene.n_particles
+    nb = base_particle_count(cfg) if n_base is None else int(n_base)
+    R = _real_bytes(cfg)
+    C = neighbor_capacity(cfg)
+    friction = cfg.contact.friction > 0
+    scene = n * (2 * 3 * 8 + _I32) + nb * 3 * 8
+    checkpoint = n * (3 * 3 * 8 + 3 * 3 * R + _I32) + n * (C * _I32 + _I32)
+    if friction:
+        checkpoint += n * C * 3 * R
+    checkpoint += msd_origins(cfg) * n * (R + _I32)  # the reducer's origins travel too
+    return scene + checkpoint
+
+
+def estimate_memory(cfg: Config) -> Dict[str, int]:
+    """Estimated peak resident memory of a run (bytes), with its parts."""
+    dev = device_bytes(cfg)
+    host = host_bytes(cfg)
+    total = PROCESS_BASE_BYTES + sum(dev.values()) + host
+    return {"total": int(total), "fields": int(sum(dev.values())), "host_copies": int(host),
+            "process_base": PROCESS_BASE_BYTES, **{k: int(v) for k, v in dev.items()}}
+
+
+def machine_memory() -> Dict[str, Optional[int]]:
+    """Physical and currently available memory of this machine (bytes; None if unknown)."""
+    total = avail = None
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        pass
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                key, _, rest = line.partition(":")
+                if key == "MemAvailable":
+                    avail = int(rest.split()[0]) * 1024
+                elif key == "MemTotal" and total is None:
+                    total = int(rest.split()[0]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return {"total": total, "available": avail}
+
+
+def estimate_cost(cfg: Config, threads: Optional[int] = None) -> Dict[str, Any]:
+    """Steps and particle-steps per simulated time unit and a CPU-seconds *estimate* from
+    PARTICLE_STEPS_PER_CORE_SECOND (wall time ~ cpu_seconds / cores on an idle machine)."""
+    dt = default_dt(cfg)
+    tm = cfg.time
+    n = cfg.scene.n_particles
+    per_time = n / dt
+    total_time = tm.settle_time + tm.tilt_time + tm.duration
+    cores = threads or cfg.engine.threads or os.cpu_count() or 1
+    cpu_per_time = per_time / PARTICLE_STEPS_PER_CORE_SECOND
+    return {
+        "steps_per_time_unit": 1.0 / dt,
+        "particle_steps_per_time_unit": per_time,
+        "cpu_seconds_per_time_unit_estimate": cpu_per_time,
+        "simulated_time": total_time,
+        "cpu_seconds_estimate": cpu_per_time * total_time,
+        "cores": int(cores),
+        "wall_seconds_estimate": cpu_per_time * total_time / cores,
+        "throughput_assumed_particle_steps_per_core_second": PARTICLE_STEPS_PER_CORE_SECOND,
+        "note": "estimate from a throughput measured on the study scene (benchmarks/results/"
+                "throughput.json); this machine, the precision and the scene size change it",
+    }
+
+
+def resolve_pairs(cfg: Config) -> List[Dict[str, Any]]:
+    """Every contact pair: flowing pairs i <= j ("light-heavy") and base contacts
+    ("light-base", m_eff = the flowing particle's mass), as the engine will use them."""
+    t = pair_tables(cfg)
+    names = [s.name for s in cfg.scene.species]
+    rows = []
+
+    def row(name, m_eff, gamma_n):
+        return {"pair": name, "m_eff": float(m_eff), "k_n": t.k_n, "k_t": t.k_t,
+                "gamma_n": float(gamma_n), "gamma_t": t.gamma_t,
+                "restitution": float(physics.restitution(t.k_n, m_eff, gamma_n)),
+                "contact_time": float(physics.contact_time(t.k_n, m_eff, gamma_n))}
+
+    for i in range(len(names)):
+        for j in range(i, len(names)):
+            rows.append(row(f"{names[i]}-{names[j]}", t.m_eff[i, j], t.gamma_n[i, j]))
+    for i in range(len(names)):
+        rows.append(row(f"{names[i]}-base", t.mass[i], t.gamma_n_base[i]))
+    return rows
+
+
+def resolve(cfg: Config) -> Dict[str, Any]:
+    """The dry-run report: one JSON-able dict of what ``cfg`` means."""
+    ct = cfg.contact
+    mem = estimate_memory(cfg)
+    t = pair_tables(cfg)
+    out = {
+        "dt": default_dt(cfg),
+        "steps_per_contact": (cfg.time.steps_per_contact if cfg.time.dt is None
+                              else physics.shortest_contact_time(t) / cfg.time.dt),
+        "pairs": resolve_pairs(cfg),
+        "damping": ct.damping,
+        "friction": t.mu,
+    }
+    if hasattr(ct, "softening"):
+        out["softening"] = float(getattr(ct, "softening", 1.0))
+    out.update({
+        "n_particles": cfg.scene.n_particles,
+        "n_base_particles_estimate": base_particle_count(cfg),
+        "memory_bytes_estimate": mem["total"],
+        "memory_breakdown_bytes": {k: v for k, v in mem.items() if k != "total"},
+        "machine_memory_bytes": machine_memory()["total"],
+        "fits_machine_memory": fits_memory(cfg),
+        "cost": estimate_cost(cfg),
+        "output_directory": os.path.abspath(cfg.output.directory),
+    })
+    return out
+
+
+def _gib(b: float) -> str:
+    return f"{b / 2 ** 30:.3g} GiB"
+
+
+def fits_memory(cfg: Config) -> Optional[bool]:
+    """Whether the estimate fits this machine's physical memory (None: memory unknown)."""
+    have = machine_memory()["total"]
+    return None if have is None else estimate_memory(cfg)["total"] <= have
+
+
+def memory_message(cfg: Config) -> str:
+    need = estimate_memory(cfg)["total"]
+    have = machine_memory()["total"] or 0
+    per = (need - PROCESS_BASE_BYTES) / max(cfg.scene.n_particles, 1)
+    fit = int((have - PROCESS_BASE_BYTES) / per) if have > PROCESS_BASE_BYTES else 0
+    return (f"scene.n_particles: {cfg.scene.n_particles} needs about {_gib(need)} of memory "
+            f"(estimate) but this machine has {_gib(have)}; allowed here: n_particles <= "
+            f"~{fit}")
+
+
+def check_memory(cfg: Config) -> None:
+    """Refuse (ConfigError naming scene.n_particles) a run whose estimated memory exceeds the
+    machine's physical memory (the estimate is checked before anything is allocated)."""
+    if fits_memory(cfg) is False:
+        msg = memory_message(cfg)
+        raise ConfigError("scene.n_particles", msg.split(": ", 1)[1])
+
+
+def check_output_directory(cfg: Config) -> None:
+    """Refuse an output.directory that is (or lies under) an existing non-directory."""
+    path = os.path.abspath(cfg.output.directory)
+    probe = path
+    while True:
+        if os.path.exists(probe):
+            if not os.path.isdir(probe):
+                what = "is" if probe == path else f"lies under {probe!r}, which is"
+                raise ConfigError("output.directory",
+                                  f"{cfg.output.directory!r} {what} an existing file; allowed: "
+                                  "a directory or a path that does not exist yet")
+            return
+        parent = os.path.dirname(probe)
+        if parent == probe:
+            return
+        probe = parent
+
+
+def preflight(cfg: Config) -> None:
+    """Checks that need the machine, run before anything is created or allocated."""
+    check_output_directory(cfg)
+    check_memory(cfg)
+
+
+__all__ = ["resolve", "resolve_pairs", "estimate_memory", "estimate_cost", "machine_memory",
+           "device_bytes", "preflight", "check_memory", "check_output_directory",
+           "PARTICLE_STEPS_PER_CORE_SECOND"]
+_ = np
