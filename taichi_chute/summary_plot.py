@@ -49,7 +49,7 @@ def draw(ds: xr.Dataset, title: Optional[str] = None):
     n = ds.sizes.get("time", 0)
     if n:
         t0, t1 = (float(v) for v in ds["time_bounds"].values[-1])
-        when = f"last window, t = {t0:g} to {t1:g}"
+        when = f"last window, t = {t0:.4g} to {t1:.4g}"
     else:
         when = "no window written yet"
 

@@ -412,7 +412,8 @@ def test_config_fields_unchanged():
                      duration=100.0, stop_at_steady=False),
         "sampling": dict(sample_interval=0.1, window=20.0, strip_width=1.0,
                          fields=list(SAMPLING_FIELDS[:-1]), msd_lags=[0.5, 1.0, 2.0, 4.0]),
-        "output": dict(directory="out/default", checkpoint_interval=50.0, quiet=False),
+        "output": dict(directory="out/default", checkpoint_interval=50.0, quiet=False,
+                       snapshot_interval=None, snapshot_base=None),
         "engine": dict(arch="cpu", precision="f64", threads=None, skin=0.15, neighbor_capacity=0),
     }
     cfg = Config()

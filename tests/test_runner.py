@@ -145,6 +145,11 @@ def test_cli_default_scene_shortened(tmp_path):
               "--output", str(out)], cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert str(out) in p.stdout
+    # the picture next to the Dataset, and what to do next
+    assert f"picture: {out / 'summary.png'}" in p.stdout
+    assert (out / "summary.png").read_bytes()[:4] == b"\x89PNG"
+    assert f"{out / 'config.toml'} --resume --set time.duration=1.6" in p.stdout
+    assert "xr.open_dataset(" in p.stdout
     ds = xr.open_dataset(out / "profiles.nc")
     assert ds.sizes["time"] == 2 and ds.sizes["species"] == 2
     assert set(ds.packing_fraction.dims) == {"time", "y", "species"}
