@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-ase_io = pytest.importorskip("ase.io")
+import ase.io as ase_io  # noqa: E402  (a test dependency: pyproject [test])
 
 from taichi_chute.snapshot import PROPERTIES, extxyz_text, snapshot_path  # noqa: E402
 
