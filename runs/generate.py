@@ -83,12 +83,15 @@ def scenes() -> dict:
               {"name": "medium", "density": 2.0, "fraction": fm, "diameter": 1.0},
               {"name": "heavy", "density": 3.0, "fraction": fh, "diameter": 1.0}]
         out[rel] = (sp, 25.0, "mixed")
-    # the `fast` preset (benchmarks/speed_vs_error_steady.py): softer contacts, dt = t_c/20
+    # the `fast` preset: softer contacts with the same restitution, dt = t_c/20
     out["fast.toml"] = (binary(3.0, 0.5), 25.0, "mixed")
     result = {"default.toml": copy.deepcopy(DEFAULT_SCENE)}
     for seed, (rel, (sp, theta, arr)) in enumerate(out.items(), start=1):
         result[rel] = _scene(rel, sp, theta, arr, seed)
-    result["fast.toml"]["contact"] = dict(result["fast.toml"].get("contact", {}), k_n=2.0e4)
+    # Softened tenfold with the material kept (contact.softening: k_n 2e4 effective, gamma_n and
+    # gamma_t scaled by 1/sqrt(10), so every pair's restitution is the stiff set's); lowering
+    # k_n alone would change the material (benchmarks/segregation_error.py measures both).
+    result["fast.toml"]["contact"] = dict(result["fast.toml"].get("contact", {}), softening=10.0)
     result["fast.toml"]["time"] = dict(result["fast.toml"].get("time", {}),
                                        steps_per_contact=20.0)
     return result

@@ -15,6 +15,7 @@ import difflib
 import math
 import re
 import typing
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple, Union
 
@@ -83,6 +84,10 @@ class ContactConfig:
     restitution: float = 0.88  # used when damping = "restitution": same e for every pair
     gamma_t: float = 0.0
     friction: float = 0.5  # Coulomb mu; 0 compiles a frictionless scene without history
+    # s >= 1: contacts s times softer with the same material (k_n, k_t / s; gamma_n, gamma_t /
+    # sqrt(s)): every pair's restitution, the damping ratio and friction are kept, contacts last
+    # sqrt(s) longer and dt = t_c/steps_per_contact follows (physics.build_tables)
+    softening: float = 1.0
 
 
 @dataclass
@@ -333,7 +338,7 @@ def pair_tables(cfg: Config):
     sc, ct = cfg.scene, cfg.contact
     return physics.build_tables([s.density for s in sc.species], [s.diameter for s in sc.species],
                                 ct.k_n, ct.k_t, ct.damping, ct.gamma_n, ct.restitution,
-                                ct.gamma_t, ct.friction)
+                                ct.gamma_t, ct.friction, ct.softening)
 
 
 def min_contact_time(cfg: Config) -> float:
@@ -468,6 +473,7 @@ def _check(cfg: Config) -> None:
     _check_range("contact.restitution", ct.restitution, lo=0.0, hi=1.0, lo_open=True)
     _check_range("contact.gamma_t", ct.gamma_t, lo=0.0)
     _check_range("contact.friction", ct.friction, lo=0.0)
+    _check_range("contact.softening", ct.softening, lo=1.0)
     try:
         pair_tables(cfg)
     except ValueError:
@@ -548,6 +554,14 @@ def config_from_dict(d: Dict[str, Any]) -> Config:
         raise ConfigError("config", f"expected a table, got {_typename(d)}")
     cfg = _build(Config, copy.deepcopy(d), "")
     _check(cfg)
+    contact = d.get("contact")
+    if isinstance(contact, dict):
+        for k in INACTIVE_CONTACT_KEYS[cfg.contact.damping]:
+            default = getattr(ContactConfig(), k)
+            if k in contact and contact[k] != default:
+                warnings.warn(f"contact.{k} = {_fmt(getattr(cfg.contact, k))} has no effect with "
+                              f"contact.damping = {cfg.contact.damping!r}; it is ignored",
+                              stacklevel=2)
     return cfg
 
 
@@ -711,9 +725,25 @@ def toml_value(v) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+#: contact keys that only one damping convention reads; the other convention ignores them
+INACTIVE_CONTACT_KEYS = {"gamma": ("restitution",), "restitution": ("gamma_n",)}
+
+
+def _drop_inactive(d: Dict[str, Any]) -> Dict[str, Any]:
+    contact = d.get("contact")
+    if isinstance(contact, dict):
+        for k in INACTIVE_CONTACT_KEYS.get(contact.get("damping", "gamma"), ()):
+            contact.pop(k, None)
+    return d
+
+
 def config_to_toml(cfg: Config) -> str:
-    """The full config as TOML text; ``config_from_toml`` of it gives an equal Config."""
-    d = config_to_dict(cfg)
+    """The full config as TOML text; ``config_from_toml`` of it gives an equal Config.
+
+    Keys the damping convention does not read (``restitution`` with ``damping = "gamma"``,
+    ``gamma_n`` with ``damping = "restitution"``) are left out, so a written config never
+    carries a value that has no effect."""
+    d = _drop_inactive(config_to_dict(cfg))
     lines = ["# taichi-chute config (lengths in d, time in sqrt(d/g), masses in m_lightest)"]
     for sec in SECTIONS:
         body = d.get(sec, {})

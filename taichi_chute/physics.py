@@ -62,7 +62,24 @@ def restitution(k_n: float, m_eff, gamma_n):
 
 
 def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=50.0,
-                 e=0.88, gamma_t=0.0, mu=0.5) -> PairTables:
+                 e=0.88, gamma_t=0.0, mu=0.5, softening=1.0) -> PairTables:
+    """Per-pair tables for the linear spring-dashpot.
+
+    ``softening`` s >= 1 makes the contacts s times softer while keeping the material: k_n and
+    k_t are divided by s and gamma_n, gamma_t by sqrt(s). Since w = sqrt(k_n/m_eff - gamma_n^2/4)
+    then scales by 1/sqrt(s) exactly, every pair's restitution e = exp(-gamma_n pi/(2w)) (base
+    contacts included), the ratio of tangential to normal damping and the tangential/normal
+    period ratio are unchanged, and every contact lasts sqrt(s) times longer (so a dt chosen as
+    t_c/N follows). Lowering k_n alone at fixed gamma_n would lower every restitution instead
+    (rho = 3: light-light 0.883 -> 0.673 at k_n 2e5 -> 2e4).
+    """
+    softening = float(softening)
+    if not softening >= 1.0:
+        raise ValueError(f"contact.softening must be >= 1, got {softening}")
+    k_t = 2.0 / 7.0 * k_n if k_t is None else k_t
+    k_n, k_t = k_n / softening, k_t / softening
+    root = np.sqrt(softening)
+    gamma_n, gamma_t = gamma_n / root, gamma_t / root
     mass = species_masses(densities, diameters)
     mi, mj = np.meshgrid(mass, mass, indexing="ij")
     m_eff = mi * mj / (mi + mj)
@@ -81,7 +98,7 @@ def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=5
             f"{2*np.sqrt(k_n/m_eff.max()):.4g} for the heaviest pair)")
     return PairTables(mass=mass, diameter=np.asarray(diameters, float), gamma_n=g,
                       gamma_n_base=gb, m_eff=m_eff, k_n=float(k_n),
-                      k_t=float(2.0 / 7.0 * k_n if k_t is None else k_t),
+                      k_t=float(k_t),
                       gamma_t=float(gamma_t), mu=float(mu))
 
 

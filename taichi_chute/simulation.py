@@ -37,7 +37,7 @@ class Simulation:
         self.species_names = [s.name for s in sc.species]
         self.tables = physics.build_tables(
             [s.density for s in sc.species], [s.diameter for s in sc.species], ct.k_n, ct.k_t,
-            ct.damping, ct.gamma_n, ct.restitution, ct.gamma_t, ct.friction)
+            ct.damping, ct.gamma_n, ct.restitution, ct.gamma_t, ct.friction, ct.softening)
         self.dt = physics.choose_dt(self.tables, cfg.time.dt, cfg.time.steps_per_contact)
         self.settings = _ti.init(cfg.engine.arch, cfg.engine.precision, cfg.engine.threads)
         from .engine import Engine  # compiles nothing yet, but needs taichi initialised
@@ -170,7 +170,7 @@ def contact_time_of(config: Config) -> float:
     ct, sc = config.contact, config.scene
     t = physics.build_tables([s.density for s in sc.species], [s.diameter for s in sc.species],
                              ct.k_n, ct.k_t, ct.damping, ct.gamma_n, ct.restitution,
-                             ct.gamma_t, ct.friction)
+                             ct.gamma_t, ct.friction, ct.softening)
     return physics.shortest_contact_time(t)
 
 

@@ -368,7 +368,11 @@ def test_run_file_contents():
     assert len({c.scene.seed for c in study.values()}) == len(study)
 
     fast = cfgs["fast.toml"]
-    assert (fast.contact.k_n, fast.time.steps_per_contact) == (2.0e4, 20.0)
+    # the fast preset softens the study's material (same k_n and gamma_n, softened tenfold), so
+    # every pair keeps the stiff set's restitution
+    assert (fast.contact.k_n, fast.contact.gamma_n, fast.contact.softening,
+            fast.time.steps_per_contact) == (2.0e5, 50.0, 10.0, 20.0)
+    assert "restitution" not in open(os.path.join(RUNS, "fast.toml")).read()
     c = cfgs["binary/rho10_fL0.2_theta29.toml"]
     assert [(s.name, s.density, s.fraction) for s in c.scene.species] == [
         ("light", 1.0, 0.2), ("heavy", 10.0, 0.8)]
