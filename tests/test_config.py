@@ -411,7 +411,7 @@ def test_config_fields_unchanged():
                       arrangement="mixed", seed=0,
                       lattice_spacing=1.1, initial_speed=0.5),
         "contact": dict(k_n=2.0e5, k_t=None, damping="gamma", gamma_n=50.0, restitution=0.88,
-                        gamma_t=0.0, friction=0.5),
+                        gamma_t=0.0, friction=0.5, softening=1.0),
         "time": dict(dt=None, steps_per_contact=50.0, settle_time=20.0, tilt_time=0.0,
                      duration=100.0, stop_at_steady=False),
         "sampling": dict(sample_interval=0.1, window=20.0, strip_width=1.0,
