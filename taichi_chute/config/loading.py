@@ -1,0 +1,47 @@
+"""Public entry points: build and validate a Config from data, a file or an existing Config."""
+from __future__ import annotations
+
+import copy
+import warnings
+from typing import Any, Dict, Optional, Sequence
+
+from .coerce import _build, _to_dict, _typename
+from .overrides import apply_overrides
+from .schema import DEFAULT_SCENE, INACTIVE_CONTACT_KEYS, Config, ConfigError, ContactConfig
+from .toml_io import read_toml
+from .validation import _check, _fmt
+
+
+def config_from_dict(d: Dict[str, Any]) -> Config:
+    """Build and validate a Config from nested plain data (e.g. parsed TOML).
+
+    Missing keys take the dataclass defaults; an unknown key, a wrong type or an out-of-range
+    value raises ConfigError. ``d`` is not modified."""
+    if not isinstance(d, dict):
+        raise ConfigError("config", f"expected a table, got {_typename(d)}")
+    cfg = _build(Config, copy.deepcopy(d), "")
+    _check(cfg)
+    contact = d.get("contact")
+    if isinstance(contact, dict):
+        for k in INACTIVE_CONTACT_KEYS[cfg.contact.damping]:
+            default = getattr(ContactConfig(), k)
+            if k in contact and contact[k] != default:
+                warnings.warn(f"contact.{k} = {_fmt(getattr(cfg.contact, k))} has no effect with "
+                              f"contact.damping = {cfg.contact.damping!r}; it is ignored",
+                              stacklevel=2)
+    return cfg
+
+
+def validate(cfg: Config) -> Config:
+    """Run every check on an already-built Config; returns a normalised copy (ints in float
+    fields become floats, list fields become fresh lists)."""
+    if not isinstance(cfg, Config):
+        raise ConfigError("config", f"expected a Config, got {type(cfg).__name__}")
+    return config_from_dict(_to_dict(cfg))
+
+
+def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> Config:
+    """Load a TOML scene file (or DEFAULT_SCENE when ``path`` is None), apply ``--set`` style
+    overrides and validate. Every failure is a one-line ConfigError."""
+    raw = copy.deepcopy(DEFAULT_SCENE) if path is None else read_toml(path)
+    return config_from_dict(apply_overrides(raw, overrides))

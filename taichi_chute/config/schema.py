@@ -1,0 +1,168 @@
+"""The config schema: one dataclass per TOML section, the allowed choices and the default scene.
+
+The TOML layout mirrors these classes one section per class::
+
+    [scene]  [[scene.species]]  [contact]  [time]  [sampling]  [output]  [engine]
+
+Every number is dimensionless: lengths in particle diameters d, masses in units of the
+lightest particle, time in sqrt(d/g).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional
+
+ARRANGEMENTS = ("mixed", "heavy_near_base", "light_near_base", "tagged")
+DAMPING_CONVENTIONS = ("gamma", "restitution")
+BASE_KINDS = ("bumpy", "flat")
+ARCHS = ("cpu", "cuda", "vulkan", "metal", "auto")
+PRECISIONS = ("f32", "f64")
+SAMPLING_FIELDS = (
+    "packing_fraction",
+    "particle_count",
+    "velocity",
+    "granular_temperature",
+    "stress",
+    "center_of_mass",
+    "kinetic_energy",
+    "msd",
+)
+
+
+@dataclass
+class Species:
+    name: str
+    density: float = 1.0
+    fraction: float = 1.0
+    diameter: float = 1.0
+
+
+@dataclass
+class SceneConfig:
+    box_x: float = 20.0
+    box_z: float = 20.0
+    n_particles: int = 10000
+    species: List[Species] = field(
+        default_factory=lambda: [
+            Species("light", 1.0, 0.5),
+            Species("heavy", 3.0, 0.5),
+        ]
+    )
+    base: str = "bumpy"  # "bumpy": 1.2 d slice of a random dense packing; "flat": frictional wall
+    base_thickness: float = 1.2
+    # smallest overlap (d) with which a particle could cross the bumpy base: thinner gaps are
+    # plugged (scene.seal_base); 0 keeps the raw slice, which can leak soft or fast particles
+    base_seal: float = 0.05
+    theta: float = 25.0  # degrees
+    arrangement: str = "mixed"
+    seed: int = 0
+    lattice_spacing: float = 1.1  # initial cubic lattice spacing, > max diameter (no contacts)
+    initial_speed: float = 0.5  # std of the random initial velocity components
+
+
+@dataclass
+class ContactConfig:
+    k_n: float = 2.0e5
+    k_t: Optional[float] = None  # None -> 2/7 k_n
+    damping: str = "gamma"
+    gamma_n: float = 50.0  # force -m_eff gamma_n v_n
+    restitution: float = 0.88  # used when damping = "restitution": same e for every pair
+    gamma_t: float = 0.0
+    friction: float = 0.5  # Coulomb mu; 0 compiles a frictionless scene without history
+    # s >= 1: contacts s times softer with the same material (k_n, k_t / s; gamma_n, gamma_t /
+    # sqrt(s)): every pair's restitution, the damping ratio and friction are kept, contacts last
+    # sqrt(s) longer and dt = t_c/steps_per_contact follows (physics.build_tables)
+    softening: float = 1.0
+
+
+@dataclass
+class TimeConfig:
+    dt: Optional[float] = None  # None -> t_c / steps_per_contact of the lightest pair
+    steps_per_contact: float = 50.0
+    settle_time: float = 20.0  # at theta = 0
+    tilt_time: float = 0.0  # 0 = tilt at once; > 0 ramps theta linearly
+    duration: float = 100.0  # after tilting
+    stop_at_steady: bool = False
+
+
+@dataclass
+class SamplingConfig:
+    sample_interval: float = 0.1
+    window: float = 20.0
+    strip_width: float = 1.0
+    fields: List[str] = field(default_factory=lambda: list(SAMPLING_FIELDS[:-1]))
+    msd_lags: List[float] = field(default_factory=lambda: [0.5, 1.0, 2.0, 4.0])
+
+
+@dataclass
+class OutputConfig:
+    directory: str = "out/default"
+    checkpoint_interval: float = 50.0  # simulated time between checkpoints
+    quiet: bool = False
+
+
+@dataclass
+class EngineConfig:
+    arch: str = "cpu"
+    precision: str = "f64"
+    threads: Optional[int] = None  # CPU threads; None -> all cores
+    skin: float = 0.15  # neighbour-list skin, d (benchmarks/throughput: speed only, no error)
+    neighbor_capacity: int = 0  # 0 -> sized from the scene; grows on overflow
+
+
+@dataclass
+class Config:
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
+    time: TimeConfig = field(default_factory=TimeConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    engine: EngineConfig = field(default_factory=EngineConfig)
+
+
+SECTIONS = ("scene", "contact", "time", "sampling", "output", "engine")
+FRACTION_TOL = 1e-9
+# A neighbour grid needs at least three cells per periodic direction, otherwise a particle's
+# stencil wraps onto itself and pairs are counted twice.
+MIN_BOX_CELLS = 3
+
+
+class ConfigError(ValueError):
+    """A bad configuration; ``str(err)`` is one line naming the full dotted key."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        super().__init__(f"{key}: {message}")
+
+
+# The small scene that ``python -m taichi_chute.run`` runs with no argument: about 1500 flowing
+# particles in a 10 d x 10 d box, sized to finish within a few minutes on two CPU cores.
+DEFAULT_SCENE: Dict[str, Any] = {
+    "scene": {
+        "box_x": 10.0,
+        "box_z": 10.0,
+        "n_particles": 1500,
+        "species": [
+            {"name": "light", "density": 1.0, "fraction": 0.5, "diameter": 1.0},
+            {"name": "heavy", "density": 3.0, "fraction": 0.5, "diameter": 1.0},
+        ],
+        "base": "bumpy",
+        "theta": 25.0,
+        "arrangement": "mixed",
+        "seed": 0,
+    },
+    "contact": {"damping": "gamma", "friction": 0.5},
+    "time": {"settle_time": 5.0, "tilt_time": 0.0, "duration": 20.0},
+    "sampling": {
+        "sample_interval": 0.1,
+        "window": 2.0,
+        "strip_width": 1.0,
+        "fields": list(SAMPLING_FIELDS),
+        "msd_lags": [0.5, 1.0, 2.0],
+    },
+    "output": {"directory": "out/default", "checkpoint_interval": 5.0},
+    "engine": {"arch": "cpu", "precision": "f64"},
+}
+
+#: contact keys that only one damping convention reads; the other convention ignores them
+INACTIVE_CONTACT_KEYS = {"gamma": ("restitution",), "restitution": ("gamma_n",)}
