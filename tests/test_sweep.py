@@ -17,6 +17,7 @@ import time
 import pytest
 
 from taichi_chute import sweep as sw
+from taichi_chute.sweep import cli as sweep_cli
 from taichi_chute.config import load_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -351,7 +352,7 @@ def test_killed_run_is_retried_with_resume_on_the_local_pool(tmp_path):
 
 
 def test_pool_fallback_without_dask_in_process(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(sw, "have_dask", lambda: False)
+    monkeypatch.setattr(sweep_cli, "have_dask", lambda: False)
     path, root = _write_sweep(tmp_path, THREE, plan={"default": {"steps": 1}})
     rc = sw.main([path, "--runner", FAKE_RUNNER, "--threads-per-run", "1", "--quiet"])
     assert rc == 0

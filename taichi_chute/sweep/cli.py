@@ -1,0 +1,126 @@
+"""``python -m taichi_chute.sweep``: the command line (usage in the package docstring)."""
+from __future__ import annotations
+
+import argparse
+import shlex
+import signal
+import sys
+from typing import Optional, Sequence
+
+from ..config import ConfigError
+from .driver import execute, plan, print_grid
+from .executors import DaskExecutor, PoolExecutor, available_cores, have_dask
+from .expand import load_sweep
+
+class _Interrupted(Exception):
+    pass
+
+
+def _raise_interrupt(signum, frame):
+    raise _Interrupted(signal.Signals(signum).name)
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m taichi_chute.sweep",
+        description="Run a parameter grid of taichi-chute configs; skips finished runs and "
+                    "resumes interrupted ones.")
+    ap.add_argument("sweep", help="sweep TOML file")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="print the expanded grid (name, state, parameters) and exit")
+    ap.add_argument("--scheduler", metavar="ADDRESS",
+                    help="address (tcp://host:port) or scheduler file of a running Dask "
+                         "scheduler (default: an embedded local cluster)")
+    ap.add_argument("--workers", type=int, metavar="N",
+                    help="concurrent runs on the local cluster (default: cores // "
+                         "threads-per-run)")
+    ap.add_argument("--threads-per-run", type=int, metavar="N",
+                    help="CPU threads of each run (sets engine.threads; default: the sweep "
+                         "file's threads_per_run, else the configs' engine.threads, else all "
+                         "cores)")
+    ap.add_argument("--retries", type=int, default=1, metavar="N",
+                    help="extra attempts for a run that fails or loses its worker (default 1)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="KEY=VALUE", help="override a config key in every run "
+                                              "(not one the grid varies)")
+    ap.add_argument("--root", help="output root (default: the sweep file's root)")
+    ap.add_argument("--executor", choices=("auto", "dask", "pool"), default="auto",
+                    help="auto: Dask when installed, else a local pool")
+    ap.add_argument("--quiet", action="store_true", help="print only failures")
+    # the command that runs one config; tests substitute a stand-in
+    ap.add_argument("--runner", help=argparse.SUPPRESS)
+    return ap
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = _parser().parse_args(argv)
+    for opt in ("workers", "threads_per_run"):
+        v = getattr(args, opt)
+        if v is not None and v < 1:
+            print(f"sweep: --{opt.replace('_', '-')} must be >= 1", file=sys.stderr)
+            return 2
+    if args.retries < 0:
+        print("sweep: --retries must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        sweep = load_sweep(args.sweep, cli_overrides=args.overrides, root=args.root,
+                           threads_per_run=args.threads_per_run)
+        states = plan(sweep)
+    except ConfigError as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        print_grid(sweep, states)
+        return 0
+
+    cores = available_cores()
+    threads = sweep.threads_per_run
+    if threads is None:
+        given = [r.config.engine.threads for r in sweep.runs if r.config.engine.threads]
+        threads = max(given) if given else cores
+    workers = args.workers or max(1, cores // threads)
+    # idle workers would only add start-up time
+    workers = max(1, min(workers, sum(st != "finished" for st in states.values())))
+    use_dask = args.executor == "dask" or (args.executor == "auto" and have_dask())
+    if args.scheduler and not use_dask:
+        print("sweep: --scheduler needs Dask: pip install 'taichi-chute[cluster]'",
+              file=sys.stderr)
+        return 2
+    runner = shlex.split(args.runner) if args.runner else None
+
+    made = []
+
+    def make_executor():
+        if use_dask:
+            ex = DaskExecutor(scheduler=args.scheduler, workers=workers, threads=threads,
+                              quiet=args.quiet)
+        else:
+            ex = PoolExecutor(workers)
+        made.append(ex)
+        return ex
+
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # scancel sends SIGTERM
+    try:
+        index = execute(sweep, executor=make_executor, retries=args.retries, runner=runner,
+                        quiet=args.quiet)
+    except (KeyboardInterrupt, _Interrupted) as exc:
+        print(f"sweep: interrupted ({type(exc).__name__}); rerun the same command to resume",
+              file=sys.stderr)
+        return 130
+    except ConfigError as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        for ex in made:
+            ex.close()
+        signal.signal(signal.SIGTERM, old_term)
+    failed = {n: e for n, e in index.runs.items() if e["status"] != "finished"}
+    n = len(index.runs)
+    if failed:
+        print(f"sweep: {len(failed)} of {n} runs failed (index: {index.path_json})",
+              file=sys.stderr)
+        for name, e in failed.items():
+            print(f"  {name}: {e['error']}", file=sys.stderr)
+        return 1
+    if not args.quiet:
+        print(f"sweep: all {n} runs finished (index: {index.path_json})")
+    return 0

@@ -1,0 +1,205 @@
+"""Planning a sweep against what its root already holds (finished, resumable, new, or stale
+results of another config) and driving the unfinished runs to completion on an executor, with
+retries, while the index follows."""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import uuid
+from typing import Any, Dict, List, Mapping, Optional
+
+from ..config import Config, ConfigError, config_to_dict, config_to_toml
+from ..io import read_status, run_paths, write_text_atomic
+from .expand import RunSpec, Sweep, SweepError, toml_literal
+from .index import Index
+from .worker import ATTEMPT_NAME, CONFIG_ERROR_EXIT, INPUT_NAME, run_one
+
+# A worker's death also fails the tasks merely queued on it; those are resubmitted without
+# counting an attempt, up to this many times per run.
+MAX_UNSTARTED_LOSSES = 5
+
+
+# Not part of what a run computes: where it writes (a moved root), how loud it is, and how many
+# threads it had (--threads-per-run may change between invocations).
+_IGNORED_IN_DIFF = ("output.directory", "output.quiet", "engine.threads")
+
+
+def _flat_config(cfg: Config) -> Dict[str, Any]:
+    out: Dict[str, Any] = {}
+
+    def walk(node, prefix):
+        for k, v in node.items():
+            key = f"{prefix}.{k}" if prefix else k
+            if isinstance(v, dict):
+                walk(v, key)
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                for i, x in enumerate(v):
+                    walk(x, f"{key}[{i}]")
+            else:
+                out[key] = v
+    walk(config_to_dict(cfg), "")
+    return out
+
+
+def changed_keys(old: Config, new: Config) -> List[str]:
+    a, b = _flat_config(old), _flat_config(new)
+    return [k for k in sorted(set(a) | set(b))
+            if k not in _IGNORED_IN_DIFF and a.get(k) != b.get(k)]
+
+
+def plan(sweep: Sweep) -> Dict[str, str]:
+    """name -> "finished" | "resume" | "new". Refuses runs whose directory already holds
+    results of a different config: skipping or resuming those would file wrong results
+    under this run's name."""
+    from ..config import load_config
+
+    out = {}
+    stale = []
+    for r in sweep.runs:
+        st = read_status(r.directory)
+        inp = os.path.join(r.directory, INPUT_NAME)
+        if os.path.exists(inp) and (st is not None or
+                                    os.path.exists(run_paths(r.directory).checkpoint)):
+            try:
+                diff = changed_keys(load_config(inp), r.config)
+            except ConfigError:
+                diff = ["(unreadable " + INPUT_NAME + ")"]
+            if diff:
+                stale.append(f"{r.name} ({', '.join(diff[:4])}{', ...' if len(diff) > 4 else ''})")
+        if st and st.get("state") == "finished":
+            out[r.name] = "finished"
+        elif os.path.exists(run_paths(r.directory).checkpoint):
+            out[r.name] = "resume"
+        else:
+            out[r.name] = "new"
+    if stale:
+        raise SweepError(f"{sweep.root}",
+                         f"{len(stale)} run directories hold results of a different config: "
+                         f"{'; '.join(stale[:3])}{'; ...' if len(stale) > 3 else ''}; "
+                         "remove them (or use another root) to rerun")
+    return out
+
+
+def print_grid(sweep: Sweep, states: Mapping[str, str], out=None) -> None:
+    out = out or sys.stdout
+    print(f"{len(sweep.runs)} runs under {sweep.root}", file=out)
+    width = max((len(r.name) for r in sweep.runs), default=0)
+    for r in sweep.runs:
+        params = " ".join(f"{k}={toml_literal(v)}" for k, v in r.parameters.items())
+        print(f"{r.name:<{width}}  [{states.get(r.name, 'new')}]  {params}", file=out)
+
+
+def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = None,
+            quiet: bool = False, env: Optional[Dict[str, str]] = None) -> Index:
+    """Run every unfinished run of ``sweep``; returns the final index. ``executor`` is a
+    PoolExecutor / DaskExecutor or a callable making one, called only when something is left
+    to run (a cluster takes seconds to start)."""
+    states = plan(sweep)
+    index = Index(sweep)
+    todo = []
+    for r in sweep.runs:
+        e = index.runs[r.name]
+        if states[r.name] == "finished":
+            st = read_status(r.directory) or {}
+            e.update(status="finished", wall_time=st.get("wall_time"), error=None)
+            continue
+        e["status"] = "queued"
+        os.makedirs(r.directory, exist_ok=True)
+        inp = os.path.join(r.directory, INPUT_NAME)
+        text = config_to_toml(r.config)
+        old = None
+        with contextlib.suppress(OSError):
+            with open(inp, encoding="utf-8") as fh:
+                old = fh.read()
+        if old != text:
+            write_text_atomic(inp, text)
+        todo.append(r)
+    index.write()
+    total, n_done = len(todo), 0
+    say = (lambda *a: None) if quiet else (lambda msg: print(f"sweep: {msg}", flush=True))
+    n_skip = len(sweep.runs) - total
+    if not todo:
+        say(f"{len(sweep.runs)} runs, all finished already")
+        return index
+    try:
+        if callable(executor) and not hasattr(executor, "submit"):
+            executor = executor()
+    except BaseException as exc:
+        _mark_interrupted(index, [r.name for r in todo], exc)
+        raise
+    say(f"{len(sweep.runs)} runs, {n_skip} already finished, {total} to run on "
+        f"{executor.describe()}")
+    attempts_now = {r.name: 0 for r in todo}
+    unstarted = {r.name: 0 for r in todo}
+    futures = {}
+
+    def submit(r: RunSpec, count: bool = True):
+        if count:
+            attempts_now[r.name] += 1
+            index.runs[r.name]["attempts"] += 1
+        e = index.runs[r.name]
+        task = {"name": r.name, "directory": r.directory,
+                "config": os.path.join(r.directory, INPUT_NAME), "runner": runner,
+                "attempt": e["attempts"], "env": env, "token": uuid.uuid4().hex}
+        futures[executor.submit(run_one, task)] = (r, task["token"])
+
+    def started(r: RunSpec, token: str) -> bool:
+        try:
+            with open(os.path.join(r.directory, ATTEMPT_NAME), encoding="utf-8") as fh:
+                return fh.read() == token
+        except OSError:
+            return False
+
+    for r in todo:
+        submit(r)
+    index.write()  # the attempt counts, should the sweep itself be killed
+    try:
+        while futures:
+            for fut in executor.wait_any(list(futures)):
+                r, token = futures.pop(fut)
+                e = index.runs[r.name]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # the worker died, or the cluster went away
+                    if not started(r, token) and unstarted[r.name] < MAX_UNSTARTED_LOSSES:
+                        unstarted[r.name] += 1
+                        say(f"{r.name} was queued on a worker that died; resubmitted")
+                        submit(r, count=False)
+                        continue
+                    msg = str(exc).splitlines()[0].split(". ")[0] if str(exc) else ""
+                    res = {"returncode": None, "error": f"worker lost: {type(exc).__name__}"
+                                                        + (f": {msg}" if msg else ""),
+                           "wall_time": None, "host": None, "skipped": False}
+                ok = res.get("error") is None and res.get("returncode") == 0
+                e.update(returncode=res.get("returncode"), host=res.get("host"),
+                         wall_time=res.get("wall_time"), error=res.get("error"))
+                if res.get("skipped"):
+                    e["attempts"] -= 1  # another process finished it meanwhile
+                if ok:
+                    e["status"] = "finished"
+                    n_done += 1
+                    say(f"[{n_done}/{total}] {r.name} finished"
+                        + (f" in {e['wall_time']:.1f} s" if e["wall_time"] else ""))
+                elif (res.get("returncode") != CONFIG_ERROR_EXIT
+                      and attempts_now[r.name] <= retries):
+                    e["status"] = "retrying"
+                    say(f"{r.name} failed ({e['error']}); retry {attempts_now[r.name]} of "
+                        f"{retries}")
+                    submit(r)
+                else:
+                    e["status"] = "failed"
+                    n_done += 1
+                    say(f"[{n_done}/{total}] {r.name} FAILED: {e['error']} (log: {e['log']})")
+                index.write()
+    except BaseException as exc:
+        _mark_interrupted(index, [r.name for r, _ in futures.values()], exc)
+        raise
+    return index
+
+
+def _mark_interrupted(index: Index, names, exc: BaseException) -> None:
+    why = str(exc) or type(exc).__name__
+    for name in names:
+        index.runs[name].update(status="interrupted", error=f"sweep interrupted ({why})")
+    index.write()
