@@ -23,6 +23,8 @@ try:
 except ModuleNotFoundError:  # Python 3.10 (pyproject allows it)
     import tomli as tomllib
 
+import tomli_w
+
 # Fewer steps per contact than this resolves a collision badly; shared with the engine.
 from .physics import MIN_STEPS_PER_CONTACT
 
@@ -672,65 +674,24 @@ def read_toml(path, error=None, what: str = "config"):
         raise error(str(path), f"invalid TOML: {str(exc).splitlines()[0]}") from None
 
 
-def _toml_str(s: str) -> str:
-    out = ['"']
-    for ch in s:
-        if ch == '"':
-            out.append('\\"')
-        elif ch == "\\":
-            out.append("\\\\")
-        elif ch in "\b\t\n\f\r":
-            out.append({"\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}[ch])
-        elif ord(ch) < 0x20 or ord(ch) == 0x7F:
-            out.append(f"\\u{ord(ch):04x}")
-        else:
-            out.append(ch)
-    out.append('"')
-    return "".join(out)
-
-
 def toml_value(v) -> str:
-    """A TOML value literal (scalars, arrays, inline tables); floats round-trip exactly."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        r = repr(v)  # shortest repr round-trips exactly
-        return r if any(c in r for c in ".en") else r + ".0"
-    if isinstance(v, str):
-        return _toml_str(v)
+    """A one-line TOML value literal (scalars, arrays, inline tables) for ``key=value``
+    overrides and run listings; floats round-trip exactly. tomli_w writes every scalar (string
+    escapes, shortest float repr, nan/inf); arrays and tables are joined here because tomli_w
+    spreads arrays over several lines."""
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_str(str(k))} = {toml_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+        return "{" + ", ".join(f"{toml_value(str(k))} = {toml_value(x)}"
+                               for k, x in v.items()) + "}"
+    return tomli_w.dumps({"v": v})[len("v = "):-1]
 
 
 def config_to_toml(cfg: Config) -> str:
     """The full config as TOML text; ``config_from_toml`` of it gives an equal Config."""
     d = config_to_dict(cfg)
-    lines = ["# taichi-chute config (lengths in d, time in sqrt(d/g), masses in m_lightest)"]
-    for sec in SECTIONS:
-        body = d.get(sec, {})
-        lines.append("")
-        lines.append(f"[{sec}]")
-        tables = []
-        for k, v in body.items():
-            if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-                tables.append((k, v))  # arrays of tables must follow the section's plain keys
-            else:
-                lines.append(f"{k} = {toml_value(v)}")
-        for k, items in tables:
-            for item in items:
-                lines.append("")
-                lines.append(f"[[{sec}.{k}]]")
-                lines.extend(f"{ik} = {toml_value(iv)}" for ik, iv in item.items())
-    return "\n".join(lines) + "\n"
+    return ("# taichi-chute config (lengths in d, time in sqrt(d/g), masses in m_lightest)\n\n"
+            + tomli_w.dumps({sec: d.get(sec, {}) for sec in SECTIONS}))
 
 
 def config_from_toml(text: str) -> Config:
