@@ -20,6 +20,7 @@ import numpy as np
 
 from . import io as tio
 from .config import ConfigError, config_to_toml, load_config
+from .progress import Progress
 from .steady import SteadyStateDetector
 
 #: a relative overlap (of the contact's diameter sum) beyond this stops the run
@@ -44,37 +45,6 @@ def _parse(argv):
     p.add_argument("--stop-at-steady", action="store_true",
                    help="stop once the steady state is detected")
     return p.parse_args(argv)
-
-
-class Progress:
-    """Prints simulated time, steps/s, particle-steps/s, ETA and kinetic energy."""
-
-    def __init__(self, sim, total_steps: int, quiet: bool, every: float = 10.0):
-        self.sim, self.total, self.quiet, self.every = sim, total_steps, quiet, every
-        self.t0 = _time.perf_counter()
-        self.s0 = sim.step_count
-        self.last = self.t0
-
-    def __call__(self, phase: str, force: bool = False):
-        now = _time.perf_counter()
-        if self.quiet or (not force and now - self.last < self.every):
-            return
-        self.last = now
-        done = self.sim.step_count - self.s0
-        rate = done / max(now - self.t0, 1e-9)
-        left = max(self.total - self.sim.step_count, 0)
-        eta = left / rate if rate > 0 else float("inf")
-        print(f"[{phase:>6}] t={self.sim.time:9.3f}  flow t={self.sim.flow_time:9.3f}  "
-              f"{rate:8.0f} steps/s  {rate * self.sim.n_particles / 1e6:6.2f} M particle-steps/s"
-              f"  ETA {_fmt(eta)}  KE={self.sim.kinetic_energy():.5g}", flush=True)
-
-
-def _fmt(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "--:--"
-    m, s = divmod(int(seconds), 60)
-    h, m = divmod(m, 60)
-    return f"{h:d}:{m:02d}:{s:02d}"
 
 
 def n_strips_for(cfg) -> int:
@@ -102,8 +72,11 @@ def check_health(sim):
 
 
 def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool = False,
-        log=print) -> dict:
-    """Run ``cfg`` to completion (or steady state); return a summary dict."""
+        log=print, on_sample=None) -> dict:
+    """Run ``cfg`` to completion (or steady state); return a summary dict.
+
+    ``on_sample(sim)``, when given, is called after the steps of each flow sample, before the
+    guards look at them: the guard tests inject their faults through it."""
     from .reduce import StripReducer
     from .simulation import Simulation
 
@@ -197,15 +170,10 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         checkpoint()
     # ---- flow: sample, average, write
     steady_time = steady.steady_time
-    fault = os.environ.get("TAICHI_CHUTE_INJECT_NAN")  # "STEP:PARTICLE", for the guard tests
-    fault = tuple(int(x) for x in fault.split(":")) if fault else None
     while windows_done < n_windows:
         sim.step(sample_steps)
-        if fault is not None and sim.step_count >= fault[0]:
-            v = sim.engine.v.to_numpy()
-            v[fault[1]] = np.nan
-            sim.engine.v.from_numpy(v)
-            fault = None
+        if on_sample is not None:
+            on_sample(sim)
         # the guards cost about one force pass per sample (every ~1000 steps): a fault is
         # caught within one sample interval, before it reaches a window or a checkpoint
         check_health(sim)
@@ -231,6 +199,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
             check_health(sim)
             checkpoint()
     checkpoint()
+    progress.close()
     wall = _time.perf_counter() - wall0
     # wall_time covers every invocation that produced this record (a resumed or extended run
     # adds the time up to its checkpoint); wall_time_last_invocation is this one alone
@@ -256,7 +225,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
     return summary
 
 
-def main(argv=None) -> int:
+def main(argv=None, *, on_sample=None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
     overrides = list(args.overrides)
     if args.output:
@@ -273,7 +242,8 @@ def main(argv=None) -> int:
         return 2
     out = cfg.output.directory
     try:
-        run(cfg, resume=args.resume, quiet=cfg.output.quiet, stop_at_steady=args.stop_at_steady)
+        run(cfg, resume=args.resume, quiet=cfg.output.quiet, stop_at_steady=args.stop_at_steady,
+            on_sample=on_sample)
     except GuardError as e:
         print(f"error: run stopped by a guard: {e}; last good checkpoint kept in {out}",
               file=sys.stderr)

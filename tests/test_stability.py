@@ -7,7 +7,6 @@ updates; dissipation m_eff gamma_n v_n^2 - F_t . v_t per contact; elastic energy
 blow-up, a lost contact or an integration error shows up as a residual.
 """
 import json
-import os
 import subprocess
 import sys
 
@@ -187,6 +186,24 @@ def test_angle_above_steady_limit_is_reported_unsteady(tmp_path, capsys, taichi_
     assert st["state"] == "finished" and st["flow_regime"] == "accelerating"
 
 
+# The runner's main with a fault hook: particle PARTICLE's velocity becomes NaN at the first
+# sample at or after step STEP. argv: STEP PARTICLE RUNNER-ARGS...
+INJECT_NAN_SCRIPT = r"""
+import sys
+import numpy as np
+from taichi_chute.run import main
+step, particle = int(sys.argv[1]), int(sys.argv[2])
+def inject(sim):
+    if sim.step_count >= step and not inject.done:
+        v = sim.engine.v.to_numpy()
+        v[particle] = np.nan
+        sim.engine.v.from_numpy(v)
+        inject.done = True
+inject.done = False
+sys.exit(main(sys.argv[3:], on_sample=inject))
+"""
+
+
 def test_guards_stop_with_diagnostic_and_keep_checkpoint(tmp_path, taichi_cpu):
     from taichi_chute import Simulation
     from taichi_chute.run import GuardError, check_health
@@ -210,13 +227,12 @@ def test_guards_stop_with_diagnostic_and_keep_checkpoint(tmp_path, taichi_cpu):
 
     # end to end: a NaN injected at step 12000 stops the run (exit 3); checkpoint kept
     out = tmp_path / "guard"
-    env = dict(os.environ, TAICHI_CHUTE_INJECT_NAN="12000:4")
     args = ["--set", "scene.n_particles=60", "--set", "scene.box_x=4", "--set", "scene.box_z=4",
             "--set", "time.settle_time=0.5", "--set", "time.duration=2.0",
             "--set", "sampling.window=0.2", "--set", "sampling.msd_lags=[0.1]",
             "--set", "output.checkpoint_interval=0.2", "--output", str(out), "--quiet"]
-    p = subprocess.run([sys.executable, "-m", "taichi_chute.run", *args], capture_output=True,
-                       text=True, env=env, timeout=600)
+    p = subprocess.run([sys.executable, "-c", INJECT_NAN_SCRIPT, "12000", "4", *args],
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 3, p.stderr
     assert "particle 4 has a non-finite" in p.stderr
     import re
