@@ -10,14 +10,11 @@
 """
 from __future__ import annotations
 
-import copy
-import math
-
 import numpy as np
 
 from . import physics
 from . import _ti
-from .config import Config
+from .config import Config, validate
 from .scene import build_scene
 
 
@@ -31,7 +28,9 @@ class Simulation:
 
     def __init__(self, config: Config | None = None, scene_arrays=None,
                  track_energy: bool = False):
-        self.config = copy.deepcopy(config) if config is not None else Config()
+        # the same checks as a config file gets (ConfigError naming the key), before any compute;
+        # validate returns a copy, so later edits to ``config`` do not reach this simulation
+        self.config = validate(config if config is not None else Config())
         cfg = self.config
         sc, ct = cfg.scene, cfg.contact
         self.species_names = [s.name for s in sc.species]
@@ -166,13 +165,4 @@ class Simulation:
         self.engine.destroy()
 
 
-def contact_time_of(config: Config) -> float:
-    ct, sc = config.contact, config.scene
-    t = physics.build_tables([s.density for s in sc.species], [s.diameter for s in sc.species],
-                             ct.k_n, ct.k_t, ct.damping, ct.gamma_n, ct.restitution,
-                             ct.gamma_t, ct.friction)
-    return physics.shortest_contact_time(t)
-
-
-__all__ = ["Simulation", "contact_time_of"]
-_ = math
+__all__ = ["Simulation"]

@@ -112,6 +112,20 @@ def test_overlapping_initial_positions_are_refused(taichi_cpu):
         config_from_dict({"scene": {"lattice_spacing": 0.9}})
 
 
+def test_simulation_validates_its_config():
+    # the API gets the config file's checks: one line naming the key, before any compute
+    from taichi_chute import Simulation
+    from taichi_chute.config import ConfigError
+    cfg = small_config()
+    cfg.scene.theta = 95.0
+    with pytest.raises(ConfigError, match=r"^scene\.theta: 95 is out of range"):
+        Simulation(cfg)
+    cfg = small_config()
+    cfg.scene.species[1].fraction = 0.6
+    with pytest.raises(ConfigError, match=r"scene\.species\[1\]\.fraction: species fractions"):
+        Simulation(cfg)
+
+
 def test_particle_ejected_far_above_surface(taichi_cpu):
     cfg = small_config()
 
