@@ -1,6 +1,7 @@
-"""Speed against error from a common developed flow, with error bars (issue 5).
+"""Speed against error from a common developed flow, with error bars.
 
-The first protocol (``speed_vs_error.py``) ran every setting from its own settle, so each
+The first protocol (a removed ``speed_vs_error.py``; its results stay in
+``benchmarks/results/speed_vs_error{,_mono}.*``) ran every setting from its own settle, so each
 comparison mixed the setting's effect with a different realisation of the flow's development
 and had one noise sample (a second seed) to judge it by. Here:
 
@@ -25,8 +26,8 @@ so the table holds while other work shares the machine; wall time on N free core
     python benchmarks/speed_vs_error_steady.py [--mono] [--box 8] [--n 700] [--develop 200]
         [--relax 5] [--window 30] [--blocks 6] [--only "a;b"] [--tag T] [--quick]
 
-Writes benchmarks/results/speed_vs_error_steady{,_mono}{,_T}.{json,md,png}. The box comparison at
-the issue's sizes (10 d against 20 d at the same depth):
+Writes benchmarks/results/speed_vs_error_steady{,_mono}{,_T}.{json,md,png}. The box comparison,
+the study's 20 d box against 10 d at the same depth:
     python benchmarks/speed_vs_error_steady.py --box 10 --n 1094 --only "fast, box x2" --tag box10
 """
 import argparse
@@ -41,7 +42,6 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks._common import CACHE, RESULTS, run_child, save_json  # noqa: E402
 
 STUDY_N = 10000
-HERE = os.path.dirname(os.path.abspath(__file__))
 
 # name -> k_n, steps per contact, precision, skin, box factor, measured span ("full": relax +
 # window with profiles; "cost": a short span for the cost only; "box": only with --box-study)
@@ -228,6 +228,42 @@ def study_rate():
         return None
 
 
+def collision_child(a):
+    """Restitution and contact time of a light-heavy head-on collision at this setting, against
+    the analytic values (physics.restitution, physics.contact_time)."""
+    from taichi_chute import _ti, physics
+    _ti.init("cpu", a.precision, 1)
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], a.k_n, gamma_n=50.0, mu=0.5)
+    dt = physics.choose_dt(t, steps_per_contact=a.steps_per_contact)
+    e = Engine([[3.0, 5.0, 3.0], [4.05, 5.0, 3.0]], [0, 1], t, 8.0, 8.0, dt, gravity=0.0)
+    e.set_state(velocities=[[1.0, 0, 0], [-1.0 / 3.0, 0, 0]])
+
+    def gap():
+        s = e.get_state()
+        return np.linalg.norm(s["positions"][1] - s["positions"][0]) - 1.0, s["velocities"]
+
+    g0, v0 = gap()
+    tin = tout = None
+    k = 0
+    while tout is None and k < 100000:
+        e.step(1)
+        k += 1
+        g, v = gap()
+        if tin is None and g < 0 <= g0:
+            tin = (k - 1 + g0 / (g0 - g)) * dt
+        if tin is not None and g >= 0 > g0:
+            tout = (k - 1 - g0 / (g - g0)) * dt
+            e.step(1)
+            _, v = gap()
+        g0 = g
+    e_meas = (v[1, 0] - v[0, 0]) / (v0[0, 0] - v0[1, 0])
+    e_ref = physics.restitution(a.k_n, t.m_eff[0, 1], t.gamma_n[0, 1])
+    tc_ref = physics.contact_time(a.k_n, t.m_eff[0, 1], t.gamma_n[0, 1])
+    print(json.dumps({"e_rel_err": abs(e_meas / e_ref - 1), "tc_rel_err": abs(
+        (tout - tin) / tc_ref - 1), "e": e_meas, "tc": tout - tin}))
+
+
 def ke_trend(t, ke):
     """Relative change of kinetic energy over the span, from a least-squares line."""
     t, ke = np.asarray(t, float), np.asarray(ke, float)
@@ -239,7 +275,6 @@ def ke_trend(t, ke):
 
 def main():
     me = os.path.abspath(__file__)
-    coll_script = os.path.join(HERE, "speed_vs_error.py")
     if "--child" in sys.argv:
         ap = argparse.ArgumentParser()
         ap.add_argument("--child")
@@ -254,7 +289,9 @@ def main():
             ap.add_argument("--" + k, type=t, default=d)
         ap.add_argument("--mono", action="store_true")
         a = ap.parse_args()
-        return prepare_child(a) if a.child == "prepare" else chute_child(a)
+        child = {"prepare": prepare_child, "collision": collision_child}.get(a.child,
+                                                                             chute_child)
+        return child(a)
     ap = argparse.ArgumentParser()
     ap.add_argument("--box", type=float, default=8.0)
     ap.add_argument("--n", type=int, default=700)
@@ -332,7 +369,7 @@ def main():
             continue
         box, n = a.box * f, int(a.n * f * f)
         span = "full" if span == "box" else span
-        coll = run_child([coll_script, "--child", "collision", "--k_n", str(k_n),
+        coll = run_child([me, "--child", "collision", "--k_n", str(k_n),
                           "--steps_per_contact", str(N), "--precision", prec])
         args = [me, "--child", "chute", "--k_n", str(k_n), "--steps_per_contact", str(N),
                 "--precision", prec, "--skin", str(skin), "--box", str(box), "--n", str(n),
