@@ -368,7 +368,11 @@ def test_run_file_contents():
     assert len({c.scene.seed for c in study.values()}) == len(study)
 
     fast = cfgs["fast.toml"]
-    assert (fast.contact.k_n, fast.time.steps_per_contact) == (2.0e4, 20.0)
+    # the fast preset softens the study's material (same k_n and gamma_n, softened tenfold), so
+    # every pair keeps the stiff set's restitution
+    assert (fast.contact.k_n, fast.contact.gamma_n, fast.contact.softening,
+            fast.time.steps_per_contact) == (2.0e5, 50.0, 10.0, 20.0)
+    assert "restitution" not in open(os.path.join(RUNS, "fast.toml")).read()
     c = cfgs["binary/rho10_fL0.2_theta29.toml"]
     assert [(s.name, s.density, s.fraction) for s in c.scene.species] == [
         ("light", 1.0, 0.2), ("heavy", 10.0, 0.8)]
@@ -407,7 +411,7 @@ def test_config_fields_unchanged():
                       arrangement="mixed", seed=0,
                       lattice_spacing=1.1, initial_speed=0.5),
         "contact": dict(k_n=2.0e5, k_t=None, damping="gamma", gamma_n=50.0, restitution=0.88,
-                        gamma_t=0.0, friction=0.5),
+                        gamma_t=0.0, friction=0.5, softening=1.0),
         "time": dict(dt=None, steps_per_contact=50.0, settle_time=20.0, tilt_time=0.0,
                      duration=100.0, stop_at_steady=False),
         "sampling": dict(sample_interval=0.1, window=20.0, strip_width=1.0,
