@@ -246,7 +246,8 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
             f"{steady.accelerating_since:g}: the flow is still developing, or theta = "
             f"{cfg.scene.theta:g} is above this material's steady-flow range (run longer to tell)")
     elif steady_time is None:
-        log(f"steady state not reached within {windows_done * smp.window:g} time units")
+        log(f"steady state not reached within {windows_done * smp.window:g} time units"
+            + _where_it_stands(steady))
     else:
         log(f"steady state reached at t = {steady_time:g} (kinetic energy and every species' "
             "centre of mass on a plateau)")
@@ -257,6 +258,30 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
     if not quiet:
         _next_steps(cfg, summary, log)
     return summary
+
+
+def _where_it_stands(steady) -> str:
+    """Why the detector says 'not steady': the kinetic-energy trend and how far apart the
+    species' centres of mass are, over the detector's last windows (a newcomer's first run
+    usually has a levelled-off flow that is still segregating)."""
+    n = steady.n_windows
+    if len(steady.t) < n:
+        return ""
+    t, ke = steady.t[-n:], steady.ke[-n:]
+    mean = abs(float(np.mean(ke)))
+    text = ""
+    if mean > 0:
+        text = (f": kinetic energy changed {100 * steady._change(t, ke) / mean:.1f} % over the "
+                f"last {n} windows (plateau: <= {100 * steady.ke_rtol:g} %)")
+    com = np.array(steady.com[-n:], float)
+    if com.ndim == 2 and com.shape[1] >= 2:
+        spread = com.max(axis=1) - com.min(axis=1)
+        moved = steady._change(t, spread)
+        sign = "+" if spread[-1] >= spread[0] else "-"
+        state = "is still under way" if moved > steady.com_atol else "has slowed"
+        text += (f"; the species' centres of mass are {spread[-1]:.2f} d apart ({sign}"
+                 f"{moved:.2f} d over those windows: segregation {state})")
+    return text
 
 
 def _plot(profiles: str, log):
@@ -322,6 +347,10 @@ def main(argv=None, *, on_sample=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     out = cfg.output.directory
+    if args.config is None and not cfg.output.quiet:
+        print("taichi-chute: no CONFIG given: running the demo scene (runs/default.toml; the "
+              "study's material softened tenfold, half its depth, 200 time units, a few minutes "
+              "on 2 cores); study scenes are under runs/")
     try:
         run(cfg, resume=args.resume, quiet=cfg.output.quiet, stop_at_steady=args.stop_at_steady,
             on_sample=on_sample, plot=not args.no_plot)

@@ -135,7 +135,7 @@ BAD = [
      "multiple"),
     ("window < interval", lambda d: _set(d, "sampling.window", 0.05), "sampling.window",
      "multiple (>= 1)"),
-    ("window > duration", lambda d: _set(d, "sampling.window", 40.0), "sampling.window",
+    ("window > duration", lambda d: _set(d, "sampling.window", 400.0), "sampling.window",
      "time.duration"),
     ("interval < dt", lambda d: _set(d, "sampling.sample_interval", 1e-6),
      "sampling.sample_interval", "sample_interval"),
@@ -143,7 +143,7 @@ BAD = [
      "0 < strip_width"),
     ("lag not multiple", lambda d: _set(d, "sampling.msd_lags", [0.55]), "sampling.msd_lags[0]",
      "multiple"),
-    ("lag > window", lambda d: _set(d, "sampling.msd_lags", [0.5, 4.0]), "sampling.msd_lags[1]",
+    ("lag > window", lambda d: _set(d, "sampling.msd_lags", [0.5, 40.0]), "sampling.msd_lags[1]",
      "lag"),
     ("lags unordered", lambda d: _set(d, "sampling.msd_lags", [1.0, 0.5]),
      "sampling.msd_lags[1]", "increasing"),
@@ -193,10 +193,13 @@ def test_defaults_and_default_scene_valid():
     assert [s.density for s in cfg.scene.species] == [1.0, 3.0]
     assert [s.fraction for s in cfg.scene.species] == [0.5, 0.5]
     assert cfg.scene.theta == 25.0
-    assert cfg.time.duration <= 30 and cfg.time.settle_time <= 10
-    # dt from the lightest pair's contact time, ~1e-4 for the default contact law
-    assert default_dt(cfg) == pytest.approx(min_contact_time(cfg) / 50)
-    assert 9e-5 < default_dt(cfg) < 1.1e-4
+    assert cfg.time.duration == 200 and cfg.time.settle_time <= 10
+    # the demo: the study's material softened tenfold, dt from the lightest pair's contact time
+    assert cfg.contact.softening == 10.0 and cfg.time.steps_per_contact == 20.0
+    assert default_dt(cfg) == pytest.approx(min_contact_time(cfg) / 20)
+    stiff = load_config(None, ["contact.softening=1", "time.steps_per_contact=50"])
+    assert 9e-5 < default_dt(stiff) < 1.1e-4
+    assert default_dt(cfg) / default_dt(stiff) == pytest.approx(50 / 20 * 10 ** 0.5)
 
 
 def test_config_from_dict_does_not_mutate_input():

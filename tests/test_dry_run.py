@@ -59,8 +59,8 @@ def test_dry_run_prints_the_resolved_contact_set_and_writes_nothing(tmp_path):
         assert r["contact_time"] == pytest.approx(tc, rel=1e-12)
         assert r["gamma_n"] == pytest.approx(gamma)
         assert r["k_t"] == pytest.approx(2.0 / 7.0 * k_n)
-    if s == 1.0 and cfg.contact.k_n == 2e5 and cfg.contact.gamma_n == 50.0:
-        # the stiff set's restitutions at rho = 3 (light-light ... heavy-base)
+    if cfg.contact.k_n == 2e5 and cfg.contact.gamma_n == 50.0:
+        # the study's restitutions at rho = 3 (light-light ... heavy-base), whatever softening
         got = [round(r["restitution"], 3) for r in rep["pairs"]]
         assert got == [0.883, 0.859, 0.806, 0.839, 0.737]
     tc_min = min(r["contact_time"] for r in rep["pairs"])
@@ -83,7 +83,7 @@ def test_dry_run_of_a_bad_config_is_one_line(tmp_path):
 
 @pytest.mark.skipif(not hasattr(ContactConfig(), "softening"), reason="no contact.softening")
 def test_dry_run_shows_a_softening_keeps_every_restitution(tmp_path):
-    stiff = json.loads(_run(["--dry-run"], cwd=tmp_path).stdout)
+    stiff = json.loads(_run(["--dry-run", "--set", "contact.softening=1"], cwd=tmp_path).stdout)
     soft = json.loads(_run(["--dry-run", "--set", "contact.softening=10"], cwd=tmp_path).stdout)
     assert soft["softening"] == 10.0
     for a, b in zip(stiff["pairs"], soft["pairs"]):

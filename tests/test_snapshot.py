@@ -10,6 +10,8 @@ import ase.io as ase_io  # noqa: E402  (a test dependency: pyproject [test])
 
 from taichi_chute.snapshot import PROPERTIES, extxyz_text, snapshot_path  # noqa: E402
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
 
 def _frame(rng, n=7, nb=3):
     pos = rng.random((n, 3)) * [5.0, 9.0, 4.0]
@@ -70,8 +72,9 @@ def test_run_writes_snapshots_matching_the_final_state(tmp_path):
             "--set", "output.checkpoint_interval=0.5", "--set", "engine.threads=2",
             "--set", "output.snapshot_interval=0.4", "--set", "output.snapshot_base=true",
             "--quiet", "--no-plot", "--output", str(out)]
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     p = subprocess.run([sys.executable, "-m", "taichi_chute.run", *args], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, env=env)
     assert p.returncode == 0, p.stderr[-2000:]
     files = sorted(os.listdir(out / "snapshots"))
     assert files == [os.path.basename(snapshot_path(str(out), k)) for k in range(4)]

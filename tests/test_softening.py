@@ -148,7 +148,7 @@ def test_lowering_k_n_alone_changes_the_material(engine, stiff):
 
 def test_softening_in_configs():
     cfg = load_config(None, ["contact.softening=10", "time.steps_per_contact=20"])
-    ref = load_config(None)
+    ref = load_config(None, ["contact.softening=1", "time.steps_per_contact=50"])
     t, t0 = pair_tables(cfg), pair_tables(ref)
     assert t.k_n == pytest.approx(t0.k_n / 10) and t.k_t == pytest.approx(t0.k_t / 10)
     np.testing.assert_allclose(physics.restitution(t.k_n, t.m_eff, t.gamma_n),

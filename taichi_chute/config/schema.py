@@ -139,8 +139,12 @@ class ConfigError(ValueError):
         super().__init__(f"{key}: {message}")
 
 
-# The small scene that ``python -m taichi_chute.run`` runs with no argument: about 1500 flowing
-# particles in a 10 d x 10 d box, sized to finish within a few minutes on two CPU cores.
+# The demo that ``python -m taichi_chute.run`` runs with no argument (runs/default.toml): 1500
+# flowing particles, rho 3 50/50, 25 degrees, in a 10 d x 10 d box (H ~ 13 d, half the study's
+# depth), with the study's material softened tenfold (contact.softening = 10 keeps every pair's
+# restitution; dt = t_c/20), about 8x cheaper per time unit than the study's contact set. Its
+# 200 time units take ~2-2.5 min on two cores (~280 CPU s measured): the flow levels off after
+# ~150 and the light and heavy centres of mass move ~2 d apart. A demo, not a study run.
 DEFAULT_SCENE: Dict[str, Any] = {
     "scene": {
         "box_x": 10.0,
@@ -155,16 +159,17 @@ DEFAULT_SCENE: Dict[str, Any] = {
         "arrangement": "mixed",
         "seed": 0,
     },
-    "contact": {"damping": "gamma", "friction": 0.5},
-    "time": {"settle_time": 5.0, "tilt_time": 0.0, "duration": 20.0},
+    "contact": {"damping": "gamma", "friction": 0.5, "softening": 10.0},
+    "time": {"steps_per_contact": 20.0, "settle_time": 5.0, "tilt_time": 0.0, "duration": 200.0},
     "sampling": {
         "sample_interval": 0.1,
-        "window": 2.0,
+        "window": 10.0,
         "strip_width": 1.0,
         "fields": list(SAMPLING_FIELDS),
         "msd_lags": [0.5, 1.0, 2.0],
     },
-    "output": {"directory": "out/default", "checkpoint_interval": 5.0},
+    "output": {"directory": "out/default", "checkpoint_interval": 25.0,
+               "snapshot_interval": 20.0},
     "engine": {"arch": "cpu", "precision": "f64"},
 }
 
