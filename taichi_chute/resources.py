@@ -22,10 +22,11 @@ from .config import Config, ConfigError, default_dt, pair_tables
 #: benchmarks/results/throughput.json. Another machine, precision or scene size differs.
 PARTICLE_STEPS_PER_CORE_SECOND = 3.0e6
 
-#: resident memory of a Python process with Taichi, numpy, xarray and the compiled kernels
-#: before particle arrays count (benchmarks/results/throughput.json: 197 MB peak RSS for the
-#: whole 10 000-particle run, of which the arrays below are ~25 MB)
-PROCESS_BASE_BYTES = 200 * 2 ** 20
+#: resident memory of the runner process before particle arrays count: Python with Taichi,
+#: numpy, xarray, the compiled kernels and matplotlib for summary.png. Measured peak RSS: 197 MB
+#: for the 10 000-particle throughput benchmark without plotting (arrays below ~25 MB of it;
+#: benchmarks/results/throughput.json), 295 MiB for the 1500-particle demo run with its plot
+PROCESS_BASE_BYTES = 300 * 2 ** 20
 
 _I32 = 4
 

@@ -126,6 +126,9 @@ def main(argv=None) -> int:
         print("usage: python -m taichi_chute.summary_plot PROFILES.nc [OUT.png]", file=sys.stderr)
         return 2
     src = argv[0]
+    if not os.path.isfile(src):
+        print(f"error: {src}: no such profiles file", file=sys.stderr)
+        return 2
     out = argv[1] if len(argv) == 2 else os.path.join(os.path.dirname(src), SUMMARY_NAME)
     print(write_summary(src, out))
     return 0

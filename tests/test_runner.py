@@ -15,7 +15,9 @@ from taichi_chute import physics
 TINY = ["--set", "scene.n_particles=200", "--set", "scene.box_x=5", "--set", "scene.box_z=5",
         "--set", "time.settle_time=0.6", "--set", "time.duration=1.2",
         "--set", "sampling.window=0.3", "--set", "sampling.msd_lags=[0.1,0.2]",
-        "--set", "output.checkpoint_interval=0.25", "--set", "engine.threads=2"]
+        "--set", "output.checkpoint_interval=0.25", "--set", "engine.threads=2",
+        # the study's contact set, not the softer demo default: enough steps to kill mid-run
+        "--set", "contact.softening=1", "--set", "time.steps_per_contact=50"]
 
 
 def _engine(pos, species, velocities=None, base=None, box=4.0, theta=0.0, gravity=0.0,

@@ -84,9 +84,11 @@ def test_run_writes_snapshots_matching_the_final_state(tmp_path):
     import xarray as xr
     with xr.open_dataset(out / "profiles.nc") as ds:
         n, nb, dt = ds.attrs["n_particles"], ds.attrs["n_base_particles"], ds.attrs["dt"]
+        sample = ds.attrs["sample_interval"]  # a whole number of steps, so ~0.1
     frames = [ase_io.read(str(out / "snapshots" / f), format="extxyz") for f in files]
     times = [f.info["Time"] for f in frames]
-    np.testing.assert_allclose(times, [0.0, 0.4, 0.8, 1.2], atol=dt)
+    # every 4th sample of the flow, from the moment of tilting
+    np.testing.assert_allclose(times, [4 * k * sample for k in range(4)], rtol=1e-12, atol=1e-12)
     last = frames[-1]
     assert len(last) == n + nb
     assert last.info["step"] == meta["simulation"]["step_count"]

@@ -241,7 +241,9 @@ def test_guards_stop_with_diagnostic_and_keep_checkpoint(tmp_path, taichi_cpu):
 
     # end to end: a NaN injected at step 12000 stops the run (exit 3); checkpoint kept
     out = tmp_path / "guard"
-    args = ["--set", "scene.n_particles=60", "--set", "scene.box_x=4", "--set", "scene.box_z=4",
+    # the study's contact set (the demo default is softer), so step 12000 falls in the flow
+    args = ["--set", "contact.softening=1", "--set", "time.steps_per_contact=50",
+            "--set", "scene.n_particles=60", "--set", "scene.box_x=4", "--set", "scene.box_z=4",
             "--set", "time.settle_time=0.5", "--set", "time.duration=2.0",
             "--set", "sampling.window=0.2", "--set", "sampling.msd_lags=[0.1]",
             "--set", "output.checkpoint_interval=0.2", "--output", str(out), "--quiet"]
