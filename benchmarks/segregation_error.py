@@ -24,7 +24,10 @@ Three steps, each picking up where it stopped:
     strips with phi > 0.3 and windows t >= 100); S_D pooled over the run (linear law through the
     origin, windows 20 <= t <= 600, bins of 0.02, no diffusional correction); the mixture v_x
     and packing fraction profiles of the last 100 time units; the depth-averaged velocity; the
-    stiffness number kappa = k_n/(P d) with P = sigma_yy of the lowest strip. Per setting: the
+    stiffness number kappa = k_n/(P d) with P = sigma_yy of the lowest strip; the mean v_x of all
+    particles over the last 100 time units. The LAMMPS peer's runs
+    (``benchmarks/lammps_segregation.py``: the reference set, same scenes, own output) give the
+    centre-of-mass histories, the segregation rate and the mean v_x. Per setting: the
     replicate mean and spread, the difference from the reference and whether it lies within the
     reference's replicate spread. Writes ``benchmarks/results/segregation_error.{json,md,png}``.
 """
@@ -56,6 +59,8 @@ SETTINGS = {
     "soft10_tc20": ("softened 10x (k_n 2e4), material kept, t_c/20", 2e4, 20, True),
     "oldfast": ("first fast preset: k_n 2e4 at gamma_n 50 (restitution lowered), t_c/20",
                 2e4, 20, False),
+    # the reference set run by the peer engine (benchmarks/lammps_segregation.py)
+    "lammps_ref": ("LAMMPS gran/hooke/history, reference set", 2e5, 50, True),
 }
 SEP_WINDOW = (20.0, 600.0)     # segregation rate and S_D: after the dilation at the tilt
 D_START = 100.0                # D_avg: developed flow only
@@ -207,6 +212,10 @@ def run_metrics(path):
     phi_late = profiles.total_packing_fraction(late).mean("time")
     dense = phi_late > BULK_PHI
     flux_v = float((phi_late * vx).where(dense).sum() / phi_late.where(dense).sum())
+    # volume-weighted mean v_x of every particle (equal spheres: the plain particle mean, which
+    # is what the LAMMPS peer samples)
+    phi_s = late.packing_fraction
+    mean_vx = float((phi_s * late.velocity_x).sum() / phi_s.sum())
     cfg_kn = None
     try:
         from taichi_chute.config import config_from_toml, pair_tables
@@ -229,6 +238,7 @@ def run_metrics(path):
         "segregation_length_heavy": S[heavy],
         "segregation_length_mean": 0.5 * (abs(S[light]) + abs(S[heavy])),
         "depth_averaged_velocity": flux_v,
+        "mean_velocity_x": mean_vx,
         "surface_velocity": float(vx.where(dense).max()),
         "y": ds.y.values.tolist(),
         "velocity_profile": vx.values.tolist(),
@@ -241,8 +251,36 @@ def run_metrics(path):
     }
 
 
+def lammps_metrics(path):
+    """The subset of :func:`run_metrics` that the LAMMPS peer's output gives."""
+    sys.path.insert(0, REPO)
+    from benchmarks.lammps_segregation import read_com
+
+    c = read_com(path)
+    t = np.array(c["time"])
+    light, heavy = [k[4:] for k in c if k.startswith("com_")][:2]
+    sep = np.array(c["com_" + light]) - np.array(c["com_" + heavy])
+    m = (t >= SEP_WINDOW[0]) & (t <= SEP_WINDOW[1])
+    rate = float(np.polyfit(t[m], sep[m], 1)[0]) if m.sum() >= 2 else None
+    late = t >= t.max() - PROFILE_SPAN
+    with open(os.path.join(path, "status.json")) as fh:
+        st = json.load(fh)
+    none = {k: None for k in ("diffusivity_avg", "segregation_length_light",
+                              "segregation_length_heavy", "segregation_length_mean",
+                              "depth_averaged_velocity", "surface_velocity", "base_pressure",
+                              "stiffness_number")}
+    return {"run": os.path.basename(path), "time": t.tolist(),
+            "com_light": c["com_" + light], "com_heavy": c["com_" + heavy],
+            "segregation_rate": rate, "separation_final": float(sep[late].mean()),
+            "mean_velocity_x": float(np.mean(np.array(c["mean_velocity_x"])[late])),
+            **none, "y": [], "velocity_profile": [], "packing_profile": [],
+            "wall_time": st.get("wall_time"), "steps": st.get("flow_steps"),
+            "steps_per_rebuild": None, "engine": "lammps", "cores": st.get("cores"),
+            "lammps_version": st.get("lammps_version")}
+
+
 SCALARS = ("segregation_rate", "separation_final", "diffusivity_avg", "segregation_length_mean",
-           "depth_averaged_velocity", "surface_velocity", "stiffness_number")
+           "depth_averaged_velocity", "mean_velocity_x", "surface_velocity", "stiffness_number")
 # the study's reported quantities: the preset is judged on these
 JUDGED = ("segregation_rate", "diffusivity_avg", "segregation_length_mean")
 
@@ -300,7 +338,7 @@ def summarise(per_setting, cost):
             for p in ("velocity_profile", "packing_profile"):
                 row[p + "_rms_error"] = None
                 row[p + "_replicate_floor"] = floor.get(p)
-        elif ref_prof:
+        elif ref_prof and all(r["y"] for r in runs):
             ny = min(len(ref_prof["packing_profile"]), *(len(r["y"]) for r in runs))
             mask = ref_prof["packing_profile"][:ny] > BULK_PHI
             for p in ("velocity_profile", "packing_profile"):
@@ -333,7 +371,7 @@ def _md(rows, floor_note):
         return s
 
     head = ("| setting | reps | CPU s / t.u. | speed-up | seg. rate d(Δy)/dt | D_avg | S_D (mean) "
-            "| depth-avg v_x | v_x profile RMS | phi profile RMS | kappa |")
+            "| mean v_x | v_x profile RMS | phi profile RMS | kappa |")
     lines = [head, "|" + "---|" * 11]
     for key in SETTINGS:
         r = rows.get(key)
@@ -349,7 +387,7 @@ def _md(rows, floor_note):
         lines.append(
             f"| {r['label']} | {r['replicates']} | {cost} | {sp} | {cell(r['segregation_rate'])} "
             f"| {cell(r['diffusivity_avg'])} | {cell(r['segregation_length_mean'])} "
-            f"| {cell(r['depth_averaged_velocity'], '{:.3g}')} "
+            f"| {cell(r['mean_velocity_x'], '{:.3g}')} "
             f"| {'-' if vp is None else f'{vp:.3f}'} | {'-' if pp is None else f'{pp:.4f}'} "
             f"| {cell(r['stiffness_number'], '{:.0f}')} |")
     lines += ["", floor_note]
@@ -393,6 +431,10 @@ def cmd_analyse(args) -> int:
         print(f"analyse: no finished runs under {root}", file=sys.stderr)
         return 1
     per = {k: [run_metrics(p) for p in paths] for k, paths in runs.items()}
+    lroot = args.lammps_root or os.path.join(REPO, "results", "segregation_error_lammps")
+    lruns = _runs_by_setting(lroot).get("lammps_ref", [])
+    if lruns:
+        per["lammps_ref"] = [lammps_metrics(p) for p in lruns]
     cost = _load_json(COST_JSON, {"settings": {}})["settings"]
     rows = summarise(per, cost)
     ref = rows.get(REFERENCE)
@@ -438,6 +480,8 @@ def main(argv=None) -> int:
     c.add_argument("--force", action="store_true", help="re-measure settings already measured")
     a = sub.add_parser("analyse", help="table, JSON and figure from the finished runs")
     a.add_argument("--root")
+    a.add_argument("--lammps-root", help="benchmarks/lammps_segregation.py's root (default: "
+                   "results/segregation_error_lammps)")
     args = ap.parse_args(argv)
     return {"run": cmd_run, "cost": cmd_cost, "analyse": cmd_analyse}[args.cmd](args)
 

@@ -1,0 +1,224 @@
+"""The segregation benchmark's reference setting in LAMMPS: same scene, same contact set, own seeds.
+
+``python benchmarks/lammps_segregation.py [--seeds 101 102 103] [--cores 2] [--root DIR]``
+
+Each seed's scene is built exactly as the runner builds it (``taichi_chute.scene.build_scene``
+with the config's seed: the same bumpy base, lattice, species and initial velocities), written
+to a LAMMPS data file and run with ``pair_style gran/hooke/history`` (``fix freeze`` base, so a
+base contact uses the flowing particle's mass, as here): settle at theta = 0 for
+``time.settle_time``, tilt at once, then ``time.duration`` time units. Every sample interval the
+centre-of-mass height of each species and the mean v_x are sampled and averaged over
+``sampling.window`` (``fix ave/time``: the same windows as the runner's Dataset), so
+``benchmarks/segregation_error.py analyse`` can set the two engines' segregation rates side by
+side. The config is the reference run's (``runs/sweeps/segregation_error.toml``, block ``ref``).
+
+Restart files are written at window boundaries every ``output.checkpoint_interval`` (rounded to
+whole windows); a killed run continues from the newest one, losing at most that interval.
+Finished runs (``status.json`` state "finished") are skipped.
+
+Differences from the Taichi engine that remain by construction: LAMMPS projects the tangential
+spring onto the tangent plane (its length shrinks) where this engine rotates it keeping its
+length; LAMMPS's velocity Verlet applies the dashpot with the half-step velocity as ours does.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(HERE)
+sys.path.insert(0, REPO)
+
+from benchmarks.lammps_peer import SPHERE_VOLUME_D1, lammps_executable, parse_log  # noqa: E402
+
+SWEEP = os.path.join(REPO, "runs", "sweeps", "segregation_error.toml")
+COM_FILE = "com.txt"
+
+
+def reference_config(seed: int):
+    from taichi_chute.sweep import load_sweep
+
+    sweep = load_sweep(SWEEP)
+    runs = [r for r in sweep.runs if r.name == f"ref_s{seed}"]
+    if runs:
+        return runs[0].config
+    # another seed: the reference block's config with that seed
+    ref = [r for r in sweep.runs if r.name.startswith("ref_s")][0].config
+    ref.scene.seed = int(seed)
+    return ref
+
+
+def _write_data(path: Path, arrays, masses, box_x, box_z, ylo, yhi):
+    x, v, sp, b = arrays.positions, arrays.velocities, arrays.species, arrays.base_positions
+    n, nb, n_types = len(x), len(b), len(masses) + 1
+    lines = ["taichi-chute scene for LAMMPS (types 1..S flowing species, S+1 frozen base)", "",
+             f"{n + nb} atoms", f"{n_types} atom types", "",
+             f"0 {box_x!r} xlo xhi", f"{ylo!r} {yhi!r} ylo yhi", f"0 {box_z!r} zlo zhi", "",
+             "Atoms # sphere", ""]
+    for i in range(n):
+        rho = masses[sp[i]] / SPHERE_VOLUME_D1
+        lines.append("%d %d 1 %.17g %.17g %.17g %.17g" % (i + 1, sp[i] + 1, rho, *x[i]))
+    for k in range(nb):
+        lines.append("%d %d 1 %.17g %.17g %.17g %.17g" % (n + k + 1, n_types,
+                                                          1.0 / SPHERE_VOLUME_D1, *b[k]))
+    lines += ["", "Velocities", ""]
+    for i in range(n):
+        lines.append("%d %.17g %.17g %.17g 0 0 0" % (i + 1, *v[i]))
+    for k in range(nb):
+        lines.append("%d 0 0 0 0 0 0" % (n + k + 1))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _script(cfg, t, dt, species, *, resume_from=None, data_file="scene.data"):
+    sc, tm, sa = cfg.scene, cfg.time, cfg.sampling
+    S = len(species)
+    th = math.radians(sc.theta)
+    every = max(1, int(round(sa.sample_interval / dt)))
+    nrep = max(1, int(round(sa.window / (every * dt))))
+    nfreq = every * nrep
+    settle = int(round(tm.settle_time / dt))
+    flow = int(round(tm.duration / dt / nfreq)) * nfreq
+    ck = max(1, int(round(cfg.output.checkpoint_interval / (nfreq * dt)))) * nfreq
+    dampflag = 1 if t.gamma_t > 0 else 0
+    s = ["units lj", "atom_style sphere", "boundary p m p", "processors * 1 *", "newton off",
+         "comm_modify vel yes"]
+    if resume_from:
+        # the restart file holds the pair style, its coefficients and the tangential spring
+        # history; re-specifying the pair style would drop that history
+        s.append(f"read_restart {resume_from}")
+    else:
+        # gran/hooke/history takes one gamma_n for every pair, as damping = "gamma" here does
+        s += [f"read_data {data_file}",
+              f"pair_style gran/hooke/history {t.k_n!r} {t.k_t!r} {float(t.gamma_n[0, 0])!r} "
+              f"{t.gamma_t!r} {t.mu!r} {dampflag}", "pair_coeff * *"]
+    s += [f"neighbor {cfg.engine.skin!r} bin", "neigh_modify delay 0 every 1 check yes",
+          f"timestep {dt!r}"]
+    if not resume_from:
+        for i, name in enumerate(species):
+            s.append(f"group {name} type {i + 1}")
+        s += [f"group flow type 1:{S}", f"group base type {S + 1}"]
+    s += [f"neigh_modify exclude type {S + 1} {S + 1}", "fix frz base freeze",
+          "fix integ flow nve/sphere"]
+    for name in species:
+        s.append(f"compute com_{name} {name} com")
+    s += ["compute vx flow reduce ave vx", "thermo_style custom step atoms ke",
+          "thermo_modify norm no lost error", "thermo 100000"]
+    if not resume_from:
+        s += ["fix grav flow gravity 1.0 vector 0 -1 0", f"run {settle}", "unfix grav",
+              # the flow clock starts at the tilt, as the runner's windows do
+              "reset_timestep 0"]
+    s.append(f"fix grav flow gravity 1.0 vector {math.sin(th)!r} {-math.cos(th)!r} 0")
+    cols = " ".join(f"c_com_{n}[2]" for n in species)
+    mode = "append" if resume_from else "file"
+    s += [f"fix ave all ave/time {every} {nrep} {nfreq} {cols} c_vx {mode} {COM_FILE}",
+          f"restart {ck} restart.a restart.b", f"run {flow} upto", "write_restart restart.final"]
+    return "\n".join(s) + "\n", {"every": every, "nrep": nrep, "nfreq": nfreq, "flow_steps": flow,
+                                 "settle_steps": settle, "checkpoint_steps": ck}
+
+
+def _newest_restart(wd: Path):
+    c = [p for p in (wd / "restart.a", wd / "restart.b") if p.exists()]
+    return max(c, key=lambda p: p.stat().st_mtime) if c else None
+
+
+def run_seed(seed: int, root: str, cores: int, overrides=()) -> dict:
+    from taichi_chute.config import pair_tables, default_dt
+    from taichi_chute.scene import build_scene
+    from taichi_chute.io import write_text_atomic
+
+    cfg = reference_config(seed)
+    if overrides:  # e.g. a short smoke test: time.duration=2
+        from taichi_chute.config import apply_overrides, config_from_dict, config_to_dict
+        cfg = config_from_dict(apply_overrides(config_to_dict(cfg), overrides))
+    t, dt = pair_tables(cfg), default_dt(cfg)
+    if not np.allclose(t.gamma_n, t.gamma_n.flat[0]) or not np.allclose(t.gamma_n_base,
+                                                                          t.gamma_n.flat[0]):
+        raise ValueError("gran/hooke/history has one gamma_n: use contact.damping = 'gamma'")
+    wd = Path(root) / f"lammps_ref_s{seed}"
+    wd.mkdir(parents=True, exist_ok=True)
+    st_path = wd / "status.json"
+    if st_path.exists() and json.loads(st_path.read_text()).get("state") == "finished":
+        print(f"lammps_ref_s{seed}: finished already")
+        return json.loads(st_path.read_text())
+    species = [s.name for s in cfg.scene.species]
+    resume = _newest_restart(wd)
+    if resume is None:
+        arrays = build_scene(cfg.scene, np.random.default_rng(cfg.scene.seed))
+        ally = np.concatenate([arrays.positions[:, 1], arrays.base_positions[:, 1]])
+        _write_data(wd / "scene.data", arrays, t.mass, cfg.scene.box_x, cfg.scene.box_z,
+                    float(ally.min()) - 1.0, float(ally.max()) + 1.0)
+        for f in (wd / COM_FILE,):
+            if f.exists():
+                f.unlink()
+    text, sched = _script(cfg, t, dt, species, resume_from=resume.name if resume else None)
+    write_text_atomic(str(wd / "in.chute"), text)
+    exe = lammps_executable()
+    if exe is None or exe["mpirun"] is None:
+        raise RuntimeError("LAMMPS (lmp + mpirun) not found; pip install 'lammps[mpi]'")
+    log = wd / ("log.resume.lammps" if resume else "log.lammps")
+    cmd = [exe["mpirun"], "-np", str(cores), exe["lmp"], "-in", "in.chute", "-log", log.name,
+           "-screen", "none", "-nocite"]
+    write_text_atomic(str(st_path), json.dumps({"state": "running", "seed": seed}) + "\n")
+    t0, c0 = time.perf_counter(), os.times()
+    proc = subprocess.run(cmd, cwd=wd, env=exe["env"], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    c1 = os.times()
+    if proc.returncode != 0:
+        write_text_atomic(str(st_path), json.dumps({"state": "failed", "seed": seed,
+                                                    "stderr": proc.stderr[-2000:]}) + "\n")
+        raise RuntimeError(f"LAMMPS failed in {wd}: {proc.stderr[-2000:]}")
+    info = parse_log(log.read_text())
+    status = {"state": "finished", "seed": seed, "wall_time": wall,
+              "cpu_s_children": (c1.children_user + c1.children_system
+                                 - c0.children_user - c0.children_system),
+              "cores": cores, "dt": dt, "n_particles": cfg.scene.n_particles, **sched,
+              "lammps_version": info["lammps_version"],
+              "neighbor_builds_last_run": info["neighbor_builds"],
+              "resumed": bool(resume), "species": species}
+    write_text_atomic(str(st_path), json.dumps(status, indent=1) + "\n")
+    print(f"lammps_ref_s{seed}: finished in {wall:.0f} s")
+    return status
+
+
+def read_com(run_dir: str) -> dict:
+    """Window-centre times, per-species centre-of-mass heights and the mean v_x of a run."""
+    st = json.loads(Path(run_dir, "status.json").read_text())
+    rows = np.loadtxt(Path(run_dir, COM_FILE), comments="#", ndmin=2)
+    # fix ave/time stamps the window's last step; a resumed run may repeat a window
+    steps, keep = rows[:, 0], np.ones(len(rows), bool)
+    _, first = np.unique(steps, return_index=True)
+    keep[:] = False
+    keep[first] = True
+    rows = rows[keep]
+    dt, nfreq = st["dt"], st["nfreq"]
+    t_end = rows[:, 0] * dt
+    out = {"time": (t_end - 0.5 * nfreq * dt).tolist()}
+    for k, name in enumerate(st["species"]):
+        out["com_" + name] = rows[:, 1 + k].tolist()
+    out["mean_velocity_x"] = rows[:, 1 + len(st["species"])].tolist()
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103])
+    ap.add_argument("--cores", type=int, default=2)
+    ap.add_argument("--root", default=os.path.join(REPO, "results", "segregation_error_lammps"))
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="KEY=VALUE", help="config override (e.g. a short smoke test)")
+    args = ap.parse_args(argv)
+    for seed in args.seeds:
+        run_seed(seed, args.root, args.cores, args.overrides)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
