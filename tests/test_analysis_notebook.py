@@ -3,11 +3,13 @@ import os
 from pathlib import Path
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_walkthrough_notebook_executes(tmp_path):
     nb = nbformat.read(ROOT / "examples" / "analysis_walkthrough.ipynb", as_version=4)
     env_path = os.environ.get("PYTHONPATH", "")

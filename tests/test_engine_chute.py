@@ -3,6 +3,9 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
+# 2000 particles over 20 time units (about 400 M particle-steps)
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def chute(taichi_cpu):

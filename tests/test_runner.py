@@ -100,6 +100,7 @@ def test_volume_weighted_velocities(taichi_cpu):
     e.destroy()
 
 
+@pytest.mark.slow
 def test_settled_bed_stress_balances_weight(taichi_cpu):
     from taichi_chute import Simulation
     from taichi_chute.config import Config
@@ -138,6 +139,7 @@ def _run(args, cwd, timeout=600):
                           capture_output=True, text=True, timeout=timeout, env=env)
 
 
+@pytest.mark.slow
 def test_cli_default_scene_shortened(tmp_path):
     out = tmp_path / "default"
     p = _run(["--set", "time.settle_time=0.4", "--set", "time.duration=0.8",
@@ -178,6 +180,7 @@ def test_cli_bad_config_is_one_line_and_writes_nothing(tmp_path):
     assert p.returncode == 2 and "scene.thetaa" in p.stderr and not out.exists()
 
 
+@pytest.mark.slow
 def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
     ref = tmp_path / "ref"
     p = _run([*TINY, "--quiet", "--output", str(ref)], cwd=tmp_path)
@@ -221,6 +224,7 @@ def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
         np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
 
 
+@pytest.mark.slow
 def test_finished_run_extended_with_resume_equals_longer_run(tmp_path):
     """A finished run continued with --resume and a longer time.duration gives the same record
     as running the longer duration at once, and its wall time adds up both invocations."""

@@ -81,6 +81,7 @@ def test_light_near_base_inverted_start(taichi_cpu):
     sim.close()
 
 
+@pytest.mark.slow
 def test_deep_layer(taichi_cpu):
     from taichi_chute.scene import SceneArrays, bumpy_base, random_dense_packing
     rng = np.random.default_rng(8)
@@ -170,6 +171,7 @@ print(json.dumps({"finite": bool(np.isfinite(s["positions"]).all() and np.isfini
 """
 
 
+@pytest.mark.slow
 def test_f32_in_the_largest_box(tmp_path):
     p = subprocess.run([sys.executable, "-c", F32_SCRIPT], capture_output=True, text=True,
                        timeout=600, cwd=tmp_path)
@@ -184,6 +186,7 @@ def test_f32_in_the_largest_box(tmp_path):
     assert abs(residual) <= ENERGY_RTOL * abs(d["gravity_work"]), d
 
 
+@pytest.mark.slow
 def test_angle_above_steady_limit_is_reported_unsteady(tmp_path, capsys, taichi_cpu):
     from taichi_chute.run import run
     cfg = small_config(n=150, theta=45.0)
@@ -218,6 +221,7 @@ sys.exit(main(sys.argv[3:], on_sample=inject))
 """
 
 
+@pytest.mark.slow
 def test_guards_stop_with_diagnostic_and_keep_checkpoint(tmp_path, taichi_cpu):
     from taichi_chute import Simulation
     from taichi_chute.run import GuardError, check_health

@@ -230,6 +230,7 @@ def test_study_sweep_files_dry_run_and_match_runs_configs(name, n, folders, caps
 
 # ---- execution ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_three_runs_on_local_cluster_complete_then_are_skipped(tmp_path):
     path, root = _write_sweep(tmp_path, THREE, plan={"default": {"steps": 3}})
     p = _cli(path)
@@ -264,6 +265,7 @@ def test_three_runs_on_local_cluster_complete_then_are_skipped(tmp_path):
     assert "time.settle_time" in p.stderr
 
 
+@pytest.mark.slow
 def test_failing_and_worker_crashing_runs_are_reported_and_retried(tmp_path):
     plan = {"default": {"steps": 3},
             "runs": {"theta20": {"fail": "boom: the bed exploded", "fail_at": 2},
@@ -299,6 +301,7 @@ def test_failing_and_worker_crashing_runs_are_reported_and_retried(tmp_path):
     assert len(_starts(root, "theta29")) == 1
 
 
+@pytest.mark.slow
 def test_sigkilled_sweep_is_resumed_by_the_next_invocation(tmp_path):
     plan = {"default": {"steps": 3}, "runs": {"theta25": {"steps": 40, "sleep": 0.05}}}
     path, root = _write_sweep(tmp_path, THREE, plan=plan)
