@@ -1,4 +1,4 @@
-"""LAMMPS as the throughput and physics peer for the chute benchmark (issue 2).
+"""LAMMPS as the throughput and physics peer for the chute benchmark.
 
 The same scene the Taichi engine runs (flowing spheres of diameter 1 over a frozen bumpy
 base, periodic in x and z, gravity (sin theta, -cos theta, 0)) is written to a LAMMPS data
@@ -12,7 +12,8 @@ tests/test_lammps_peer.py):
   so its normal dashpot is ``-m_eff gamma_n v_n`` with gamma_n in 1/time: the same number as
   our gamma_n, no rescaling. The tangential dashpot is ``-m_eff gamma_t v_t`` likewise.
 * ``m_eff = m_i m_j/(m_i + m_j)``; when one partner is in the group of ``fix freeze`` LAMMPS
-  uses the other partner's mass (infinite-mass wall), as science.md section 1 asks.
+  uses the other partner's mass (infinite-mass wall), as our base contacts do
+  (docs/physics.md).
 * The Coulomb limit is ``mu*|F_n|`` with F_n including the dashpot, and the shear spring is
   incremented, then projected onto the tangent plane, then truncated - the order our engine
   must match if trajectories are to be compared step by step.

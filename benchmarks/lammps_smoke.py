@@ -1,4 +1,4 @@
-"""Standalone LAMMPS throughput smoke on a numpy-built chute scene (issue 2, LAMMPS side).
+"""Standalone LAMMPS throughput smoke on a numpy-built chute scene (the LAMMPS side).
 
 Scene: 20 x 20 periodic box, a loose bumpy base of 480 frozen spheres in 0 < y < 1.2,
 10 000 flowing spheres on a cubic lattice (spacing 1.1) above it, masses 1 and 3 (50/50),

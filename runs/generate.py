@@ -28,8 +28,8 @@ LIGHT_FRACTIONS = (0.2, 0.4, 0.5, 0.6, 0.8)
 THETAS = (25.0, 29.0)
 TERNARY = ((1 / 3, 1 / 3, 1 / 3), (0.7, 0.2, 0.1), (0.1, 0.7, 0.2), (0.2, 0.1, 0.7))
 
-# Paper scene (science.md section 1). 3000 time units is about four segregation times at
-# rho = 3, 25 degrees (tau ~ 800 at f_L = 0.5); the lead may lengthen the slow cases.
+# The study's scene (docs/physics.md). 3000 time units is about four segregation times at
+# rho = 3, 25 degrees (tau ~ 800 at f_L = 0.5); slow cases may need longer runs.
 STUDY = {
     "scene": {"box_x": 20.0, "box_z": 20.0, "n_particles": 10000, "base": "bumpy",
               "base_thickness": 1.2, "lattice_spacing": 1.1, "initial_speed": 0.5},

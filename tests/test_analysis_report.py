@@ -1,6 +1,6 @@
 """The reproduction report (python -m analysis.report) built from synthetic run directories.
 
-The runs look like the issue's reduced subset: rho = 3 at f_L = 0.2, 0.5, 0.8 and rho = 1.5, 5
+The runs look like the reduced-fidelity subset (runs/sweeps/reduced.toml): rho = 3 at f_L = 0.2, 0.5, 0.8 and rho = 1.5, 5
 at f_L = 0.5, all at 25 degrees from a mixed start, each a run directory with profiles.nc,
 config.toml and status.json, generated from known parameters (analysis.synthetic).
 """

@@ -98,7 +98,7 @@ def test_collision_with_fixed_base_particle(base_engine, ratio, damping):
 
 
 def test_constant_gamma_restitution_falls_with_mass():
-    # science.md: e = 0.883 light-light, 0.806 heavy-heavy at rho = 3, 0.673 at rho = 10
+    # docs/physics.md: e = 0.883 light-light, 0.806 heavy-heavy at rho = 3, 0.673 at rho = 10
     t3 = _tables(3.0, "gamma")
     t10 = _tables(10.0, "gamma")
     e3 = physics.restitution(K_N, t3.m_eff, t3.gamma_n)

@@ -1,4 +1,4 @@
-"""Numerical stability on hard cases (issue 5), CPU backend, small sizes.
+"""Numerical stability on hard cases, CPU backend, small sizes.
 
 Every case asserts: no NaN/inf, no particle lost or below the base, bounded overlaps, and the
 energy balance W_gravity = dKE + dissipated + d(elastic) within ENERGY_RTOL of W_gravity.
