@@ -22,8 +22,12 @@ def _per_species(data, min_count=1):
     out = {}
     if "sample" in data.dims:
         sp = data["species"].values
+        # Samples below the floor of the diffusional correction carry NaN and dropped = 1.
+        keep = np.isfinite(data["scaled_segregation_velocity"].values)
+        if "dropped" in data:
+            keep &= data["dropped"].values == 0
         for s in dict.fromkeys(sp.tolist()):
-            m = sp == s
+            m = (sp == s) & keep
             out[s] = (data["concentration_other"].values[m],
                       data["scaled_segregation_velocity"].values[m])
     elif "concentration_bin" in data.dims:

@@ -91,12 +91,14 @@ def mixture_velocity(ds, component="x"):
     return v
 
 
-def gradient(da, dim="y", method="forward", window=5, polyorder=2):
+def gradient(da, dim="y", method="central", window=5, polyorder=2):
     r"""Derivative of a profile along ``dim``.
 
+    method="central":  second-order central differences (one-sided at the ends): the derivative
+    at the strip centres, where the profile's own values are (the default).
     method="forward":  :math:`(q_{k+1} - q_k)/(y_{k+1} - y_k)` (the study's choice); the last point
-    uses the backward difference.
-    method="central":  second-order central differences (one-sided at the ends).
+    uses the backward difference.  This is the derivative at :math:`y_{k+1/2}`, half a strip
+    above the value it is stored with.
     method="smooth":   derivative of a local least-squares polynomial (Savitzky-Golay, ``window``
     points, degree ``polyorder``); needs a uniform grid.
 
@@ -155,15 +157,15 @@ def gradient(da, dim="y", method="forward", window=5, polyorder=2):
     return g
 
 
-def shear_rate(ds, method="forward", **kwargs):
+def shear_rate(ds, method="central", **kwargs):
     r"""Shear rate :math:`\dot\gamma = d v_x / d y` of the mixture velocity profile.
 
     Parameters
     ----------
     ds : xarray.Dataset or xarray.DataArray
         A run Dataset (uses the mixture x-velocity) or a velocity DataArray with a ``y`` dim.
-    method : {"forward", "central", "smooth"}
-        See :func:`gradient`.  The study uses "forward".
+    method : {"central", "forward", "smooth"}
+        See :func:`gradient`.  The study uses "forward" (half a strip off the strip centres).
 
     Returns
     -------

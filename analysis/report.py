@@ -1,6 +1,7 @@
 r"""Reproduction report: the study's tables and figures regenerated from whatever runs exist.
 
-    python -m analysis.report RESULTS_DIR --out REPORT_DIR [--bin-width 0.02] [--b 0.041]
+    python -m analysis.report RESULTS_DIR --out REPORT_DIR [--bin-width 0.02] [--b measured]
+        [--derivative central] [--min-particles 2] [--dilation mixture-plateau] [--in-sample]
 
 walks RESULTS_DIR recursively for run directories (a ``profiles.nc``, normally with the runner's
 ``config.toml`` and ``status.json``; sweep roots add ``index.json``), groups the runs by
@@ -19,6 +20,15 @@ against the DEM steady profile.  A table whose inputs are missing still appears,
 "not available: reason" row; runs that did not reach steady state contribute their last windows
 and are flagged.
 
+Analysis choices (each a command-line option, each stated in the report): b in D = b shear_rate d^2
+is measured on each run from its MSD by default (``--b 0.041`` for the study's value); shear rate
+and df/dy are central differences at the strip centres (``--derivative forward``: the study's);
+the diffusional correction leaves out strips with fewer than 2 particles of the species
+(``--min-particles``); the centre-of-mass fits start when the bed's dilation is 95 % done
+(``--dilation sinking-maximum``: at the maximum of the sinking species); the empirical laws
+predict each composition from fits that leave that composition out (``--in-sample``: fitted on
+all), and every prediction is labelled in-sample or out-of-sample.
+
 Nothing here imports Taichi: the report needs only the Datasets (docs/dataset.md) and the
 analysis package.  Replicate runs of one group (e.g. different seeds) are averaged window by
 window before the analysis (an ensemble mean, which is what the study's single runs estimate).
@@ -32,7 +42,6 @@ import math
 import os
 import re
 import sys
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple
@@ -40,9 +49,14 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 import xarray as xr
 
-from . import compare, continuum, fits, profiles, rheology, timescale
+from . import _checks, compare, continuum, fits, profiles, rheology, timescale
 from . import diffusivity as diffusivity_mod
 from . import segregation as sg
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
 
 # ---------------------------------------------------------------------------------------------
 # The study's published values
@@ -148,6 +162,28 @@ QUADRATIC_WINDOW = (2.0, 4.0)       # the study's steady data window, units of t
 STEADY_AFTER_TAU = 3.0              # t0 + 3 tau: 95 % of the relaxation is done
 CALIBRATION_CASE = ("3", 0.5, 25.0, "mixed")   # (rho, f_L, theta, arrangement) for the drag c
 NA = "not available"
+STUDY_B = 0.041                     # the study's b in D = b shear_rate d^2
+
+
+@dataclass
+class Options:
+    """The analysis choices of one report (see the module docstring)."""
+    bin_width: float = 0.02
+    b: Any = "measured"             # "measured" or a number
+    derivative: str = "central"     # "central" or "forward" (shear rate and df/dy)
+    min_particles: float = sg.MIN_PARTICLES
+    dilation: str = "mixture-plateau"
+    out_of_sample: bool = True
+
+    def describe(self) -> str:
+        b = ("measured on each run (MSD, steady windows)" if self.b == "measured"
+             else f"{float(self.b):g} for every run")
+        return (f"b {b}; shear rate and df/dy by {self.derivative} differences; diffusional "
+                f"correction floor {self.min_particles:g} particles of the species per strip"
+                f"; t0 by {self.dilation}; empirical laws "
+                + ("leave-one-composition-out where the family has other compositions"
+                   if self.out_of_sample else "fitted on all compositions (in-sample)")
+                + f"; f_j bins of width {self.bin_width:g}")
 
 # ---------------------------------------------------------------------------------------------
 # Runs and groups
@@ -195,6 +231,11 @@ class Group:
     t0: Tuple[float, float] = (float("nan"), float("nan"))  # dilation time and its resolution
     fidelity_tag: str = ""          # set when runs of one case differ in fidelity
     steady: Optional[Dict[str, Any]] = None
+    dilation: Optional[xr.Dataset] = None       # fit of the mixture centre of mass
+    tau_separation: Optional[xr.Dataset] = None  # fit of y_L - y_H from the same start
+    diffusion: Optional[Dict[str, Any]] = None  # D_avg and the measured b
+    b_used: float = STUDY_B
+    b_source: str = "study"
 
     @property
     def species(self) -> List[str]:
@@ -435,25 +476,48 @@ def _tau(group: Group) -> Tuple[Optional[float], Optional[float]]:
     return float(group.tau_fit["tau_mixture"]), float(group.t0[0])
 
 
-def _fit_timescale(com: xr.DataArray, max_shift: int = 4) -> Tuple[xr.Dataset, Tuple[float, float]]:
+def _fit_timescale(com: xr.DataArray, max_shift: int = 4, dilation: str = "sinking-maximum",
+                   fractions=None) -> Tuple[xr.Dataset, Tuple[float, float]]:
     """Centre-of-mass fit started past the dilation period (``stable_start``); returns the fit
     and the located dilation time with its resolution."""
-    fit = timescale.fit_center_of_mass(com, stable_start=True, max_shift=max_shift)
+    fit = timescale.fit_center_of_mass(com, stable_start=True, max_shift=max_shift,
+                                       dilation=dilation, fractions=fractions)
     return fit, (float(fit["dilation_time"]), float(fit["dilation_time_stderr"]))
 
 
-def analyse_timescale(group: Group) -> None:
+def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
+    opts = opts or Options()
     ds = group.ds
     if "center_of_mass_y" not in ds:
         group.tau_reason = "no center_of_mass_y in the Dataset (sampling.fields lacks it)"
         return
+    com = ds["center_of_mass_y"]
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            group.tau_fit, group.t0 = _fit_timescale(ds["center_of_mass_y"])
+            group.dilation = timescale.fit_dilation(com, group.composition)
+    except Exception as e:  # noqa: BLE001 - a diagnostic; the sinking-maximum t0 still works
+        group.notes.append(f"dilation fit failed ({_reason(e)})")
+    method = opts.dilation if group.dilation is not None else "sinking-maximum"
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            group.tau_fit, group.t0 = _fit_timescale(com, dilation=method,
+                                                     fractions=group.composition)
     except Exception as e:  # noqa: BLE001 - reported in the table
         group.tau_reason = f"centre-of-mass fit failed ({_reason(e)})"
         return
+    if group.binary:
+        # The separation y_L - y_H has no common-mode (bed height) part: one tau per mixture.
+        sep = (com.sel(species=group.light) - com.sel(species=group.heavy)).expand_dims(
+            species=["separation"])
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                group.tau_separation = timescale.fit_center_of_mass(
+                    sep, t0=float(group.tau_fit["t0"]))
+        except Exception as e:  # noqa: BLE001
+            group.notes.append(f"separation fit failed ({_reason(e)})")
     tau = float(group.tau_fit["tau_mixture"])
     t_end = float(ds["time"].max())
     if not np.isfinite(tau) or tau <= 0:
@@ -513,6 +577,40 @@ def analyse_steady(group: Group) -> None:
                     "flags": flags}
 
 
+def analyse_diffusion(group: Group, opts: Optional[Options] = None) -> None:
+    """D_avg and the measured b on the steady windows; choose the b the group's corrections and
+    predictions use (the measured one by default, the study's when asked or when unmeasurable)."""
+    opts = opts or Options()
+    st = group.steady
+    res: Dict[str, Any] = {}
+    if "msd_y" not in group.ds:
+        res["reason"] = "no msd_y in the Dataset (sampling.fields lacks 'msd')"
+    else:
+        try:
+            w = st["window"]
+            D = diffusivity_mod.diffusivity_from_msd(w).mean("time")
+            gd = profiles.shear_rate(w, method=opts.derivative).mean("time")
+            phi = profiles.total_packing_fraction(w).mean("time")
+            mask = (phi > 0.1) & (w["y"] <= st["height"])
+            Dm = D.where(mask)
+            fb = diffusivity_mod.fit_diffusion_coefficient(D, gd, mask=mask)
+            res = {"D": D, "shear_rate": gd, "mask": mask,
+                   "D_avg": float(Dm.mean(skipna=True)), "n": int(np.isfinite(Dm).sum()),
+                   "b": float(fb["b"]), "b_se": float(fb["b_stderr"])}
+        except Exception as e:  # noqa: BLE001
+            res = {"reason": _reason(e)}
+    group.diffusion = res
+    if opts.b == "measured":
+        if "b" in res and np.isfinite(res["b"]) and res["b"] > 0:
+            group.b_used, group.b_source = res["b"], "measured"
+        else:
+            group.b_used, group.b_source = STUDY_B, "study (b not measurable: " \
+                + res.get("reason", "fit failed") + ")"
+    else:
+        group.b_used, group.b_source = float(opts.b), (
+            "study" if float(opts.b) == STUDY_B else "given")
+
+
 def _window(group: Group, lo_tau: float, hi_tau: float, *, from_t0: bool) -> Tuple[xr.Dataset, str]:
     """Windows ``max(t0, lo tau) .. hi tau`` with a note when the record is shorter."""
     tau, t0 = _tau(group)
@@ -525,14 +623,20 @@ def _window(group: Group, lo_tau: float, hi_tau: float, *, from_t0: bool) -> Tup
     return w, note
 
 
-def _samples(group: Group, window: xr.Dataset, correction: bool, b: float) -> xr.Dataset:
-    """(f_j, v_seg,i/shear_rate) samples of one group's windows, labelled with the group.
+def _samples(group: Group, window: xr.Dataset, correction: bool,
+             opts: Optional[Options] = None) -> xr.Dataset:
+    """(f_j, v_seg,i/shear_rate) samples of one group's windows, labelled with the group, with
+    the group's b.
 
     The library's defaults drop the dilute strips above the layer (phi < 0.1) and strips with
     shear rate below 1e-3, where the ratio is noise.
     """
-    return sg.scaled_segregation_samples(window, diffusion_correction=correction, b=b,
-                                         run=group.slug, partner=None)
+    opts = opts or Options()
+    return sg.scaled_segregation_samples(window, diffusion_correction=correction,
+                                         b=group.b_used, run=group.slug, partner=None,
+                                         shear_rate_method=opts.derivative,
+                                         gradient_method=opts.derivative,
+                                         min_particles=opts.min_particles)
 
 
 def _fit_linear(samples: List[xr.Dataset], light: str, heavy: str,
@@ -558,7 +662,20 @@ def _fit_quad(samples: List[xr.Dataset], light: str, heavy: str, width: float,
     return {"A_LH": get("A", light), "B_LH": get("B", light), "A_HL": get("A", heavy),
             "B_HL": get("B", heavy), "A_LH_se": get("A_stderr", light),
             "B_LH_se": get("B_stderr", light), "A_HL_se": get("A_stderr", heavy),
-            "B_HL_se": get("B_stderr", heavy), "fit": fit, "samples": pooled, "binned": binned}
+            "B_HL_se": get("B_stderr", heavy), "fit": fit, "samples": pooled, "binned": binned,
+            "dropped": sg.dropped_bins(binned)}
+
+
+def _dropped_summary(dropped: List[Dict[str, Any]]) -> str:
+    """One line naming the bins the floor of the diffusional correction emptied or thinned."""
+    if not dropped:
+        return ""
+    n = sum(d["dropped"] for d in dropped)
+    parts = [f"{d['species']} f_j {d['bin'][0]:.2f}-{d['bin'][1]:.2f}: {d['dropped']} of "
+             f"{d['dropped'] + d['kept']}" + (" (emptied)" if d["kept"] == 0 else "")
+             for d in dropped]
+    return (f"floor dropped {n} sample(s) (fewer than min_particles of the species in the "
+            f"strip): " + ", ".join(parts))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -641,18 +758,30 @@ def _pub_timescale(group: Group) -> Dict[str, Optional[float]]:
     return {}
 
 
-def table_timescale(groups: List[Group]) -> Table:
+def table_timescale(groups: List[Group], opts: Optional[Options] = None) -> Table:
+    opts = opts or Options()
     T = Table("timescale", "Segregation time scales (centre-of-mass fits)",
               [("group", "group"), ("species", "species"), ("tau", "tau [sqrt(d/g)]"),
                ("tau_published", "tau, study"), ("t0", "t0 (dilation)"),
                ("y0", "y at fit start [d]"),
-               ("y_inf", "y_inf [d]"), ("fit_range", "fit range"), ("notes", "notes")])
+               ("y_inf", "y_inf [d]"), ("tau_separation", "tau of y_L - y_H"),
+               ("dilation", "bed rise [d], tau_dil"), ("fit_range", "fit range"),
+               ("notes", "notes")])
+    how = ("the first window after 3 dilation time scales of the mixture centre of mass "
+           "y_mix = sum_i f_i y_i (95 % of the bed's dilation done; ± from half a window and "
+           "tau_dil)" if opts.dilation == "mixture-plateau" else
+           "the maximum of the sinking species' centre of mass (± half a window)")
     T.notes.append("Fit y(t) = y0 + (y_inf - y0)(1 - exp(-(t - t_s)/tau)) for t >= t_s; t0 is "
-                   "the maximum of the sinking species' centre of mass (± half a window), and "
-                   "the fit start t_s steps from t0 by one window until tau is stable (windows "
-                   "holding the dilation rise bias tau; the exponential is memoryless). Mixture "
-                   "tau = mean of the species (the study's definition). ± is the least-squares "
-                   "standard error.")
+                   + how + ", and the fit start t_s steps from t0 by one window until tau is "
+                   "stable (the exponential is memoryless). Mixture tau = mean of the species "
+                   "(the study's definition). ± is the least-squares standard error.")
+    T.notes.append("Why tau_L and tau_H can differ: for equal sizes sum_i f_i y_i = y_mix, so "
+                   "with a bed of constant height both species relax with the one tau of the "
+                   "separation y_L - y_H; they differ only through the motion of y_mix during "
+                   "the fit. A bed still dilating after the tilt (rise and tau_dil in the "
+                   "table) adds a fast rise to both species: the light one looks faster, the "
+                   "heavy one slower (tau_L < tau_H when the fit starts before the dilation is "
+                   "done). The study's tau_L > tau_H needs a bed that sinks during its fit.")
     T.notes.append("Study: " + PUBLISHED["timescale"]["where"] + ".")
     covered = set()
     for g in groups:
@@ -666,17 +795,31 @@ def table_timescale(groups: List[Group]) -> Table:
         fit = g.tau_fit
         t0 = _val(*g.t0)
         note = "; ".join(g.notes + g.steady["flags"]) if g.steady else "; ".join(g.notes)
+        fr = fit.attrs.get("fit_range", "")
+        try:
+            lo, hi = (float(x) for x in str(fr).split(".."))
+            fr = f"{lo:.4g}..{hi:.4g}"
+        except ValueError:
+            pass
         for s in g.species:
             p = fit.sel(species=s)
             T.rows.append({"group": g.label, "species": s, "tau": _val(p["tau"], p["tau_stderr"]),
                            "tau_published": pub.get(s), "t0": t0,
                            "y0": _val(p["y0"], p["y0_stderr"]),
                            "y_inf": _val(p["y_inf"], p["y_inf_stderr"]),
-                           "fit_range": fit.attrs.get("fit_range"), "notes": note})
+                           "fit_range": fr, "notes": note})
+        sep = g.tau_separation
+        dil = g.dilation
         T.rows.append({"group": g.label, "species": "mixture",
                        "tau": _val(fit["tau_mixture"], fit["tau_mixture_stderr"]),
                        "tau_published": pub.get("mixture"), "t0": t0, "y0": None,
-                       "y_inf": None, "fit_range": fit.attrs.get("fit_range"), "notes": note})
+                       "y_inf": None,
+                       "tau_separation": None if sep is None else _val(
+                           sep["tau"].values[0], sep["tau_stderr"].values[0]),
+                       "dilation": None if dil is None else [
+                           _val(dil["dilation_rise"], dil["dilation_rise_stderr"]),
+                           _val(dil["dilation_timescale"], dil["dilation_timescale_stderr"])],
+                       "fit_range": fr, "notes": note})
     P = PUBLISHED["timescale"]
     for row in P["rows"]:
         if round(row["f_L"], 6) not in covered:
@@ -702,8 +845,10 @@ def _scope(groups: List[Group]) -> str:
         groups[0].comp_label
 
 
-def analyse_segregation_length(groups: List[Group], width: float) -> Dict:
+def analyse_segregation_length(groups: List[Group], width: float,
+                               opts: Optional[Options] = None) -> Dict:
     """S_D per family (pooled over compositions) and per group, for every t_f."""
+    opts = opts or Options()
     out: Dict[Tuple, Dict[float, Dict[str, Any]]] = {}
     for fam, members in _families(groups).items():
         if float(fam[0]) == 1.0:
@@ -720,7 +865,7 @@ def analyse_segregation_length(groups: List[Group], width: float) -> Dict:
                         break
                     try:
                         w, note = _window(g, 0.0, tf, from_t0=True)
-                        samples.append(_samples(g, w, False, 0.041))
+                        samples.append(_samples(g, w, False, opts))
                         if note:
                             notes.append(f"{g.comp_label}: {note}")
                     except Exception as e:  # noqa: BLE001
@@ -730,6 +875,7 @@ def analyse_segregation_length(groups: List[Group], width: float) -> Dict:
                     try:
                         r = _fit_linear(samples, unit[0].light, unit[0].heavy, width)
                         r["notes"] = notes
+                        r["per_group"] = {g.slug: smp for g, smp in zip(unit, samples)}
                         res[tf] = r
                         continue
                     except Exception as e:  # noqa: BLE001
@@ -746,7 +892,9 @@ def _pub_sd(fam) -> Dict[float, Dict[str, float]]:
     return {}
 
 
-def table_segregation_length(sd: Dict, groups: List[Group]) -> Table:
+def table_segregation_length(sd: Dict, groups: List[Group],
+                             opts: Optional[Options] = None) -> Table:
+    opts = opts or Options()
     T = Table("segregation_length", "Segregation length scale S_D against the observation time "
               "t0 <= t <= t_f (linear model, no diffusional correction)",
               [("family", "rho, theta, start"), ("scope", "compositions"), ("t_f", "t_f [tau]"),
@@ -757,7 +905,10 @@ def table_segregation_length(sd: Dict, groups: List[Group]) -> Table:
     T.notes.append("v_seg,i = v_i - v_mix scaled by the local shear rate, pooled over the "
                    "listed compositions, averaged in bins of f_j of width 0.02 and fitted by a "
                    "line through the origin (per species); tau and t0 of each composition from "
-                   "its own centre-of-mass fit. ± is the HC1 standard error of the slope.")
+                   "its own centre-of-mass fit. ± is the HC1 standard error of the slope. "
+                   f"Shear rate by {opts.derivative} differences"
+                   + (" (at the strip centres, where v_seg is)." if opts.derivative == "central"
+                      else " (the study's: they belong half a strip above v_seg)."))
     T.notes.append("Study: " + PUBLISHED["segregation_length"]["where"] + ".")
     have_pub = False
     best = _family_sd(sd)
@@ -859,7 +1010,8 @@ def table_cd(cd: Dict) -> Table:
     return T
 
 
-def analyse_quadratic(groups: List[Group], width: float, b: float) -> Dict:
+def analyse_quadratic(groups: List[Group], width: float, opts: Optional[Options] = None) -> Dict:
+    opts = opts or Options()
     out = {}
     for fam, members in _families(groups).items():
         if float(fam[0]) == 1.0:
@@ -867,6 +1019,7 @@ def analyse_quadratic(groups: List[Group], width: float, b: float) -> Dict:
         units = [[g] for g in members] + ([members] if len(members) > 1 else [])
         for unit in units:
             samples, notes, why = [], [], None
+            notes_by: Dict[str, List[str]] = {}
             for g in unit:
                 if g.tau_fit is None:
                     why = f"{g.label}: no tau ({g.tau_reason})"
@@ -882,13 +1035,17 @@ def analyse_quadratic(groups: List[Group], width: float, b: float) -> Dict:
                                 f"t = {g.steady['start']:g}..{g.steady['end']:g} used")
                     if not g.steady["steady"]:
                         note = "; ".join(x for x in (note, "NOT STEADY") if x)
-                    samples.append(_samples(g, w, True, b))
+                    samples.append(_samples(g, w, True, opts))
                     if note:
                         notes.append(f"{g.comp_label}: {note}")
+                        notes_by[g.slug] = [f"{g.comp_label}: {note}"]
                 except Exception as e:  # noqa: BLE001
                     why = f"{g.label}: {_reason(e)}"
                     break
-            entry = {"family": fam, "groups": unit, "notes": notes}
+            entry = {"family": fam, "groups": unit, "notes": notes, "notes_by": notes_by,
+                     "per_group": ({g.slug: smp for g, smp in zip(unit, samples)}
+                                   if why is None else {}),
+                     "b": {g.comp_label: (g.b_used, g.b_source) for g in unit}}
             for mode in ("per-species", "consistent"):
                 if why is not None:
                     entry[mode] = {"reason": why}
@@ -923,13 +1080,19 @@ def table_quadratic(quad: Dict) -> Table:
         cols.append((k, k))
     for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
         cols.append((f"pub_{k}", f"study {k}"))
-    cols.append(("notes", "notes"))
+    cols += [("b", "b used"), ("dropped", "bins thinned by the floor"), ("notes", "notes")]
     T = Table("quadratic", "Quadratic model parameters, v_seg,i/shear_rate = d f_j (A_ij + "
               "B_ij f_j), steady data 2 tau <= t <= 4 tau", cols)
-    T.notes.append("v_seg,i = v_i - v_mix + (D/f_i) df_i/dy with D = b shear_rate d^2, bins of "
-                   "f_j of width 0.02. per-species: each species' own fit (the study's way); "
-                   "consistent: one pair with A_HL = -(A_LH + B_LH), B_HL = B_LH (zero net "
-                   "volume flux). ± is the HC1 standard error.")
+    T.notes.append("v_seg,i = v_i - v_mix + (D/f_i) df_i/dy with D = b shear_rate d^2 (b of "
+                   "each composition in the 'b used' column), bins of f_j of width 0.02. "
+                   "per-species: each species' own fit (the study's way); consistent: one pair "
+                   "with A_HL = -(A_LH + B_LH), B_HL = B_LH (zero net volume flux). ± is the "
+                   "HC1 standard error.")
+    T.notes.append("Floor of the diffusional correction: strips holding fewer than "
+                   "min_particles particles of species i (window mean of particle_count) are "
+                   "left out, since 1/f_i there is set by single particles (Poisson error "
+                   "~1/sqrt(N_i)); the 'bins thinned' column lists, per species and f_j bin, "
+                   "how many samples the floor removed out of how many.")
     T.notes.append("Study: " + PUBLISHED["quadratic"]["where"] + "; per-composition heavy "
                    "species: " + PUBLISHED["quadratic_heavy_by_composition"]["where"] + ".")
     covered = set()
@@ -949,6 +1112,9 @@ def table_quadratic(quad: Dict) -> Table:
             row = dict(base)
             for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
                 row[k] = _val(r[k], r[f"{k}_se"])
+            row["b"] = ", ".join(f"{c}: {bv:.3g} ({src.split(' (')[0]})"
+                                 for c, (bv, src) in e["b"].items())
+            row["dropped"] = _dropped_summary(r["dropped"]) or "none"
             row["notes"] = "; ".join(e["notes"] + ([f"study: {pub['where']}"] if pub and
                                                     mode == "per-species" else []))
             T.rows.append(row)
@@ -961,17 +1127,23 @@ def table_quadratic(quad: Dict) -> Table:
     return T
 
 
-def table_diffusivity(groups: List[Group], b_model: float) -> Table:
+def table_diffusivity(groups: List[Group], opts: Optional[Options] = None) -> Table:
+    opts = opts or Options()
     T = Table("diffusivity", "Mean diffusivity D_avg (steady state) and b in D = b shear_rate d^2",
               [("group", "group"), ("D_avg", "D_avg [d^2 sqrt(g/d)]"),
                ("D_published", "study D_avg"), ("b", "b"), ("b_published", "study b"),
-               ("window", "windows t"), ("n_strips", "strips"), ("notes", "notes")])
+               ("b_used", "b used"), ("window", "windows t"), ("n_strips", "strips"),
+               ("notes", "notes")])
     T.notes.append("D(y) = <dy^2>/(2 dt) fitted through the origin over the MSD lags "
                    "(analysis.diffusivity), species-averaged weighted by particle count, "
                    "time-averaged over the steady windows; D_avg = its mean over the strips of "
-                   "the flowing layer (phi > 0.1, y <= H). b: least squares of D against "
-                   "shear_rate d^2 over those strips.")
+                   f"the flowing layer (phi > 0.1, y <= H). b: least squares of D against "
+                   f"shear_rate d^2 over those strips (shear rate by {opts.derivative} "
+                   "differences).")
     T.notes.append("Study: " + PUBLISHED["mean_diffusivity"]["where"] + ".")
+    T.notes.append("'b used' is the b of the diffusional correction and of the continuum "
+                   "predictions of that run: " + ("the run's own measured b" if opts.b ==
+                                                  "measured" else f"b = {float(opts.b):g}") + ".")
     P = PUBLISHED["mean_diffusivity"]
     pubmap = {(r["theta"], r["f_L"]): r["D_avg"] for r in P["rows"]}
     covered = set()
@@ -983,31 +1155,19 @@ def table_diffusivity(groups: List[Group], b_model: float) -> Table:
                 covered.add((g.theta, round(g.f_light, 6)))
         st = g.steady
         base = {"group": g.label, "D_published": pubD, "b_published": P["b"],
+                "b_used": f"{g.b_used:.4g} ({g.b_source})",
                 "window": f"{st['start']:g}..{st['end']:g}"}
-        if "msd_y" not in g.ds:
-            T.unavailable("no msd_y in the Dataset (sampling.fields lacks 'msd')", **base)
+        res = g.diffusion or {"reason": "not analysed"}
+        if "reason" in res:
+            T.unavailable(res["reason"], **base)
             continue
-        try:
-            w = st["window"]
-            D = diffusivity_mod.diffusivity_from_msd(w).mean("time")
-            gd = profiles.shear_rate(w).mean("time")
-            phi = profiles.total_packing_fraction(w).mean("time")
-            mask = (phi > 0.1) & (w["y"] <= st["height"])
-            Dm = D.where(mask)
-            D_avg = float(Dm.mean(skipna=True))
-            n = int(np.isfinite(Dm).sum())
-            fb = diffusivity_mod.fit_diffusion_coefficient(D, gd, mask=mask)
-            notes = "; ".join(st["flags"])
-            T.rows.append({**base, "D_avg": _val(D_avg), "b": _val(fb["b"], fb["b_stderr"]),
-                           "n_strips": n, "notes": notes})
-        except Exception as e:  # noqa: BLE001
-            T.unavailable(_reason(e), **base)
+        T.rows.append({**base, "D_avg": _val(res["D_avg"]), "b": _val(res["b"], res["b_se"]),
+                       "n_strips": res["n"], "notes": "; ".join(st["flags"])})
     for (theta, fL), v in pubmap.items():
         if (theta, fL) not in covered:
             T.unavailable(f"no run at rho = 3, f_L = {fL:g}, theta = {theta:g}, mixed",
                           group=f"rho=3 f_L={fL:g} theta={theta:g} mixed", D_published=v,
                           b_published=P["b"])
-    T.notes.append(f"The continuum predictions below use b = {b_model:g}.")
     return T
 
 
@@ -1024,9 +1184,87 @@ def _dem_fractions(window: xr.Dataset, H: float) -> np.ndarray:
     return m / m.sum()
 
 
+def _linear_parameter(g: Group, cd: Dict, sd: Dict, opts: Options):
+    """Linear-model parameter for group g, its source, and whether g's data were in the fit.
+
+    Out of sample: C_D through the origin of the mean abs S_D (t_f = 2 tau) of every density
+    ratio, g's family pooled over its other compositions only (one ratio left: C_D = S_D/ln rho).
+    """
+    best = _family_sd(sd)
+    if not opts.out_of_sample:
+        c = cd.get((g.theta, g.arrangement), {}).get(2.0, {})
+        if "c_d" in c:
+            return {"c_d": c["c_d"]}, f"C_D = {c['c_d']:.4g} (ours, 2 tau, all compositions)", \
+                "in-sample"
+        fam_sd = best.get(g.family, {}).get("by_tf", {}).get(2.0, {})
+        if "mean" in fam_sd:
+            S = fam_sd["mean"] * (1 if g.densities[1] > g.densities[0] else -1)
+            return ({"segregation_length": np.array([[0.0, S], [-S, 0.0]])},
+                    f"S_D = {fam_sd['mean']:.4g} (ours, this rho, 2 tau)", "in-sample")
+        return None, None, None
+    pts, used = [], []
+    for fam, e in best.items():
+        if fam[1] != g.theta or fam[2] != g.arrangement or float(fam[0]) == 1.0:
+            continue
+        r = e["by_tf"].get(2.0, {})
+        if "per_group" not in r:
+            continue
+        if fam == g.family:
+            others = [smp for slug, smp in r["per_group"].items() if slug != g.slug]
+            if not others:
+                continue
+            try:
+                rr = _fit_linear(others, g.light, g.heavy, opts.bin_width)
+            except Exception:  # noqa: BLE001 - this ratio just drops out
+                continue
+            comps = [x.comp_label for x in e["groups"] if x.slug != g.slug]
+            pts.append((float(fam[0]), rr["mean"]))
+            used.append(f"rho={fam[0]} ({', '.join(comps)})")
+        else:
+            pts.append((float(fam[0]), r["mean"]))
+            used.append(f"rho={fam[0]}")
+    if not pts:
+        return None, None, None
+    rhos = np.array([p[0] for p in pts])
+    S = np.array([p[1] for p in pts])
+    c = float(fits.fit_cd(S, np.log(rhos))["c_d"]) if len(pts) >= 2 else \
+        float(S[0] / np.log(rhos[0]))
+    return {"c_d": c}, f"C_D = {c:.4g} from {'; '.join(used)}", "out-of-sample"
+
+
+def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
+    """Quadratic coefficients for g (species order), source and sample label: left out of the
+    fit when its family has other compositions, else the family's own fit, labelled in-sample."""
+    pooled = None
+    for e in quad.values():
+        if e["family"] == g.family and (pooled is None or len(e["groups"]) > len(pooled["groups"])):
+            pooled = e
+    if pooled is None:
+        return None, None, None, "no quadratic fit for this rho/theta"
+    others = [smp for slug, smp in pooled["per_group"].items() if slug != g.slug]
+    if opts.out_of_sample and others:
+        try:
+            q = _fit_quad(others, g.light, g.heavy, opts.bin_width, "per-species")
+        except Exception as e:  # noqa: BLE001
+            return None, None, None, f"leave-one-out fit failed ({_reason(e)})"
+        comps = [x.comp_label for x in pooled["groups"] if x.slug != g.slug]
+        label, src = "out-of-sample", "A, B (ours, per-species, " + ", ".join(comps) + ")"
+    else:
+        q = pooled.get("per-species", {})
+        if "A_LH" not in q:
+            return None, None, None, q.get("reason", "no steady data")
+        label = "in-sample" if g.slug in pooled["per_group"] else "out-of-sample"
+        src = "A, B (ours, per-species, " + _scope(pooled["groups"]) + ")"
+    coef_by = {g.light: (q["A_LH"], q["B_LH"]), g.heavy: (q["A_HL"], q["B_HL"])}
+    return [v for s in g.species for v in coef_by[s]], src, label, None
+
+
 def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict, mono: List[Run],
-                        b: float, notes: List[str]) -> Dict[str, Dict[str, Any]]:
-    """Steady profiles of the three models for every group, and their RMSD against the DEM."""
+                        opts: Options, notes: List[str]) -> Dict[str, Dict[str, Any]]:
+    """Steady profiles of the three models for every group, and their RMSD against the DEM.
+
+    Each prediction uses the group's own b (the measured one by default) and is labelled
+    in-sample (the group's data entered the fit of its parameters) or out-of-sample."""
     # Rheology for the particle force-based model: our own monodisperse runs if any.
     rheo, rheo_note = None, "default mu(I), phi(I) (analysis.rheology.DEFAULT_RHEOLOGY)"
     angles = sorted({round(r.theta, 3) for r in mono if np.isfinite(r.theta)})
@@ -1056,7 +1294,7 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict, mon
     if ref is not None:
         try:
             w = ref.steady["window"]
-            cal = rheology.calibrate_drag(w, theta=ref.theta, b=b, rheology=rheo,
+            cal = rheology.calibrate_drag(w, theta=ref.theta, b=ref.b_used, rheology=rheo,
                                           height=ref.steady["height"])
             drag = float(cal["drag"])
             drag_note = (f"c = {drag:.3g} ± {float(cal['drag_stderr']):.2g} fitted on "
@@ -1064,17 +1302,11 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict, mon
         except Exception as e:  # noqa: BLE001
             drag_note = f"c = 2.5 (default; calibration on {ref.label} failed: {_reason(e)})"
     notes.append(f"Particle force-based drag: {drag_note}; the other groups are predictions.")
-    best_sd = _family_sd(sd)
-    pooled_quad = {}
-    for key, e in quad.items():
-        fam = e["family"]
-        if fam not in pooled_quad or len(e["groups"]) > len(pooled_quad[fam]["groups"]):
-            pooled_quad[fam] = e
     out = {}
     for g in groups:
         st = g.steady
         res: Dict[str, Any] = {"group": g, "predictions": {}, "rmsd": {}, "source": {},
-                               "reason": {}}
+                               "reason": {}, "sample": {}}
         out[g.slug] = res
         H = st["height"]
         if not np.isfinite(H) or H <= 1:
@@ -1083,52 +1315,45 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict, mon
             continue
         fT = _dem_fractions(st["window"], H)
         kw = dict(densities=g.densities, fractions=fT, height=H, points=4 * int(H) + 1,
-                  b=b, species=g.species)
-        # linear: C_D across density ratios at 2 tau, else the family's own S_D, else the study
-        c = cd.get((g.theta, g.arrangement), {}).get(2.0, {})
-        fam_sd = best_sd.get(g.family, {}).get("by_tf", {}).get(2.0, {}) if g.binary else {}
-        lin_kw, src = None, None
-        if "c_d" in c:
-            lin_kw, src = {"c_d": c["c_d"]}, f"C_D = {c['c_d']:.4g} (ours, 2 tau)"
-        elif "mean" in fam_sd:
-            S = fam_sd["mean"] * (1 if g.densities[1] > g.densities[0] else -1)
-            lin_kw = {"segregation_length": np.array([[0.0, S], [-S, 0.0]])}
-            src = f"S_D = {fam_sd['mean']:.4g} (ours, this rho, 2 tau)"
-        elif float(g.ratio_value or 2.0) != 1.0:
-            c_pub = PUBLISHED["c_d"]["rows"][2]["c_d"]
-            lin_kw, src = {"c_d": c_pub}, f"C_D = {c_pub} (study, derived; none of ours)"
+                  b=g.b_used, species=g.species)
         jobs = {}
+        lin_kw, src, label = (None, None, None)
+        if g.binary and float(g.ratio) != 1.0:
+            lin_kw, src, label = _linear_parameter(g, cd, sd, opts)
+        if lin_kw is None and float(g.ratio_value or 2.0) != 1.0:
+            c_pub = PUBLISHED["c_d"]["rows"][2]["c_d"]
+            lin_kw, src, label = ({"c_d": c_pub}, f"C_D = {c_pub} (study, derived; none of ours)",
+                                  "out-of-sample")
         if lin_kw is not None:
-            jobs["linear"] = (continuum.linear_profile, lin_kw, src)
+            jobs["linear"] = (continuum.linear_profile, lin_kw, src, label)
         else:
             res["reason"]["linear"] = "equal densities: no segregation parameter"
-        q = pooled_quad.get(g.family, {}).get("per-species", {}) if g.binary else {}
-        if "A_LH" in q:
-            coef_by = {g.light: (q["A_LH"], q["B_LH"]), g.heavy: (q["A_HL"], q["B_HL"])}
-            coeffs = [v for s in g.species for v in coef_by[s]]
-            jobs["quadratic"] = (continuum.quadratic_profile, {"coefficients": coeffs},
-                                 "A, B (ours, per-species, " + _scope(
-                                     pooled_quad[g.family]["groups"]) + ")")
-        elif g.binary:
-            pubq = [r for r in PUBLISHED["quadratic"]["rows"]
-                    if r["rho"] == g.ratio_value and r["theta"] == g.theta]
-            if pubq and g.arrangement == "mixed":
-                r = pubq[0]
-                coef_by = {g.light: (r["A_LH"], r["B_LH"]), g.heavy: (r["A_HL"], r["B_HL"])}
-                jobs["quadratic"] = (continuum.quadratic_profile,
-                                     {"coefficients": [v for s in g.species for v in coef_by[s]]},
-                                     "A, B (study, Table 3; none of ours)")
+        if g.binary:
+            coeffs, qsrc, qlabel, why = _quadratic_parameter(g, quad, opts)
+            if coeffs is not None:
+                jobs["quadratic"] = (continuum.quadratic_profile, {"coefficients": coeffs}, qsrc,
+                                     qlabel)
             else:
-                res["reason"]["quadratic"] = ("no quadratic fit for this rho/theta "
-                                              f"({q.get('reason', 'no steady data')})")
+                pubq = [r for r in PUBLISHED["quadratic"]["rows"]
+                        if r["rho"] == g.ratio_value and r["theta"] == g.theta]
+                if pubq and g.arrangement == "mixed":
+                    r = pubq[0]
+                    coef_by = {g.light: (r["A_LH"], r["B_LH"]), g.heavy: (r["A_HL"], r["B_HL"])}
+                    jobs["quadratic"] = (continuum.quadratic_profile,
+                                         {"coefficients": [v for s in g.species
+                                                           for v in coef_by[s]]},
+                                         "A, B (study, Table 3; none of ours)", "out-of-sample")
+                else:
+                    res["reason"]["quadratic"] = f"no quadratic fit for this rho/theta ({why})"
         else:
             res["reason"]["quadratic"] = ("ternary: needs binary pair fits for every species "
                                           "pair (fits.quadratic_coefficient_set); not assembled")
         jobs["particle-force"] = (continuum.particle_force_profile,
                                   {"theta": g.theta, "drag": drag, "rheology": rheo},
                                   drag_note.split(" fitted")[0] + (" (fitted here)" if g is ref
-                                                                   else ""))
-        for m, (fn, extra, source) in jobs.items():
+                                                                   else ""),
+                                  "in-sample" if g is ref else "out-of-sample")
+        for m, (fn, extra, source, label) in jobs.items():
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -1137,6 +1362,7 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict, mon
                 res["predictions"][m] = p
                 res["rmsd"][m] = {s: float(r.sel(species=s)) for s in g.species}
                 res["source"][m] = source
+                res["sample"][m] = label
             except Exception as e:  # noqa: BLE001
                 res["reason"][m] = _reason(e)
     return out
@@ -1156,12 +1382,16 @@ def table_rmsd(pred: Dict) -> Table:
     T = Table("rmsd", "RMSD of the continuum predictions against the DEM steady profile",
               [("group", "group"), ("species", "species"), ("linear", "linear"),
                ("quadratic", "quadratic"), ("particle_force", "particle force"),
-               ("quadratic_published", "study quadratic"), ("height", "H [d]"),
-               ("window", "windows t"), ("notes", "notes")])
+               ("quadratic_published", "study quadratic"), ("sample", "fit data"),
+               ("b", "b"), ("height", "H [d]"), ("window", "windows t"), ("notes", "notes")])
     T.notes.append("RMSD_j = sqrt(mean over the strips below H of (f_j^th - f_j^DEM)^2); "
-                   "binary rows give the light species (the heavy one is identical). b = 0.041 "
-                   "in D = b shear_rate d^2 for all models; the mass constraint uses the DEM's "
-                   "depth-averaged composition.")
+                   "binary rows give the light species (the heavy one is identical). Every "
+                   "model of a run uses that run's b (column b) in D = b shear_rate d^2; the "
+                   "mass constraint uses the DEM's depth-averaged composition.")
+    T.notes.append("'fit data' says, per model, whether this run's own data entered the fit of "
+                   "the parameters it is predicted with (in-sample) or not (out-of-sample): "
+                   "linear C_D and quadratic A, B are left-one-composition-out where the "
+                   "density ratio has other compositions; the drag c is fitted on one run.")
     T.notes.append("Study: " + PUBLISHED["rmsd"]["where"] + " (with the parameters averaged "
                    "over compositions; with composition-specific parameters: 0.05, 0.04, 0.03 "
                    "at rho = 1.5 and 0.02 at rho = 3, f_L = 0.8). Qualitative: "
@@ -1177,6 +1407,8 @@ def table_rmsd(pred: Dict) -> Table:
             row = {"group": g.label, "species": s, "height": st["height"],
                    "window": f"{st['start']:g}..{st['end']:g}",
                    "quadratic_published": _pub_rmsd(g) if g.binary else None,
+                   "sample": "; ".join(f"{m}: {lab}" for m, lab in r["sample"].items()),
+                   "b": f"{g.b_used:.4g} ({g.b_source.split(' (')[0]})",
                    "notes": "; ".join(x for x in (flags, why, srcs) if x)}
             for m, col in (("linear", "linear"), ("quadratic", "quadratic"),
                            ("particle-force", "particle_force")):
@@ -1238,15 +1470,13 @@ def _fig_sd_vs_tf(plt, entry, pub):
 
 
 def _fig_diffusivity(plt, g: Group):
-    w = g.steady["window"]
-    D = diffusivity_mod.diffusivity_from_msd(w).mean("time")
-    gd = profiles.shear_rate(w).mean("time")
-    phi = profiles.total_packing_fraction(w).mean("time")
-    m = ((phi > 0.1) & (w["y"] <= g.steady["height"])).values
+    res = g.diffusion
+    D, gd, m = res["D"], res["shear_rate"], res["mask"].values
     fig, ax = plt.subplots(figsize=(5, 3.8), constrained_layout=True)
     ax.plot(gd.values[m], D.values[m], "o", ms=4, label="DEM strips")
     x = np.linspace(0, np.nanmax(gd.values[m]) * 1.05, 20)
-    ax.plot(x, 0.041 * x, "--", label="b = 0.041 (study)")
+    ax.plot(x, STUDY_B * x, "--", label=f"b = {STUDY_B} (study)")
+    ax.plot(x, res["b"] * x, "-", label=f"b = {res['b']:.3g} (fitted here)")
     ax.set_xlabel("shear rate  [sqrt(g/d)]")
     ax.set_ylabel("D  [d^2 sqrt(g/d)]")
     ax.set_title(g.label, fontsize=8)
@@ -1262,7 +1492,7 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
                 g.ds["center_of_mass_y"], g.tau_fit))
             if p:
                 tables["timescale"].figures.append(p)
-        if g.steady is not None and "msd_y" in g.ds:
+        if g.steady is not None and g.diffusion and "D" in g.diffusion:
             p = F.save(f"diffusivity_{g.slug}", lambda g=g: _fig_diffusivity(F.plt, g))
             if p:
                 tables["diffusivity"].figures.append(p)
@@ -1398,7 +1628,9 @@ class ReportError(RuntimeError):
 
 
 def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
-                 b: float = 0.041) -> Dict[str, Any]:
+                 b: Any = "measured", derivative: str = "central",
+                 min_particles: float = sg.MIN_PARTICLES, dilation: str = "mixture-plateau",
+                 out_of_sample: bool = True) -> Dict[str, Any]:
     """Analyse every run under ``results_dir`` and write report.md, tables.json and figures.
 
     Parameters
@@ -1409,9 +1641,20 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         Created if needed; receives ``report.md``, ``tables.json`` and ``figures/``.
     bin_width : float
         Width of the f_j bins for S_D and the quadratic fits (study: 0.02).
-    b : float
+    b : "measured" or float
         Diffusion coefficient in D = b shear_rate d^2 for the diffusional correction and the
-        continuum predictions (study: 0.041).
+        continuum predictions: each run's own (MSD fit on its steady windows; the study's 0.041
+        where it has no MSD) or one number for all (study: 0.041).
+    derivative : {"central", "forward"}
+        Shear rate and df/dy: central differences at the strip centres, or the study's forward
+        differences (which belong half a strip higher).
+    min_particles : float
+        Floor of the diffusional correction (particles of the species per strip; 0: none).
+    dilation : {"mixture-plateau", "sinking-maximum"}
+        How the start t0 of the centre-of-mass fits is located (analysis.timescale).
+    out_of_sample : bool
+        Predict each composition with empirical-law parameters fitted without it, where the
+        density ratio has other compositions.
 
     Returns
     -------
@@ -1423,6 +1666,15 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     ReportError
         When ``results_dir`` does not exist or holds no readable run.
     """
+    if b != "measured":
+        b = _checks.positive("b", b)
+    _checks.choice("derivative", derivative, ("central", "forward"))
+    _checks.choice("dilation", dilation, timescale.DILATION_METHODS)
+    _checks.positive("bin_width", bin_width)
+    opts = Options(bin_width=float(bin_width), b=b, derivative=derivative,
+                   min_particles=_checks.positive("min_particles", min_particles,
+                                                  allow_zero=True),
+                   dilation=dilation, out_of_sample=bool(out_of_sample))
     if not os.path.isdir(results_dir):
         raise ReportError(f"results directory {results_dir!r} does not exist")
     dirs = find_run_dirs(results_dir)
@@ -1453,7 +1705,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         except Exception as e:  # noqa: BLE001
             g.ds = g.runs[0].ds
             g.notes.append(f"replicates not averaged ({_reason(e)}): first run used")
-        analyse_timescale(g)
+        analyse_timescale(g, opts)
         try:
             analyse_steady(g)
         except Exception as e:  # noqa: BLE001 - e.g. no packing_fraction: tables say why
@@ -1461,14 +1713,16 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
             g.steady = {"steady": False, "start": float(t[0]), "end": float(t[-1]),
                         "n_windows": int(t.size), "window": g.ds, "height": float("nan"),
                         "flags": [f"NOT STEADY: no steady profile ({_reason(e)})"]}
-    sd = analyse_segregation_length(groups, bin_width)
+        analyse_diffusion(g, opts)
+    sd = analyse_segregation_length(groups, bin_width, opts)
     cd = analyse_cd(sd)
-    quad = analyse_quadratic(groups, bin_width, b)
-    pred = analyse_predictions(groups, cd, sd, quad, mono, b, general_notes)
+    quad = analyse_quadratic(groups, bin_width, opts)
+    pred = analyse_predictions(groups, cd, sd, quad, mono, opts, general_notes)
 
-    tables = {t.key: t for t in (table_timescale(groups), table_segregation_length(sd, groups),
+    tables = {t.key: t for t in (table_timescale(groups, opts),
+                                 table_segregation_length(sd, groups, opts),
                                  table_cd(cd), table_quadratic(quad),
-                                 table_diffusivity(groups, b), table_rmsd(pred))}
+                                 table_diffusivity(groups, opts), table_rmsd(pred))}
     tables["rmsd"].notes += general_notes
     F = _Figures(out_dir)
     make_figures(F, groups, sd, cd, quad, pred, tables)
@@ -1484,6 +1738,9 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     order = ["timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rmsd"]
     doc = {"generated": now, "results_dir": os.path.abspath(results_dir),
+           "options": {"bin_width": opts.bin_width, "b": opts.b, "derivative": opts.derivative,
+                       "min_particles": opts.min_particles, "dilation": opts.dilation,
+                       "out_of_sample": opts.out_of_sample, "description": opts.describe()},
            "n_runs": len(runs), "n_groups": len(groups), "n_monodisperse": len(mono),
            "unreadable": unreadable, "fidelity": fidelity,
            "total_wall_time_s": float(sum(walls)) if walls else None,
@@ -1524,7 +1781,8 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     if n_unsteady:
         md.append(f"**{n_unsteady} group(s) did not reach steady state**: their last windows "
                   "stand in for the steady profile and are flagged NOT STEADY below.")
-    md += ["", "Published values: " + PUBLISHED["source"], ""]
+    md += ["", "Analysis choices: " + opts.describe() + ".", ""]
+    md += ["Published values: " + PUBLISHED["source"], ""]
     md += ["## Runs", ""]
     run_table = Table("runs", "runs", [("run", "run"), ("group", "group"), ("state", "state"),
                                        ("steady_state_time", "steady at t"),
@@ -1568,15 +1826,42 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where report.md, tables.json and figures/ are written")
     p.add_argument("--bin-width", type=float, default=0.02,
                    help="f_j bin width for S_D and quadratic fits (default 0.02, the study's)")
-    p.add_argument("--b", type=float, default=0.041,
-                   help="b in D = b shear_rate d^2 (default 0.041, the study's)")
+    p.add_argument("--b", type=_b_arg, default="measured",
+                   help="b in D = b shear_rate d^2: 'measured' (default: each run's own, from "
+                        "its MSD) or a number, e.g. 0.041 (the study's)")
+    p.add_argument("--derivative", choices=["central", "forward"], default="central",
+                   help="shear rate and df/dy: central (default, at the strip centres) or "
+                        "forward (the study's, half a strip off)")
+    p.add_argument("--min-particles", type=float, default=sg.MIN_PARTICLES,
+                   help="floor of the diffusional correction: particles of the species per "
+                        f"strip (default {sg.MIN_PARTICLES:g}; 0 switches it off)")
+    p.add_argument("--dilation", choices=list(timescale.DILATION_METHODS),
+                   default="mixture-plateau",
+                   help="start of the centre-of-mass fits (default mixture-plateau)")
+    p.add_argument("--in-sample", action="store_true",
+                   help="fit the empirical laws on all compositions, including the one "
+                        "predicted (default: leave that composition out)")
     return p
+
+
+def _b_arg(text: str):
+    if text == "measured":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--b must be 'measured' or a number > 0, got {text!r}")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"--b must be 'measured' or a number > 0, got {text!r}")
+    return v
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        doc = build_report(args.results_dir, args.out, bin_width=args.bin_width, b=args.b)
+        doc = build_report(args.results_dir, args.out, bin_width=args.bin_width, b=args.b,
+                           derivative=args.derivative, min_particles=args.min_particles,
+                           dilation=args.dilation, out_of_sample=not args.in_sample)
     except ReportError as e:
         print(f"analysis.report: {e}", file=sys.stderr)
         return 2

@@ -1,6 +1,18 @@
 """Segregation velocities, observation windows, pooling of runs and binning by concentration.
 
 Sign convention: velocities are positive upward (+y), so light species have v_seg > 0.
+
+Derivatives: the shear rate and df_i/dy are taken by central differences by default, so that
+they sit at the strip centres y_k where v_i, v_mix and f_i are.  The study's forward
+differences ("forward") belong at y_k + 1/2 and pair them with values at y_k, a half-strip
+shift that biases v_seg/shear_rate where the shear rate varies (near the base and the surface).
+
+Near-pure layers: the diffusional correction divides by f_i.  A strip that holds on average
+fewer than ``min_particles`` particles of species i (window mean of ``particle_count``) has an
+f_i set by a visit or two of single particles, and 1/f_i is unbounded there (in a strip with
+0.06 particles of the species on average the correction came out 5 +- 24 against ~0.05 beside
+it); such strips are left out of the corrected velocity, and the sample sets record them as
+dropped, with the reason.
 """
 from __future__ import annotations
 
@@ -34,8 +46,47 @@ def _diameter(ds, d):
     return 1.0
 
 
-def diffusional_velocity(ds, diffusivity=None, b=0.041, shear_rate_method="forward",
-                         gradient_method="forward", d=None, min_packing_fraction=1e-6):
+#: Default floor of the diffusional correction: particles of species i in a strip (window mean).
+#: With N_i particles the strip's f_i has a Poisson relative error of about 1/sqrt(N_i), and
+#: 1/f_i an error at least as large, growing without bound as N_i -> 0: at N_i = 2 it is ~70 %,
+#: which the pooling of many strips still averages; below one particle a single visit decides.
+MIN_PARTICLES = 2.0
+
+FLOOR_REASON = "f_i below the floor: fewer than min_particles particles of species i in the strip"
+
+
+def species_particle_count(ds):
+    """Mean number of particles of each species per strip (time, y, species).
+
+    ``particle_count`` when the Dataset has it; otherwise estimated from the packing fraction,
+    the strip volume (``box_x`` x ``box_z`` x ``strip_width`` attrs) and the particle volume.
+    """
+    if "particle_count" in ds:
+        return ds["particle_count"]
+    _checks.has_vars(ds, ["packing_fraction"])
+    missing = [k for k in ("box_x", "box_z", "strip_width") if k not in ds.attrs]
+    if missing:
+        raise ValueError(f"Dataset lacks particle_count and attrs {missing} to estimate it; "
+                         "pass min_particles=0 to switch the floor off")
+    dd = np.asarray(ds["diameter"], float) if "diameter" in ds.coords else np.ones(ds.sizes["species"])
+    vol = float(ds.attrs["box_x"]) * float(ds.attrs["box_z"]) * float(ds.attrs["strip_width"])
+    vp = xr.DataArray(np.pi / 6 * dd ** 3, dims="species", coords={"species": ds["species"]})
+    return ds["packing_fraction"] * vol / vp
+
+
+def below_floor(ds, min_particles=MIN_PARTICLES):
+    """True where a strip holds fewer than ``min_particles`` particles of the species."""
+    _checks.positive("min_particles", min_particles, allow_zero=True)
+    n = species_particle_count(ds)
+    out = n < float(min_particles)
+    out.name = "below_floor"
+    out.attrs = {"definition": f"particle_count < {min_particles}", "reason": FLOOR_REASON}
+    return out
+
+
+def diffusional_velocity(ds, diffusivity=None, b=0.041, shear_rate_method="central",
+                         gradient_method="central", d=None, min_packing_fraction=1e-6,
+                         min_particles=MIN_PARTICLES):
     r"""Diffusional velocity :math:`v_{diff,i} = \frac{D}{f_i}\frac{\partial f_i}{\partial y}`.
 
     Parameters
@@ -47,28 +98,37 @@ def diffusional_velocity(ds, diffusivity=None, b=0.041, shear_rate_method="forwa
         :math:`D = b\dot\gamma d^2`.
     b : float
         Diffusion coefficient in :math:`D = b\dot\gamma d^2` (study: 0.041).
-    shear_rate_method, gradient_method : {"forward", "central", "smooth"}
-        Derivatives of v_x and of f_i along y.
+    shear_rate_method, gradient_method : {"central", "forward", "smooth"}
+        Derivatives of v_x and of f_i along y ("central": at the strip centres; "forward", the
+        study's, belongs half a strip higher).
+    min_particles : float
+        Floor: strips with fewer particles of species i (window mean) get NaN (see
+        :data:`MIN_PARTICLES`); 0 keeps every strip with f_i > 0.
 
     Returns
     -------
     xarray.DataArray
-        (time, y, species) in sqrt(g d).
+        (time, y, species) in sqrt(g d); attrs name the floor and the derivatives.
     """
     d = _diameter(ds, d)
     D = _diffusivity(ds, diffusivity, b, shear_rate_method, d)
     f = concentration(ds, min_packing_fraction)
     dfdy = gradient(f, "y", method=gradient_method)
-    v = D * dfdy / f.where(f > 0)
+    keep = f > 0
+    if min_particles:
+        keep = keep & ~below_floor(ds, min_particles)
+    v = D * dfdy / f.where(keep)
     v.name = "diffusional_velocity"
     v.attrs = {"units": "sqrt(g d)", "definition": "v_diff,i = (D/f_i) df_i/dy",
-               "gradient_method": gradient_method}
+               "gradient_method": gradient_method, "shear_rate_method": shear_rate_method,
+               "min_particles": float(min_particles),
+               "floor": f"strips with particle_count < {min_particles} of species i: NaN"}
     return v
 
 
 def segregation_velocity(ds, diffusion_correction=False, diffusivity=None, b=0.041,
-                         shear_rate_method="forward", gradient_method="forward", d=None,
-                         min_packing_fraction=1e-6):
+                         shear_rate_method="central", gradient_method="central", d=None,
+                         min_packing_fraction=1e-6, min_particles=MIN_PARTICLES):
     r"""Segregation velocity of each species.
 
     Without correction (linear model, Fan et al. 2014; Xiao et al. 2016):
@@ -81,7 +141,7 @@ def segregation_velocity(ds, diffusion_correction=False, diffusivity=None, b=0.0
     ds : xarray.Dataset
         Needs ``velocity_y``, ``packing_fraction`` (and ``mixture_velocity_y`` or it is rebuilt).
     diffusion_correction : bool
-    diffusivity, b, shear_rate_method, gradient_method, d
+    diffusivity, b, shear_rate_method, gradient_method, d, min_particles
         As in :func:`diffusional_velocity`.
 
     Returns
@@ -93,7 +153,7 @@ def segregation_velocity(ds, diffusion_correction=False, diffusivity=None, b=0.0
     v = ds["velocity_y"] - mixture_velocity(ds, "y")
     if diffusion_correction:
         v = v + diffusional_velocity(ds, diffusivity, b, shear_rate_method, gradient_method, d,
-                                     min_packing_fraction)
+                                     min_packing_fraction, min_particles)
     v.name = "segregation_velocity"
     v.attrs = {"units": "sqrt(g d)", "diffusion_correction": int(bool(diffusion_correction)),
                "definition": ("v_seg,i = v_i - v_mix + (D/f_i) df_i/dy" if diffusion_correction
@@ -141,9 +201,9 @@ def select_window_tau(ds, tau, start=0.0, end=2.0, t0=None):
 
 
 def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, diffusivity=None,
-                               b=0.041, shear_rate_method="forward", gradient_method="forward",
+                               b=0.041, shear_rate_method="central", gradient_method="central",
                                min_shear_rate=1e-3, min_packing_fraction=0.1, y_range=None,
-                               run=0, d=None):
+                               run=0, d=None, min_particles=MIN_PARTICLES):
     r"""Flatten a run into samples of :math:`(f_j,\; v_{seg,i}/\dot\gamma)` per species.
 
     Each (time window, strip, species) becomes one sample: ``concentration_other`` = f_j, the
@@ -164,15 +224,24 @@ def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, dif
         Keep strips with centre in this range.
     run : int or str
         Label stored in the ``run`` coordinate (for pooling).
+    min_particles : float
+        Floor of the diffusional correction (:func:`diffusional_velocity`); samples below it
+        are kept in the set, flagged ``dropped`` = 1, with NaN velocity, so that binning can
+        say which bins lost samples and why.
 
     Returns
     -------
     xarray.Dataset
-        Dimension ``sample``; coordinates ``species``, ``run``, ``time``, ``y``.
+        Dimension ``sample``; coordinates ``species``, ``run``, ``time``, ``y``; variable
+        ``dropped`` (1 where the floor removed the sample; reason in its attrs).
     """
     _checks.positive("min_shear_rate", min_shear_rate, allow_zero=True)
     vseg = segregation_velocity(ds, diffusion_correction, diffusivity, b, shear_rate_method,
-                                gradient_method, d)
+                                gradient_method, d, min_particles=min_particles)
+    if diffusion_correction and min_particles:
+        floor = below_floor(ds, min_particles)
+    else:
+        floor = xr.zeros_like(ds["packing_fraction"], dtype=bool)
     gdot = shear_rate(ds, method=shear_rate_method)
     f = concentration(ds)
     phi = total_packing_fraction(ds)
@@ -182,14 +251,15 @@ def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, dif
     ok_common = (gdot > min_shear_rate) & (phi > min_packing_fraction)
     if y_range is not None:
         ok_common = ok_common & (ds["y"] >= y_range[0]) & (ds["y"] <= y_range[1])
-    cols = {k: [] for k in ("x", "v", "sp", "t", "y")}
+    cols = {k: [] for k in ("x", "v", "sp", "t", "y", "drop")}
     for s in names:
         fi = f.sel(species=s)
         fj = f.sel(species=partner) if (partner and partner != s) else 1.0 - fi
         w = vseg.sel(species=s) / gdot
-        ok = ok_common & np.isfinite(w) & np.isfinite(fj) & (fi > 0)
+        low = floor.sel(species=s) & (fi > 0)
+        ok = ok_common & (np.isfinite(w) | low) & np.isfinite(fj) & (fi > 0)
         ok = ok.transpose(*w.dims)
-        fj_b, w_b, ok_b = xr.broadcast(fj, w, ok)
+        fj_b, w_b, ok_b, low_b = xr.broadcast(fj, w, ok, low.transpose(*w.dims))
         m = ok_b.values
         tt, yy = xr.broadcast(w["time"], w["y"])
         tt = tt.transpose(*w.dims).values
@@ -199,17 +269,24 @@ def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, dif
         cols["t"].append(tt[m])
         cols["y"].append(yy[m])
         cols["sp"].append(np.full(int(m.sum()), s, dtype=object))
+        cols["drop"].append(low_b.values[m].astype(np.int8))
     n = sum(len(a) for a in cols["x"])
+    drop = np.concatenate(cols["drop"])
+    vals = np.concatenate(cols["v"])
+    vals[drop == 1] = np.nan
     out = xr.Dataset(
         {"concentration_other": ("sample", np.concatenate(cols["x"]), {"units": "1"}),
-         "scaled_segregation_velocity": ("sample", np.concatenate(cols["v"]),
-                                         {"units": "d", "definition": "v_seg,i / shear_rate"})},
+         "scaled_segregation_velocity": ("sample", vals,
+                                         {"units": "d", "definition": "v_seg,i / shear_rate"}),
+         "dropped": ("sample", drop, {"reason": FLOOR_REASON,
+                                      "min_particles": float(min_particles)})},
         coords={"species": ("sample", np.concatenate(cols["sp"]).astype(str)),
                 "run": ("sample", np.full(n, run)),
                 "time": ("sample", np.concatenate(cols["t"])),
                 "y": ("sample", np.concatenate(cols["y"]))},
         attrs={"diffusion_correction": int(bool(diffusion_correction)),
-               "shear_rate_method": shear_rate_method, "b": b,
+               "shear_rate_method": shear_rate_method, "gradient_method": gradient_method,
+               "b": b, "min_particles": float(min_particles) if diffusion_correction else 0.0,
                "species_names": ",".join(names),
                "time_window": ds.attrs.get("time_window", "")})
     return out
@@ -236,6 +313,8 @@ def bin_by_concentration(samples, width=0.02, min_count=1):
 
     Bins :math:`[k w, (k+1) w)` over [0, 1] (the last bin includes 1); per bin and species:
     mean, count, sample standard deviation and standard error :math:`s/\sqrt{n}` (NaN for n < 2).
+    Samples flagged ``dropped`` (below the floor of the diffusional correction) are not
+    averaged; ``dropped_count`` says how many each bin lost (see :func:`dropped_bins`).
 
     Returns
     -------
@@ -253,11 +332,17 @@ def bin_by_concentration(samples, width=0.02, min_count=1):
     xmean = np.full_like(mean, np.nan)
     std = np.full_like(mean, np.nan)
     count = np.zeros((len(species), nb), dtype=int)
+    dropped = np.zeros((len(species), nb), dtype=int)
     x_all = samples["concentration_other"].values
     v_all = samples["scaled_segregation_velocity"].values
     sp_all = samples["species"].values
+    drop_all = (samples["dropped"].values.astype(bool) if "dropped" in samples
+                else np.zeros(x_all.shape, bool))
     for a, s in enumerate(species):
         m = sp_all == s
+        kd = np.clip(np.searchsorted(edges, x_all[m & drop_all], side="right") - 1, 0, nb - 1)
+        dropped[a] = np.bincount(kd, minlength=nb)
+        m &= ~drop_all
         x, v = x_all[m], v_all[m]
         k = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, nb - 1)
         cnt = np.bincount(k, minlength=nb)
@@ -273,6 +358,7 @@ def bin_by_concentration(samples, width=0.02, min_count=1):
         std[a, cnt >= 2] = sd[cnt >= 2]
         count[a] = cnt
     stderr = std / np.sqrt(np.where(count >= 2, count, np.nan))
+    reason = samples["dropped"].attrs.get("reason", "") if "dropped" in samples else ""
     return xr.Dataset(
         {"scaled_segregation_velocity": (("species", "concentration_bin"), mean, {"units": "d"}),
          "scaled_segregation_velocity_stderr": (("species", "concentration_bin"), stderr,
@@ -280,8 +366,34 @@ def bin_by_concentration(samples, width=0.02, min_count=1):
          "scaled_segregation_velocity_std": (("species", "concentration_bin"), std,
                                              {"units": "d"}),
          "concentration_other_mean": (("species", "concentration_bin"), xmean, {"units": "1"}),
-         "count": (("species", "concentration_bin"), count)},
+         "count": (("species", "concentration_bin"), count),
+         "dropped_count": (("species", "concentration_bin"), dropped, {"reason": reason})},
         coords={"species": species, "concentration_bin": centres,
                 "bin_lower": ("concentration_bin", edges[:-1]),
                 "bin_upper": ("concentration_bin", edges[1:])},
         attrs={**samples.attrs, "bin_width": width})
+
+
+def dropped_bins(binned):
+    """The bins that lost samples to the floor of the diffusional correction, as a table.
+
+    Returns
+    -------
+    list of dict
+        One per (species, bin) with dropped samples: ``species``, ``bin`` ([lower, upper) of
+        f_j), ``dropped``, ``kept``, ``reason`` (``bin emptied`` when nothing was left).
+    """
+    out = []
+    if "dropped_count" not in binned:
+        return out
+    reason = binned["dropped_count"].attrs.get("reason", FLOOR_REASON)
+    for s in binned["species"].values.tolist():
+        row = binned.sel(species=s)
+        for k in np.flatnonzero(row["dropped_count"].values > 0):
+            kept = int(row["count"].values[k])
+            out.append({"species": str(s),
+                        "bin": [float(binned["bin_lower"].values[k]),
+                                float(binned["bin_upper"].values[k])],
+                        "dropped": int(row["dropped_count"].values[k]), "kept": kept,
+                        "reason": reason + ("; bin emptied" if kept == 0 else "")})
+    return out

@@ -77,7 +77,7 @@ def segregating_run(densities=(1.0, 3.0), fractions=(0.5, 0.5), height=24, model
                     dilation=0.3, t_end=None, window=20.0, b=0.041, theta=25.0,
                     surface_velocity=6.0, noise_velocity=3e-4, noise_com=0.01,
                     noise_msd=0.0, lags=(0.5, 1.0, 1.5, 2.0), names=None, seed=0,
-                    shear_rate_method="forward", gradient_method="forward"):
+                    shear_rate_method="central", gradient_method="central"):
     r"""Mixture relaxing to its steady profile, with known segregation law, tau, t0 and b.
 
     Concentration: :math:`f_i(y,t) = f_i^T + [f_i^{ss}(y) - f_i^T]\,r(t)`,

@@ -5,9 +5,23 @@ r"""Segregation time scale from the centre-of-mass history of each species.
 
 t0 being the dilation time after which the heavy species' centre of mass starts to fall.  For
 t >= t0 the model is degenerate in (y0, t0) (shifting t0 rescales y0 - y_inf by e^{dt0/tau}),
-so t0 is located first, as the time of the maximum of the centre of mass of the species that
-sinks most, and then (y0, y_inf, tau) are fitted with t0 fixed.  tau does not depend on that
-degeneracy; the uncertainty of t0 (half the window spacing) is propagated into y0.
+so t0 is located first and then (y0, y_inf, tau) are fitted with t0 fixed.  tau does not depend
+on that degeneracy; the uncertainty of t0 is propagated into y0.
+
+Why the dilation matters for tau_L against tau_H: for equal-size species the number-weighted
+centres of mass obey :math:`\sum_i f_i y_i(t) = y_{mix}(t)`, so with a bed of constant height
+every species relaxes with one and the same tau.  Species time scales differ only through the
+motion of :math:`y_{mix}`: a bed still dilating after the tilt adds a fast rise to every
+species, which makes the rising (light) species look faster and the sinking (heavy) one slower.
+Two ways to locate t0:
+
+* ``"sinking-maximum"``: the maximum of the centre of mass of the species that sinks most.  In a
+  shallow layer segregation outruns the dilation, the maximum falls in the first window and the
+  fit starts while the bed is still rising (in the reduced runs of this repository: t0 = 10-70
+  against a dilation time scale of 22-35, tau_H - tau_L = 24-50).
+* ``"mixture-plateau"`` (needs the composition): fit the mixture centre of mass
+  :math:`y_{mix}(t)` with one exponential of time scale tau_dil and start at
+  t_first + 3 tau_dil, when 95 % of the dilation is done.
 """
 from __future__ import annotations
 
@@ -24,8 +38,89 @@ def center_of_mass_model(t, y0, y_inf, t0, tau):
     return np.where(t >= t0, y0 + (y_inf - y0) * (-np.expm1(-(t - t0) / tau)), y0)
 
 
-def dilation_time(com, species=None, smooth=3):
-    r"""Dilation time t0: the time of the maximum of the centre of mass of the sinking species.
+DILATION_METHODS = ("sinking-maximum", "mixture-plateau")
+DILATION_SETTLE = 3.0   # dilation time scales after which the bed height is 95 % settled
+
+
+def mixture_center_of_mass(com, fractions):
+    r"""Number-weighted mixture centre of mass :math:`y_{mix}(t) = \sum_i f_i y_i(t)`.
+
+    Parameters
+    ----------
+    com : xarray.DataArray
+        ``center_of_mass_y`` (time, species).
+    fractions : sequence of float
+        Number fractions of the species, in the order of ``com.species`` (equal-size species:
+        the config's total fractions).
+    """
+    w = np.asarray(fractions, dtype=float)
+    if w.shape != (com.sizes["species"],) or np.any(w < 0) or not w.sum() > 0:
+        raise ValueError(f"fractions must give one number >= 0 per species "
+                         f"({com.sizes['species']}), got {fractions!r}")
+    w = xr.DataArray(w / w.sum(), dims="species", coords={"species": com["species"]})
+    y = (com * w).sum("species")
+    y.name = "mixture_center_of_mass_y"
+    y.attrs = {"units": "d", "definition": "sum_i f_i y_com,i"}
+    return y
+
+
+def fit_dilation(com, fractions, settle=DILATION_SETTLE):
+    r"""Dilation of the bed after the tilt, from the mixture centre of mass.
+
+    Fits :math:`y_{mix} = a + (b - a)(1 - e^{-(t - t_1)/\tau_{dil}})` (t_1 the first window)
+    over the first 10 tau_dil of the record (refined twice from the whole record, so that a
+    later slow drift does not bias it).
+
+    Returns
+    -------
+    xarray.Dataset
+        Scalars ``dilation_rise`` (b - a, d), ``dilation_timescale`` (tau_dil) and ``t0`` =
+        the first window at or after t_1 + settle tau_dil, with ``*_stderr``.
+    """
+    ym = mixture_center_of_mass(com, fractions)
+    t = ym["time"].values.astype(float)
+    y = ym.values.astype(float)
+    ok = np.isfinite(y)
+    t, y = t[ok], y[ok]
+    if t.size < 5:
+        raise ValueError(f"need >= 5 windows to fit the dilation, got {t.size}")
+    t1 = t[0]
+    model = lambda tt, a, b, tau: a + (b - a) * (-np.expm1(-(tt - t1) / tau))
+    span = t[-1] - t1
+    tmax = t[-1]
+    popt = pcov = None
+    for _ in range(3):
+        sel = t <= tmax
+        if sel.sum() < 5:
+            break
+        p0 = [y[0], y[sel][-max(sel.sum() // 10, 1):].mean(), max(span / 20, 1e-6)]
+        popt, pcov = curve_fit(model, t[sel], y[sel], p0=p0, maxfev=20000,
+                               bounds=([-np.inf, -np.inf, 1e-9], [np.inf, np.inf, np.inf]))
+        tmax = t1 + 10 * popt[2]
+    perr = np.sqrt(np.diag(pcov))
+    step = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    target = t1 + float(settle) * popt[2]
+    later = ym["time"].values[ym["time"].values >= target - 1e-9]
+    t0 = float(later[0]) if later.size else float(ym["time"].values[-1])
+    ds = xr.Dataset({"dilation_rise": ((), float(popt[1] - popt[0]), {"units": "d"}),
+                     "dilation_rise_stderr": ((), float(np.hypot(perr[0], perr[1])),
+                                              {"units": "d"}),
+                     "dilation_timescale": ((), float(popt[2]), {"units": "sqrt(d/g)"}),
+                     "dilation_timescale_stderr": ((), float(perr[2]), {"units": "sqrt(d/g)"}),
+                     "t0": ((), t0, {"units": "sqrt(d/g)"}),
+                     "t0_stderr": ((), float(np.hypot(0.5 * step, settle * perr[2])),
+                                   {"units": "sqrt(d/g)"})},
+                    attrs={"model": "y_mix = a + (b - a)(1 - exp(-(t - t_1)/tau_dil))",
+                           "t0": f"first window at or after t_1 + {settle:g} tau_dil"})
+    return ds
+
+
+def dilation_time(com, species=None, smooth=3, method="sinking-maximum", fractions=None):
+    r"""Dilation time t0.
+
+    method="sinking-maximum": the time of the maximum of the centre of mass of the sinking
+    species; method="mixture-plateau": when the bed's dilation is 95 % done
+    (:func:`fit_dilation`, needs ``fractions``).
 
     Parameters
     ----------
@@ -40,8 +135,16 @@ def dilation_time(com, species=None, smooth=3):
     Returns
     -------
     (t0, t0_stderr) : tuple of float
-        t0_stderr is half the window spacing (the resolution of the record).
+        t0_stderr is half the window spacing (the resolution of the record), combined with
+        the error of the dilation time scale for method="mixture-plateau".
     """
+    _checks.choice("method", method, DILATION_METHODS)
+    if method == "mixture-plateau":
+        if fractions is None:
+            raise ValueError("method='mixture-plateau' needs fractions (number fractions of "
+                             "the species)")
+        fit = fit_dilation(com, fractions)
+        return float(fit["t0"]), float(fit["t0_stderr"])
     if "species" not in com.dims:
         com = com.expand_dims(species=["s0"])
     if species is None:
@@ -57,7 +160,8 @@ def dilation_time(com, species=None, smooth=3):
     return float(t[k]), 0.5 * dt
 
 
-def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4):
+def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4,
+                       dilation="sinking-maximum", fractions=None):
     r"""Fit :math:`y_{com}(t)` per species; returns values with standard errors.
 
     Parameters
@@ -79,6 +183,8 @@ def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4
         ``dilation_time`` holds the located t0.
     max_shift : int
         Most window steps tried with ``stable_start``.
+    dilation, fractions
+        How t0 is located when not given (:func:`dilation_time`).
 
     Returns
     -------
@@ -91,12 +197,12 @@ def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4
         raise ValueError("com must be a DataArray with a 'time' dimension "
                          "(the Dataset's center_of_mass_y)")
     if stable_start:
-        return _fit_stable_start(com, t0, t_max, int(max_shift))
+        return _fit_stable_start(com, t0, t_max, int(max_shift), dilation, fractions)
     if "species" not in com.dims:
         com = com.expand_dims(species=["s0"])
     t0_se = 0.0
     if t0 is None:
-        t0, t0_se = dilation_time(com)
+        t0, t0_se = dilation_time(com, method=dilation, fractions=fractions)
     t = com["time"].values.astype(float)
     sel = t >= t0
     if t_max is not None:
@@ -140,10 +246,10 @@ def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4
     return ds
 
 
-def _fit_stable_start(com, t0, t_max, max_shift):
+def _fit_stable_start(com, t0, t_max, max_shift, dilation="sinking-maximum", fractions=None):
     t0_se = 0.0
     if t0 is None:
-        t0, t0_se = dilation_time(com)
+        t0, t0_se = dilation_time(com, method=dilation, fractions=fractions)
     t = com["time"].values
     step = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     tried = []
@@ -163,6 +269,7 @@ def _fit_stable_start(com, t0, t_max, max_shift):
     chosen["dilation_time"] = ((), float(t0), {"units": "sqrt(d/g)"})
     chosen["dilation_time_stderr"] = ((), float(t0_se), {"units": "sqrt(d/g)"})
     chosen.attrs["start"] = "stable: t0 is the fit start, stepped past the dilation time"
+    chosen.attrs["dilation"] = dilation
     return chosen
 
 

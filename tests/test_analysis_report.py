@@ -223,3 +223,42 @@ def test_empty_results_dir_is_a_clear_error(tmp_path):
     assert not (tmp_path / "out" / "report.md").exists()
     with pytest.raises(report.ReportError, match="does not exist"):
         report.build_report(str(tmp_path / "missing"), str(tmp_path / "out2"))
+
+
+def test_analysis_choices_are_stated_and_predictions_labelled(built):
+    _, out, doc, _ = built
+    opts = doc["options"]
+    assert opts["b"] == "measured" and opts["derivative"] == "central"
+    assert opts["dilation"] == "mixture-plateau" and opts["out_of_sample"] is True
+    md = (out / "report.md").read_text()
+    assert "Analysis choices: b measured on each run" in md
+    # The synthetic runs carry D = 0.041 shear_rate d^2: the measured b is that b.
+    for r in doc["tables"]["diffusivity"]["rows"]:
+        if r["b"] is not None:
+            assert abs(r["b"]["value"] - 0.041) < 1e-3
+            assert r["b_used"].endswith("(measured)")
+    rows = [r for r in doc["tables"]["rmsd"]["rows"] if r["sample"]]
+    assert rows
+    by_group = {r["group"]: r["sample"] for r in rows}
+    for group, label in by_group.items():
+        # linear C_D always comes from the other compositions or density ratios
+        assert "linear: out-of-sample" in label, (group, label)
+    # a density ratio with several compositions predicts each one out of sample
+    multi = [g for g in by_group if g.startswith("rho=3 ")]
+    assert len(multi) >= 2
+    for g in multi:
+        assert "quadratic: out-of-sample" in by_group[g]
+    assert any("particle-force: in-sample" in v for v in by_group.values())
+
+
+def test_in_sample_and_study_b_on_request(results, tmp_path):
+    root, _ = results
+    doc = report.build_report(str(root), str(tmp_path), b=0.041, out_of_sample=False,
+                              derivative="forward", dilation="sinking-maximum")
+    assert doc["options"]["b"] == 0.041
+    for r in doc["tables"]["rmsd"]["rows"]:
+        if r["sample"]:
+            assert "linear: in-sample" in r["sample"]
+            assert r["b"].startswith("0.041 (study)")
+    with pytest.raises(ValueError, match="derivative"):
+        report.build_report(str(root), str(tmp_path), derivative="backward")
