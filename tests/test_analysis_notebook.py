@@ -13,7 +13,9 @@ def test_walkthrough_notebook_executes(tmp_path):
     env_path = os.environ.get("PYTHONPATH", "")
     os.environ["PYTHONPATH"] = str(ROOT) + (os.pathsep + env_path if env_path else "")
     try:
-        NotebookClient(nb, timeout=300, kernel_name="python3",
+        # allow_errors: a failing cell is recorded in its outputs (and reported below, with
+        # its traceback) instead of nbclient raising on the first one.
+        NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,
                        resources={"metadata": {"path": str(ROOT)}}).execute()
     finally:
         if env_path:
@@ -22,7 +24,7 @@ def test_walkthrough_notebook_executes(tmp_path):
             os.environ.pop("PYTHONPATH", None)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
-    assert not errors
+    assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                    for o in c.get("outputs", []) if o.get("output_type") == "stream")
     assert "mass-constraint error" in text
