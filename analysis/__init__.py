@@ -8,7 +8,8 @@ segregation   segregation/diffusional velocities, time windows, pooling and binn
 timescale     centre-of-mass fits (t0, tau) and the mixture time scale
 diffusivity   D(y) from the MSD, fit of b in D = b shear_rate d^2
 fits          S_D, C_D, quadratic (A_ij, B_ij) per species or flux-consistent
-rheology      mu(I), phi(I) from monodisperse runs; drag coefficient c
+rheology      mu(I), phi(I) from monodisperse runs
+calibration   drag coefficient c of the particle force-based model from a DEM run
 continuum     steady N-species profiles: linear, quadratic, particle force-based
 compare       RMSD of predictions against DEM profiles
 figures       the study's figure types (matplotlib, return the Figure)

@@ -23,7 +23,7 @@ def test_linear_hard_cases_binary(rho, fl):
     sd = C.segregation_length_matrix([1, rho])[0, 1]
     a_h = sd / 0.041 * 24
     if rho == 10:
-        assert 27 < a_h < 31  # the "aH about 30"
+        assert 27 < a_h < 31  # a_H = S_D H / (b d^2) = 0.021 ln(10) 24 / 0.041, about 28
     f = ds.concentration.values
     assert np.all(np.isfinite(f)) and np.all(f > 0) and np.all(f <= 1)
     assert ds.attrs["mass_constraint_error"] < 1e-10

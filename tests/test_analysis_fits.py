@@ -3,7 +3,8 @@ uncertainty the fits report (3 standard errors)."""
 import numpy as np
 import pytest
 
-from analysis import diffusivity, fits, profiles, rheology, segregation as sg, synthetic, timescale
+from analysis import (calibration, diffusivity, fits, profiles, rheology, segregation as sg,
+                      synthetic, timescale)
 
 
 def within(est, se, truth, k=3.0):
@@ -141,7 +142,7 @@ def test_rheology_recovered():
 
 def test_drag_calibrated():
     ds = synthetic.steady_mixture_run(fractions=(0.5, 0.5), drag=2.5, noise=0.01, seed=3)
-    cal = rheology.calibrate_drag(ds, height=24.0)
+    cal = calibration.calibrate_drag(ds, height=24.0)
     assert within(cal.drag, cal.drag_stderr, 2.5)
     assert float(cal.drag_stderr) < 0.2
     assert np.all(cal.rmsd.values < 0.02)

@@ -1,6 +1,6 @@
 """The reproduction report (python -m analysis.report) built from synthetic run directories.
 
-The runs look like the issue's reduced subset: rho = 3 at f_L = 0.2, 0.5, 0.8 and rho = 1.5, 5
+The runs look like the reduced subset in results/reduced: rho = 3 at f_L = 0.2, 0.5, 0.8 and rho = 1.5, 5
 at f_L = 0.5, all at 25 degrees from a mixed start, each a run directory with profiles.nc,
 config.toml and status.json, generated from known parameters (analysis.synthetic).
 """
@@ -262,3 +262,16 @@ def test_in_sample_and_study_b_on_request(results, tmp_path):
             assert r["b"].startswith("0.041 (study)")
     with pytest.raises(ValueError, match="derivative"):
         report.build_report(str(root), str(tmp_path), derivative="backward")
+
+
+def test_effects_table_follows_the_reports_it_summarises(results, tmp_path):
+    from analysis.report import effects
+    root, _ = results
+    steps = [("study's b", dict(b=0.041, out_of_sample=False)), ("measured b", dict(b="measured"))]
+    res = effects.run(str(root), str(tmp_path), steps=steps)
+    assert [label for label, _ in res] == ["study's b", "measured b"]
+    doc = report.build_report(str(root), str(tmp_path / "again"), b=0.041, out_of_sample=False)
+    assert res[0][1] == effects.summarise(doc)
+    md = (tmp_path / "effects.md").read_text()
+    assert "| study's b |" in md and "| measured b |" in md
+    assert json.loads((tmp_path / "effects.json").read_text())[1]["step"] == "measured b"

@@ -10,7 +10,7 @@ and with :math:`D = b\dot\gamma d^2`
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import expit, log_softmax, logsumexp, softmax
+from scipy.special import expit, logsumexp, softmax
 
 from .. import _checks
 from . import _common

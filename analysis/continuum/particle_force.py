@@ -28,12 +28,11 @@ exactly, so no fixed-point iteration on it is needed.  The profile depends on y/
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import solve_ivp
 from scipy.special import logsumexp, softmax
 
 from .. import _checks
 from . import _common
-from .solve import ATOL, RTOL, lse, find_base, invert_monotone, log_base, solve_constant_diffusivity
+from .solve import find_base, log_base, solve_constant_diffusivity
 
 
 def segregation_velocity(f, densities, pressure, shear_rate, theta, drag=2.5, d=1.0,
@@ -184,7 +183,7 @@ def particle_force_profile(densities, fractions, height, y=None, points=25, thet
         Inclination in degrees; :math:`\mu = \tan\theta` everywhere.
     drag : float
         Drag coefficient c of the modified Stokes law (calibrate with
-        :func:`analysis.rheology.calibrate_drag`).
+        :func:`analysis.calibration.calibrate_drag`).
     b : float
         :math:`D = b\dot\gamma d^2`.
     rheology : xarray.Dataset, optional

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, root
-from scipy.special import logsumexp, softmax
+from scipy.special import logsumexp
 
 CLOSURES = ("auto", "volume-mean", "drop-last")
 RTOL = 1e-12

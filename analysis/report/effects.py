@@ -1,6 +1,6 @@
 r"""What each analysis choice of the report does to its numbers, one choice at a time.
 
-    python -m analysis.report_effects RESULTS_DIR --out REPORT_DIR/effects
+    python -m analysis.report.effects RESULTS_DIR --out REPORT_DIR
 
 rebuilds the report (:func:`analysis.report.build_report`) from the same runs with the analysis
 choices switched on one after another, starting from the first version's (the study's b = 0.041,
@@ -17,13 +17,14 @@ import os
 import sys
 import tempfile
 
-from . import report
+from . import rendering as report
+from .. import segregation as sg
 
 #: Cumulative steps: (label, build_report keyword arguments).
 STEPS = [
     ("first version (study's choices)", dict(b=0.041, derivative="forward", min_particles=0.0,
                                              dilation="sinking-maximum", out_of_sample=False)),
-    ("+ a. floor on the diffusional correction", dict(min_particles=report.sg.MIN_PARTICLES)),
+    ("+ a. floor on the diffusional correction", dict(min_particles=sg.MIN_PARTICLES)),
     ("+ b. measured b", dict(b="measured")),
     ("+ c. central differences", dict(derivative="central")),
     ("+ d. leave-one-composition-out predictions", dict(out_of_sample=True)),
@@ -67,7 +68,7 @@ def _f(v, fmt="{:.4f}"):
 def markdown(results):
     lines = ["# Effect of each analysis choice on the report", "",
              "Cumulative: each row adds one choice to the row above (`python -m "
-             "analysis.report_effects`). S_D: rho = 3 pooled over f_L = 0.2, 0.5, 0.8, "
+             "analysis.report.effects`). S_D: rho = 3 pooled over f_L = 0.2, 0.5, 0.8, "
              "t0 <= t <= 2 tau; C_D at 2 tau; A, B: rho = 3 pooled, per-species.", "",
              "| step | S_D,L | S_D,H | mean abs S_D | C_D | A_LH | B_LH | A_HL | B_HL |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -104,7 +105,7 @@ def run(results_dir, out_dir, steps=STEPS):
         with tempfile.TemporaryDirectory() as tmp:
             doc = report.build_report(results_dir, tmp, **kw)
         results.append((label, summarise(doc)))
-        print(f"analysis.report_effects: {label}", file=sys.stderr)
+        print(f"analysis.report.effects: {label}", file=sys.stderr)
     os.makedirs(out_dir, exist_ok=True)
     for name, text in (("effects.md", markdown(results)),
                        ("effects.json", json.dumps([{"step": l, **s} for l, s in results],
@@ -117,7 +118,7 @@ def run(results_dir, out_dir, steps=STEPS):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m analysis.report_effects",
+    p = argparse.ArgumentParser(prog="python -m analysis.report.effects",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("results_dir", metavar="RESULTS_DIR")
     p.add_argument("--out", required=True, metavar="DIR")
@@ -125,7 +126,7 @@ def main(argv=None):
     try:
         run(a.results_dir, a.out)
     except report.ReportError as e:
-        print(f"analysis.report_effects: {e}", file=sys.stderr)
+        print(f"analysis.report.effects: {e}", file=sys.stderr)
         return 2
     return 0
 

@@ -1,0 +1,50 @@
+r"""Reproduction report: the study's tables and figures regenerated from whatever runs exist.
+
+    python -m analysis.report RESULTS_DIR --out REPORT_DIR [--bin-width 0.02] [--b measured]
+        [--derivative central] [--min-particles 2] [--dilation mixture-plateau] [--in-sample]
+
+walks RESULTS_DIR recursively for run directories (a ``profiles.nc``, normally with the runner's
+``config.toml`` and ``status.json``; sweep roots add ``index.json``), groups the runs by
+(density ratio, composition, inclination, initial arrangement) and writes
+
+* ``REPORT_DIR/report.md``: a header (runs found, their fidelity settings and wall times) and
+  every table, each beside the study's published values where the study has them, with links
+  to the figures;
+* ``REPORT_DIR/tables.json``: the same tables as data (value and standard error separately);
+* ``REPORT_DIR/figures/*.png``.
+
+Tables: segregation time scales (tau per species and mixture, t0); S_D against the observation
+time t_f = tau, 1.5 tau, 2 tau, 2.5 tau; C_D; quadratic parameters (A_LH, B_LH, A_HL, B_HL);
+mean diffusivity (and b); RMSD of the linear, quadratic and particle force-based predictions
+against the DEM steady profile.  A table whose inputs are missing still appears, with a
+"not available: reason" row; runs that did not reach steady state contribute their last windows
+and are flagged.
+
+Analysis choices (each a command-line option, each stated in the report): b in D = b shear_rate d^2
+is measured on each run from its MSD by default (``--b 0.041`` for the study's value); shear rate
+and df/dy are central differences at the strip centres (``--derivative forward``: the study's);
+the diffusional correction leaves out strips with fewer than 2 particles of the species
+(``--min-particles``); the centre-of-mass fits start when the bed's dilation is 95 % done
+(``--dilation sinking-maximum``: at the maximum of the sinking species); the empirical laws
+predict each composition from fits that leave that composition out (``--in-sample``: fitted on
+all), and every prediction is labelled in-sample or out-of-sample.
+
+Modules: ``published`` (the study's values), ``discovery`` (run directories and groups),
+``analyses``, ``tables``, ``figures``, ``rendering`` (report.md, tables.json, the command line),
+``effects`` (``python -m analysis.report.effects``: what each analysis choice changes).
+
+Nothing here imports Taichi: the report needs only the Datasets (docs/dataset.md) and the
+analysis package.  Replicate runs of one group (e.g. different seeds) are averaged window by
+window before the analysis (an ensemble mean, which is what the study's single runs estimate).
+"""
+from .published import (  # noqa: F401
+    CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, STEADY_AFTER_TAU, STUDY_B, T_F,
+)
+from .discovery import Group, Run, find_run_dirs, group_runs, load_run  # noqa: F401
+from .analyses import Options  # noqa: F401
+from .tables import Table  # noqa: F401
+from .rendering import ReportError, build_parser, build_report, main  # noqa: F401
+
+__all__ = ["CALIBRATION_CASE", "NA", "PUBLISHED", "QUADRATIC_WINDOW", "STEADY_AFTER_TAU", "STUDY_B",
+           "T_F", "Group", "Run", "find_run_dirs", "group_runs", "load_run", "Options", "Table",
+           "ReportError", "build_parser", "build_report", "main"]

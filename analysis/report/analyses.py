@@ -1,0 +1,577 @@
+"""The analyses of the report: time scales, steady windows, diffusivity, S_D, C_D, quadratic fits, predictions."""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+import xarray as xr
+
+from .. import calibration, compare, continuum, fits, profiles, rheology, timescale
+from .. import diffusivity as diffusivity_mod
+from .. import segregation as sg
+from .published import (
+    CALIBRATION_CASE, PUBLISHED, QUADRATIC_WINDOW, STEADY_AFTER_TAU, STUDY_B, T_F
+)
+from .discovery import Group, Run, _families, _reason, _scope
+
+
+@dataclass
+class Options:
+    """The analysis choices of one report (see the module docstring)."""
+    bin_width: float = 0.02
+    b: Any = "measured"             # "measured" or a number
+    derivative: str = "central"     # "central" or "forward" (shear rate and df/dy)
+    min_particles: float = sg.MIN_PARTICLES
+    dilation: str = "mixture-plateau"
+    out_of_sample: bool = True
+
+    def describe(self) -> str:
+        b = ("measured on each run (MSD, steady windows)" if self.b == "measured"
+             else f"{float(self.b):g} for every run")
+        return (f"b {b}; shear rate and df/dy by {self.derivative} differences; diffusional "
+                f"correction floor {self.min_particles:g} particles of the species per strip"
+                f"; t0 by {self.dilation}; empirical laws "
+                + ("leave-one-composition-out where the family has other compositions"
+                   if self.out_of_sample else "fitted on all compositions (in-sample)")
+                + f"; f_j bins of width {self.bin_width:g}")
+
+
+
+def _tau(group: Group) -> Tuple[Optional[float], Optional[float]]:
+    """(mixture tau, dilation time t0) of a group, or (None, None)."""
+    if group.tau_fit is None:
+        return None, None
+    return float(group.tau_fit["tau_mixture"]), float(group.t0[0])
+
+
+
+def _fit_timescale(com: xr.DataArray, max_shift: int = 4, dilation: str = "sinking-maximum",
+                   fractions=None) -> Tuple[xr.Dataset, Tuple[float, float]]:
+    """Centre-of-mass fit started past the dilation period (``stable_start``); returns the fit
+    and the located dilation time with its resolution."""
+    fit = timescale.fit_center_of_mass(com, stable_start=True, max_shift=max_shift,
+                                       dilation=dilation, fractions=fractions)
+    return fit, (float(fit["dilation_time"]), float(fit["dilation_time_stderr"]))
+
+
+
+def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
+    opts = opts or Options()
+    ds = group.ds
+    if "center_of_mass_y" not in ds:
+        group.tau_reason = "no center_of_mass_y in the Dataset (sampling.fields lacks it)"
+        return
+    com = ds["center_of_mass_y"]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            group.dilation = timescale.fit_dilation(com, group.composition)
+    except Exception as e:  # noqa: BLE001 - a diagnostic; the sinking-maximum t0 still works
+        group.notes.append(f"dilation fit failed ({_reason(e)})")
+    method = opts.dilation if group.dilation is not None else "sinking-maximum"
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            group.tau_fit, group.t0 = _fit_timescale(com, dilation=method,
+                                                     fractions=group.composition)
+    except Exception as e:  # noqa: BLE001 - reported in the table
+        group.tau_reason = f"centre-of-mass fit failed ({_reason(e)})"
+        return
+    if group.binary:
+        # The separation y_L - y_H has no common-mode (bed height) part: one tau per mixture.
+        sep = (com.sel(species=group.light) - com.sel(species=group.heavy)).expand_dims(
+            species=["separation"])
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                group.tau_separation = timescale.fit_center_of_mass(
+                    sep, t0=float(group.tau_fit["t0"]))
+        except Exception as e:  # noqa: BLE001
+            group.notes.append(f"separation fit failed ({_reason(e)})")
+    tau = float(group.tau_fit["tau_mixture"])
+    t_end = float(ds["time"].max())
+    if not np.isfinite(tau) or tau <= 0:
+        group.tau_fit, group.tau_reason = None, f"fit gave tau = {tau}"
+    elif group.t0[0] + tau > t_end:
+        group.notes.append(f"tau = {tau:.0f} exceeds the record after t0 (ends at {t_end:g}): "
+                           "extrapolated, poorly constrained")
+
+
+
+def analyse_steady(group: Group) -> None:
+    """Choose the steady-state windows: after the runner's steady time and after t0 + 3 tau;
+    a run without steady state gives its last windows, flagged."""
+    ds = group.ds
+    t = ds["time"].values
+    n = t.size
+    # Runs whose status lacks the runner's verdict (no status.json, a sweep-index entry) leave
+    # the decision to the centre-of-mass fit; an explicit null means "not reached".
+    verdicts = [r.status for r in group.runs if r.status and "steady_state_time" in r.status]
+    not_reached = any(v["steady_state_time"] is None for v in verdicts)
+    tau, t0 = _tau(group)
+    t_tau = t0 + STEADY_AFTER_TAU * tau if tau is not None else None
+    starts, flags = [], []
+    if verdicts and not not_reached:
+        starts.append(max(float(v["steady_state_time"]) for v in verdicts))
+    if t_tau is not None:
+        starts.append(t_tau)
+    steady = True
+    if not_reached:
+        steady = False
+        flags.append("status.json: steady state not reached")
+    unfinished = sorted({str(r.status.get("state")) for r in group.runs
+                         if r.status and r.status.get("state") not in (None, "finished")})
+    if unfinished:
+        flags.append(f"run state {'/'.join(unfinished)}: partial record")
+    if any((r.status or {}).get("flow_regime") == "accelerating" for r in group.runs):
+        steady = False
+        flags.append("status.json: flow ACCELERATING (no steady flow at this angle)")
+    if not verdicts and t_tau is None:
+        steady = False
+        flags.append("no steady-state verdict (status.json) and no tau: steady state unknown")
+    start = max(starts) if starts else None
+    if start is not None and np.sum(t >= start) < 1:
+        steady = False
+        flags.append(f"record ends at t = {t[-1]:g} before the steady start t = {start:g}")
+    if steady and start is not None:
+        sel = t >= start
+    else:
+        k = min(n, max(3, n // 5))
+        sel = np.zeros(n, bool)
+        sel[n - k:] = True
+        flags.append(f"NOT STEADY: last {k} windows used")
+    window = ds.isel(time=np.flatnonzero(sel))
+    avg = window.mean("time", keep_attrs=True)
+    H = float(profiles.layer_height(avg.expand_dims("time")).isel(time=0))
+    group.steady = {"steady": bool(steady), "start": float(t[sel][0]), "end": float(t[sel][-1]),
+                    "n_windows": int(sel.sum()), "window": window, "height": H,
+                    "flags": flags}
+
+
+
+def analyse_diffusion(group: Group, opts: Optional[Options] = None) -> None:
+    """D_avg and the measured b on the steady windows; choose the b the group's corrections and
+    predictions use (the measured one by default, the study's when asked or when unmeasurable)."""
+    opts = opts or Options()
+    st = group.steady
+    res: Dict[str, Any] = {}
+    if "msd_y" not in group.ds:
+        res["reason"] = "no msd_y in the Dataset (sampling.fields lacks 'msd')"
+    else:
+        try:
+            w = st["window"]
+            D = diffusivity_mod.diffusivity_from_msd(w).mean("time")
+            gd = profiles.shear_rate(w, method=opts.derivative).mean("time")
+            phi = profiles.total_packing_fraction(w).mean("time")
+            mask = (phi > 0.1) & (w["y"] <= st["height"])
+            Dm = D.where(mask)
+            fb = diffusivity_mod.fit_diffusion_coefficient(D, gd, mask=mask)
+            res = {"D": D, "shear_rate": gd, "mask": mask,
+                   "D_avg": float(Dm.mean(skipna=True)), "n": int(np.isfinite(Dm).sum()),
+                   "b": float(fb["b"]), "b_se": float(fb["b_stderr"])}
+        except Exception as e:  # noqa: BLE001
+            res = {"reason": _reason(e)}
+    group.diffusion = res
+    if opts.b == "measured":
+        if "b" in res and np.isfinite(res["b"]) and res["b"] > 0:
+            group.b_used, group.b_source = res["b"], "measured"
+        else:
+            group.b_used, group.b_source = STUDY_B, "study (b not measurable: " \
+                + res.get("reason", "fit failed") + ")"
+    else:
+        group.b_used, group.b_source = float(opts.b), (
+            "study" if float(opts.b) == STUDY_B else "given")
+
+
+
+def _window(group: Group, lo_tau: float, hi_tau: float, *, from_t0: bool) -> Tuple[xr.Dataset, str]:
+    """Windows ``max(t0, lo tau) .. hi tau`` with a note when the record is shorter."""
+    tau, t0 = _tau(group)
+    ds = group.ds
+    t_end = float(ds["time"].max())
+    w = sg.select_window_tau(ds, tau, start=lo_tau, end=hi_tau, t0=t0 if from_t0 else None)
+    note = ""
+    if hi_tau * tau > t_end + 1e-9:
+        note = f"record ends at t = {t_end:g} < {hi_tau:g} tau = {hi_tau * tau:.0f}: truncated"
+    return w, note
+
+
+
+def _samples(group: Group, window: xr.Dataset, correction: bool,
+             opts: Optional[Options] = None) -> xr.Dataset:
+    """(f_j, v_seg,i/shear_rate) samples of one group's windows, labelled with the group, with
+    the group's b.
+
+    The library's defaults drop the dilute strips above the layer (phi < 0.1) and strips with
+    shear rate below 1e-3, where the ratio is noise.
+    """
+    opts = opts or Options()
+    return sg.scaled_segregation_samples(window, diffusion_correction=correction,
+                                         b=group.b_used, run=group.slug, partner=None,
+                                         shear_rate_method=opts.derivative,
+                                         gradient_method=opts.derivative,
+                                         min_particles=opts.min_particles)
+
+
+
+def _fit_linear(samples: List[xr.Dataset], light: str, heavy: str,
+                width: float) -> Dict[str, Any]:
+    pooled = sg.pool_runs(samples)
+    binned = sg.bin_by_concentration(pooled, width=width)
+    fit = fits.fit_segregation_length(binned)
+    S = {s: float(fit["segregation_length"].sel(species=s)) for s in (light, heavy)}
+    se = {s: float(fit["segregation_length_stderr"].sel(species=s)) for s in (light, heavy)}
+    mean = 0.5 * (abs(S[light]) + abs(S[heavy]))
+    mean_se = 0.5 * math.hypot(se[light], se[heavy])
+    return {"S": S, "se": se, "mean": mean, "mean_se": mean_se, "fit": fit, "samples": pooled,
+            "binned": binned, "n_samples": int(pooled.sizes["sample"])}
+
+
+
+def _fit_quad(samples: List[xr.Dataset], light: str, heavy: str, width: float,
+              mode: str) -> Dict[str, Any]:
+    pooled = sg.pool_runs(samples)
+    binned = sg.bin_by_concentration(pooled, width=width)
+    fit = fits.fit_quadratic(binned, mode=mode,
+                             species=(light, heavy) if mode == "consistent" else None)
+    get = lambda v, s: float(fit[v].sel(species=s))
+    return {"A_LH": get("A", light), "B_LH": get("B", light), "A_HL": get("A", heavy),
+            "B_HL": get("B", heavy), "A_LH_se": get("A_stderr", light),
+            "B_LH_se": get("B_stderr", light), "A_HL_se": get("A_stderr", heavy),
+            "B_HL_se": get("B_stderr", heavy), "fit": fit, "samples": pooled, "binned": binned,
+            "dropped": sg.dropped_bins(binned)}
+
+
+
+def analyse_segregation_length(groups: List[Group], width: float,
+                               opts: Optional[Options] = None) -> Dict:
+    """S_D per family (pooled over compositions) and per group, for every t_f."""
+    opts = opts or Options()
+    out: Dict[Tuple, Dict[float, Dict[str, Any]]] = {}
+    for fam, members in _families(groups).items():
+        if float(fam[0]) == 1.0:
+            continue  # equal densities (tagged control): no density segregation to measure
+        units = [[g] for g in members] + ([members] if len(members) > 1 else [])
+        for unit in units:
+            key = (fam, tuple(g.slug for g in unit))
+            res: Dict[float, Dict[str, Any]] = {}
+            for tf in T_F:
+                samples, notes, why = [], [], None
+                for g in unit:
+                    if g.tau_fit is None:
+                        why = f"{g.label}: no tau ({g.tau_reason})"
+                        break
+                    try:
+                        w, note = _window(g, 0.0, tf, from_t0=True)
+                        samples.append(_samples(g, w, False, opts))
+                        if note:
+                            notes.append(f"{g.comp_label}: {note}")
+                    except Exception as e:  # noqa: BLE001
+                        why = f"{g.label}: {_reason(e)}"
+                        break
+                if why is None:
+                    try:
+                        r = _fit_linear(samples, unit[0].light, unit[0].heavy, width)
+                        r["notes"] = notes
+                        r["per_group"] = {g.slug: smp for g, smp in zip(unit, samples)}
+                        res[tf] = r
+                        continue
+                    except Exception as e:  # noqa: BLE001
+                        why = f"fit failed ({_reason(e)})"
+                res[tf] = {"reason": why}
+            out[key] = {"family": fam, "groups": unit, "by_tf": res}
+    return out
+
+
+
+def _family_sd(sd: Dict) -> Dict[Tuple, Dict[float, Dict[str, Any]]]:
+    """The widest pooling available per family (all its compositions)."""
+    best: Dict[Tuple, Dict] = {}
+    for key, entry in sd.items():
+        fam = entry["family"]
+        if fam not in best or len(entry["groups"]) > len(best[fam]["groups"]):
+            best[fam] = entry
+    return best
+
+
+
+def analyse_cd(sd: Dict) -> Dict[Tuple[float, str], Dict[float, Dict[str, Any]]]:
+    best = _family_sd(sd)
+    series: Dict[Tuple[float, str], List] = {}
+    for fam, entry in best.items():
+        series.setdefault((fam[1], fam[2]), []).append((float(fam[0]), entry))
+    out = {}
+    for (theta, arr), items in series.items():
+        items.sort(key=lambda x: x[0])
+        res = {}
+        for tf in T_F:
+            pts = [(rho, e["by_tf"][tf]) for rho, e in items if "reason" not in e["by_tf"][tf]]
+            rhos = [p[0] for p in pts]
+            if len(pts) < 2:
+                res[tf] = {"reason": f"C_D needs S_D at >= 2 density ratios, have "
+                                     f"{len(pts)} ({', '.join(f'{r:g}' for r in rhos) or 'none'})",
+                           "rhos": rhos, "points": pts}
+                continue
+            S = np.array([p[1]["mean"] for p in pts])
+            se = np.array([p[1]["mean_se"] for p in pts])
+            try:
+                fit = fits.fit_cd(S, np.log(rhos))
+                res[tf] = {"c_d": float(fit["c_d"]), "c_d_se": float(fit["c_d_stderr"]),
+                           "rhos": rhos, "S": S, "se": se, "fit": fit}
+            except Exception as e:  # noqa: BLE001
+                res[tf] = {"reason": f"fit failed ({_reason(e)})", "rhos": rhos, "points": pts}
+        out[(theta, arr)] = res
+    return out
+
+
+
+def analyse_quadratic(groups: List[Group], width: float, opts: Optional[Options] = None) -> Dict:
+    opts = opts or Options()
+    out = {}
+    for fam, members in _families(groups).items():
+        if float(fam[0]) == 1.0:
+            continue
+        units = [[g] for g in members] + ([members] if len(members) > 1 else [])
+        for unit in units:
+            samples, notes, why = [], [], None
+            notes_by: Dict[str, List[str]] = {}
+            for g in unit:
+                if g.tau_fit is None:
+                    why = f"{g.label}: no tau ({g.tau_reason})"
+                    break
+                try:
+                    tau, _ = _tau(g)
+                    t_end = float(g.ds["time"].max())
+                    if QUADRATIC_WINDOW[0] * tau < t_end:
+                        w, note = _window(g, *QUADRATIC_WINDOW, from_t0=False)
+                    else:
+                        w = g.steady["window"]
+                        note = (f"record ends before 2 tau = {2 * tau:.0f}: last windows "
+                                f"t = {g.steady['start']:g}..{g.steady['end']:g} used")
+                    if not g.steady["steady"]:
+                        note = "; ".join(x for x in (note, "NOT STEADY") if x)
+                    samples.append(_samples(g, w, True, opts))
+                    if note:
+                        notes.append(f"{g.comp_label}: {note}")
+                        notes_by[g.slug] = [f"{g.comp_label}: {note}"]
+                except Exception as e:  # noqa: BLE001
+                    why = f"{g.label}: {_reason(e)}"
+                    break
+            entry = {"family": fam, "groups": unit, "notes": notes, "notes_by": notes_by,
+                     "per_group": ({g.slug: smp for g, smp in zip(unit, samples)}
+                                   if why is None else {}),
+                     "b": {g.comp_label: (g.b_used, g.b_source) for g in unit}}
+            for mode in ("per-species", "consistent"):
+                if why is not None:
+                    entry[mode] = {"reason": why}
+                    continue
+                try:
+                    entry[mode] = _fit_quad(samples, unit[0].light, unit[0].heavy, width, mode)
+                except Exception as e:  # noqa: BLE001
+                    entry[mode] = {"reason": f"fit failed ({_reason(e)})"}
+            out[(fam, tuple(g.slug for g in unit))] = entry
+    return out
+
+
+
+def _dem_fractions(window: xr.Dataset, H: float) -> np.ndarray:
+    # The mass constraint (1/H) int f dy = f^T is imposed with the DEM's own depth average, so
+    # that a composition offset (particles above H) does not enter the RMSD.
+    avg = window.mean("time", keep_attrs=True)
+    f = profiles.concentration(avg)
+    phi = profiles.total_packing_fraction(avg)
+    ok = ((phi > 0.1) & (avg["y"] <= H)).values
+    fd = f.transpose("y", "species").values[ok]
+    m = np.nanmean(fd, axis=0)
+    m = np.clip(m, 1e-6, None)
+    return m / m.sum()
+
+
+
+def _linear_parameter(g: Group, cd: Dict, sd: Dict, opts: Options):
+    """Linear-model parameter for group g, its source, and whether g's data were in the fit.
+
+    Out of sample: C_D through the origin of the mean abs S_D (t_f = 2 tau) of every density
+    ratio, g's family pooled over its other compositions only (one ratio left: C_D = S_D/ln rho).
+    """
+    best = _family_sd(sd)
+    if not opts.out_of_sample:
+        c = cd.get((g.theta, g.arrangement), {}).get(2.0, {})
+        if "c_d" in c:
+            return {"c_d": c["c_d"]}, f"C_D = {c['c_d']:.4g} (ours, 2 tau, all compositions)", \
+                "in-sample"
+        fam_sd = best.get(g.family, {}).get("by_tf", {}).get(2.0, {})
+        if "mean" in fam_sd:
+            S = fam_sd["mean"] * (1 if g.densities[1] > g.densities[0] else -1)
+            return ({"segregation_length": np.array([[0.0, S], [-S, 0.0]])},
+                    f"S_D = {fam_sd['mean']:.4g} (ours, this rho, 2 tau)", "in-sample")
+        return None, None, None
+    pts, used = [], []
+    for fam, e in best.items():
+        if fam[1] != g.theta or fam[2] != g.arrangement or float(fam[0]) == 1.0:
+            continue
+        r = e["by_tf"].get(2.0, {})
+        if "per_group" not in r:
+            continue
+        if fam == g.family:
+            others = [smp for slug, smp in r["per_group"].items() if slug != g.slug]
+            if not others:
+                continue
+            try:
+                rr = _fit_linear(others, g.light, g.heavy, opts.bin_width)
+            except Exception:  # noqa: BLE001 - this ratio just drops out
+                continue
+            comps = [x.comp_label for x in e["groups"] if x.slug != g.slug]
+            pts.append((float(fam[0]), rr["mean"]))
+            used.append(f"rho={fam[0]} ({', '.join(comps)})")
+        else:
+            pts.append((float(fam[0]), r["mean"]))
+            used.append(f"rho={fam[0]}")
+    if not pts:
+        return None, None, None
+    rhos = np.array([p[0] for p in pts])
+    S = np.array([p[1] for p in pts])
+    c = float(fits.fit_cd(S, np.log(rhos))["c_d"]) if len(pts) >= 2 else \
+        float(S[0] / np.log(rhos[0]))
+    return {"c_d": c}, f"C_D = {c:.4g} from {'; '.join(used)}", "out-of-sample"
+
+
+
+def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
+    """Quadratic coefficients for g (species order), source and sample label: left out of the
+    fit when its family has other compositions, else the family's own fit, labelled in-sample."""
+    pooled = None
+    for e in quad.values():
+        if e["family"] == g.family and (pooled is None or len(e["groups"]) > len(pooled["groups"])):
+            pooled = e
+    if pooled is None:
+        return None, None, None, "no quadratic fit for this rho/theta"
+    others = [smp for slug, smp in pooled["per_group"].items() if slug != g.slug]
+    if opts.out_of_sample and others:
+        try:
+            q = _fit_quad(others, g.light, g.heavy, opts.bin_width, "per-species")
+        except Exception as e:  # noqa: BLE001
+            return None, None, None, f"leave-one-out fit failed ({_reason(e)})"
+        comps = [x.comp_label for x in pooled["groups"] if x.slug != g.slug]
+        label, src = "out-of-sample", "A, B (ours, per-species, " + ", ".join(comps) + ")"
+    else:
+        q = pooled.get("per-species", {})
+        if "A_LH" not in q:
+            return None, None, None, q.get("reason", "no steady data")
+        label = "in-sample" if g.slug in pooled["per_group"] else "out-of-sample"
+        src = "A, B (ours, per-species, " + _scope(pooled["groups"]) + ")"
+    coef_by = {g.light: (q["A_LH"], q["B_LH"]), g.heavy: (q["A_HL"], q["B_HL"])}
+    return [v for s in g.species for v in coef_by[s]], src, label, None
+
+
+
+def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict, mono: List[Run],
+                        opts: Options, notes: List[str]) -> Dict[str, Dict[str, Any]]:
+    """Steady profiles of the three models for every group, and their RMSD against the DEM.
+
+    Each prediction uses the group's own b (the measured one by default) and is labelled
+    in-sample (the group's data entered the fit of its parameters) or out-of-sample."""
+    # Rheology for the particle force-based model: our own monodisperse runs if any.
+    rheo, rheo_note = None, "default mu(I), phi(I) (analysis.rheology.DEFAULT_RHEOLOGY)"
+    angles = sorted({round(r.theta, 3) for r in mono if np.isfinite(r.theta)})
+    if len(angles) >= 3:
+        try:
+            rheo = rheology.fit_rheology([r.ds for r in mono])
+            rheo_note = (f"mu(I), phi(I) fitted to {len(mono)} monodisperse run(s) at theta = "
+                         + ", ".join(f"{a:g}" for a in angles))
+        except Exception as e:  # noqa: BLE001
+            rheo_note += f"; fit to the monodisperse runs failed ({_reason(e)})"
+    elif mono:
+        # Each angle gives one (I, mu) point in a steady chute: three parameters need three.
+        rheo_note += (f"; {len(mono)} monodisperse run(s) at {len(angles)} angle(s) are too few "
+                      "to fit mu(I) (needs >= 3 angles)")
+    notes.append(f"Particle force-based model: {rheo_note}.")
+    # Drag coefficient: fitted on one binary case, used to predict the others (as in the study).
+    steady_binary = [g for g in groups if g.binary and g.steady is not None
+                     and float(g.ratio) > 1.0]
+    ref = None
+    for g in steady_binary:
+        if (g.ratio, round(g.f_light, 6), g.theta, g.arrangement) == CALIBRATION_CASE:
+            ref = g
+    if ref is None:
+        cands = [g for g in steady_binary if g.steady["steady"]] or steady_binary
+        ref = cands[0] if cands else None
+    drag, drag_note = 2.5, "c = 2.5 (default; no binary run to calibrate on)"
+    if ref is not None:
+        try:
+            w = ref.steady["window"]
+            cal = calibration.calibrate_drag(w, theta=ref.theta, b=ref.b_used, rheology=rheo,
+                                          height=ref.steady["height"])
+            drag = float(cal["drag"])
+            drag_note = (f"c = {drag:.3g} ± {float(cal['drag_stderr']):.2g} fitted on "
+                         f"{ref.label}" + ("" if ref.steady["steady"] else " (NOT STEADY)"))
+        except Exception as e:  # noqa: BLE001
+            drag_note = f"c = 2.5 (default; calibration on {ref.label} failed: {_reason(e)})"
+    notes.append(f"Particle force-based drag: {drag_note}; the other groups are predictions.")
+    out = {}
+    for g in groups:
+        st = g.steady
+        res: Dict[str, Any] = {"group": g, "predictions": {}, "rmsd": {}, "source": {},
+                               "reason": {}, "sample": {}}
+        out[g.slug] = res
+        H = st["height"]
+        if not np.isfinite(H) or H <= 1:
+            for m in continuum.MODELS:
+                res["reason"][m] = f"no flowing layer in the steady windows (H = {H})"
+            continue
+        fT = _dem_fractions(st["window"], H)
+        kw = dict(densities=g.densities, fractions=fT, height=H, points=4 * int(H) + 1,
+                  b=g.b_used, species=g.species)
+        jobs = {}
+        lin_kw, src, label = (None, None, None)
+        if g.binary and float(g.ratio) != 1.0:
+            lin_kw, src, label = _linear_parameter(g, cd, sd, opts)
+        if lin_kw is None and float(g.ratio_value or 2.0) != 1.0:
+            c_pub = PUBLISHED["c_d"]["rows"][2]["c_d"]
+            lin_kw, src, label = ({"c_d": c_pub}, f"C_D = {c_pub} (study, derived; none of ours)",
+                                  "out-of-sample")
+        if lin_kw is not None:
+            jobs["linear"] = (continuum.linear_profile, lin_kw, src, label)
+        else:
+            res["reason"]["linear"] = "equal densities: no segregation parameter"
+        if g.binary:
+            coeffs, qsrc, qlabel, why = _quadratic_parameter(g, quad, opts)
+            if coeffs is not None:
+                jobs["quadratic"] = (continuum.quadratic_profile, {"coefficients": coeffs}, qsrc,
+                                     qlabel)
+            else:
+                pubq = [r for r in PUBLISHED["quadratic"]["rows"]
+                        if r["rho"] == g.ratio_value and r["theta"] == g.theta]
+                if pubq and g.arrangement == "mixed":
+                    r = pubq[0]
+                    coef_by = {g.light: (r["A_LH"], r["B_LH"]), g.heavy: (r["A_HL"], r["B_HL"])}
+                    jobs["quadratic"] = (continuum.quadratic_profile,
+                                         {"coefficients": [v for s in g.species
+                                                           for v in coef_by[s]]},
+                                         "A, B (study, Table 3; none of ours)", "out-of-sample")
+                else:
+                    res["reason"]["quadratic"] = f"no quadratic fit for this rho/theta ({why})"
+        else:
+            res["reason"]["quadratic"] = ("ternary: needs binary pair fits for every species "
+                                          "pair (fits.quadratic_coefficient_set); not assembled")
+        jobs["particle-force"] = (continuum.particle_force_profile,
+                                  {"theta": g.theta, "drag": drag, "rheology": rheo},
+                                  drag_note.split(" fitted")[0] + (" (fitted here)" if g is ref
+                                                                   else ""),
+                                  "in-sample" if g is ref else "out-of-sample")
+        for m, (fn, extra, source, label) in jobs.items():
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    p = fn(**kw, **extra)
+                    r = compare.rmsd(p, st["window"], height=H)
+                res["predictions"][m] = p
+                res["rmsd"][m] = {s: float(r.sel(species=s)) for s in g.species}
+                res["source"][m] = source
+                res["sample"][m] = label
+            except Exception as e:  # noqa: BLE001
+                res["reason"][m] = _reason(e)
+    return out

@@ -1,0 +1,399 @@
+"""The report's tables: one builder per table, and the formatting of their cells."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Tuple
+
+from .published import NA, PUBLISHED, _pub_quad, _pub_rmsd, _pub_sd, _pub_timescale
+from .discovery import Group, _family_label, _scope
+from .analyses import Options, _family_sd
+
+
+@dataclass
+class Table:
+    key: str
+    title: str
+    columns: List[Tuple[str, str]]
+    rows: List[Dict[str, Any]] = field(default_factory=list)
+    notes: List[str] = field(default_factory=list)
+    figures: List[str] = field(default_factory=list)
+
+    def unavailable(self, reason: str, **cells) -> None:
+        """A row saying what is missing and why (the table stays in the report)."""
+        row = {c: cells.get(c) for c, _ in self.columns}
+        row["notes"] = f"{NA}: {reason}"
+        self.rows.append(row)
+
+
+
+def _val(v, se=None) -> Optional[Dict[str, Optional[float]]]:
+    if v is None:
+        return None
+    return {"value": _finite(v), "stderr": _finite(se)}
+
+
+
+def _finite(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+
+def _fmt_num(v: float) -> str:
+    if v == 0:
+        return "0"
+    a = abs(v)
+    if a >= 1e4 or a < 1e-3:
+        return f"{v:.3e}"
+    if a >= 100:
+        return f"{v:.0f}"
+    return f"{v:.4g}"
+
+
+
+def _fmt(cell) -> str:
+    if cell is None:
+        return "n/a"
+    if isinstance(cell, dict) and "value" in cell:
+        v, se = cell["value"], cell.get("stderr")
+        if v is None:
+            return "n/a"
+        if se is None or not math.isfinite(se):
+            return _fmt_num(v)
+        if se == 0:
+            return f"{_fmt_num(v)} ± 0"
+        if abs(se) < 1e-6 * max(abs(v), 1e-300):
+            return f"{_fmt_num(v)} ± {se:.1e}"
+        digits = max(0, 1 - int(math.floor(math.log10(abs(se)))))
+        if abs(v) < 1e-3 and abs(se) < 1e-3:
+            return f"{v:.2e} ± {se:.1e}"
+        return f"{v:.{digits}f} ± {se:.{digits}f}"
+    if isinstance(cell, float):
+        return _fmt_num(cell) if math.isfinite(cell) else "n/a"
+    if isinstance(cell, (list, tuple)):
+        return ", ".join(_fmt(c) for c in cell)
+    return str(cell).replace("|", "\\|").replace("\n", " ")
+
+
+
+def _dropped_summary(dropped: List[Dict[str, Any]]) -> str:
+    """One line naming the bins the floor of the diffusional correction emptied or thinned."""
+    if not dropped:
+        return ""
+    n = sum(d["dropped"] for d in dropped)
+    parts = [f"{d['species']} f_j {d['bin'][0]:.2f}-{d['bin'][1]:.2f}: {d['dropped']} of "
+             f"{d['dropped'] + d['kept']}" + (" (emptied)" if d["kept"] == 0 else "")
+             for d in dropped]
+    return (f"floor dropped {n} sample(s) (fewer than min_particles of the species in the "
+            f"strip): " + ", ".join(parts))
+
+
+
+def table_timescale(groups: List[Group], opts: Optional[Options] = None) -> Table:
+    opts = opts or Options()
+    T = Table("timescale", "Segregation time scales (centre-of-mass fits)",
+              [("group", "group"), ("species", "species"), ("tau", "tau [sqrt(d/g)]"),
+               ("tau_published", "tau, study"), ("t0", "t0 (dilation)"),
+               ("y0", "y at fit start [d]"),
+               ("y_inf", "y_inf [d]"), ("tau_separation", "tau of y_L - y_H"),
+               ("dilation", "bed rise [d], tau_dil"), ("fit_range", "fit range"),
+               ("notes", "notes")])
+    how = ("the first window after 3 dilation time scales of the mixture centre of mass "
+           "y_mix = sum_i f_i y_i (95 % of the bed's dilation done; ± from half a window and "
+           "tau_dil)" if opts.dilation == "mixture-plateau" else
+           "the maximum of the sinking species' centre of mass (± half a window)")
+    T.notes.append("Fit y(t) = y0 + (y_inf - y0)(1 - exp(-(t - t_s)/tau)) for t >= t_s; t0 is "
+                   + how + ", and the fit start t_s steps from t0 by one window until tau is "
+                   "stable (the exponential is memoryless). Mixture tau = mean of the species "
+                   "(the study's definition). ± is the least-squares standard error.")
+    T.notes.append("Why tau_L and tau_H can differ: for equal sizes sum_i f_i y_i = y_mix, so "
+                   "with a bed of constant height both species relax with the one tau of the "
+                   "separation y_L - y_H; they differ only through the motion of y_mix during "
+                   "the fit. A bed still dilating after the tilt (rise and tau_dil in the "
+                   "table) adds a fast rise to both species: the light one looks faster, the "
+                   "heavy one slower (tau_L < tau_H when the fit starts before the dilation is "
+                   "done). The study's tau_L > tau_H needs a bed that sinks during its fit.")
+    T.notes.append("Study: " + PUBLISHED["timescale"]["where"] + ".")
+    covered = set()
+    for g in groups:
+        pub = _pub_timescale(g)
+        if pub:
+            covered.add(round(g.f_light, 6))
+        if g.tau_fit is None:
+            T.unavailable(g.tau_reason or "no fit", group=g.label, species="mixture",
+                          tau_published=pub.get("mixture"))
+            continue
+        fit = g.tau_fit
+        t0 = _val(*g.t0)
+        note = "; ".join(g.notes + g.steady["flags"]) if g.steady else "; ".join(g.notes)
+        fr = fit.attrs.get("fit_range", "")
+        try:
+            lo, hi = (float(x) for x in str(fr).split(".."))
+            fr = f"{lo:.4g}..{hi:.4g}"
+        except ValueError:
+            pass
+        for s in g.species:
+            p = fit.sel(species=s)
+            T.rows.append({"group": g.label, "species": s, "tau": _val(p["tau"], p["tau_stderr"]),
+                           "tau_published": pub.get(s), "t0": t0,
+                           "y0": _val(p["y0"], p["y0_stderr"]),
+                           "y_inf": _val(p["y_inf"], p["y_inf_stderr"]),
+                           "fit_range": fr, "notes": note})
+        sep = g.tau_separation
+        dil = g.dilation
+        T.rows.append({"group": g.label, "species": "mixture",
+                       "tau": _val(fit["tau_mixture"], fit["tau_mixture_stderr"]),
+                       "tau_published": pub.get("mixture"), "t0": t0, "y0": None,
+                       "y_inf": None,
+                       "tau_separation": None if sep is None else _val(
+                           sep["tau"].values[0], sep["tau_stderr"].values[0]),
+                       "dilation": None if dil is None else [
+                           _val(dil["dilation_rise"], dil["dilation_rise_stderr"]),
+                           _val(dil["dilation_timescale"], dil["dilation_timescale_stderr"])],
+                       "fit_range": fr, "notes": note})
+    P = PUBLISHED["timescale"]
+    for row in P["rows"]:
+        if round(row["f_L"], 6) not in covered:
+            T.unavailable(f"no run at rho = {P['rho']:g}, f_L = {row['f_L']:g}, "
+                          f"theta = {P['theta']:g}, {P['arrangement']}",
+                          group=f"rho=3 f_L={row['f_L']:g} theta=25 mixed", species="mixture",
+                          tau_published=0.5 * (row["light"] + row["heavy"]))
+    if not T.rows:
+        T.unavailable("no mixture runs")
+    return T
+
+
+
+def table_segregation_length(sd: Dict, groups: List[Group],
+                             opts: Optional[Options] = None) -> Table:
+    opts = opts or Options()
+    T = Table("segregation_length", "Segregation length scale S_D against the observation time "
+              "t0 <= t <= t_f (linear model, no diffusional correction)",
+              [("family", "rho, theta, start"), ("scope", "compositions"), ("t_f", "t_f [tau]"),
+               ("S_D_light", "S_D,L [d]"), ("S_D_heavy", "S_D,H [d]"),
+               ("S_D_mean", "mean abs S_D [d]"), ("pub_light", "study abs S_D,L"),
+               ("pub_heavy", "study abs S_D,H"), ("pub_mean", "study mean"),
+               ("n_samples", "samples"), ("notes", "notes")])
+    T.notes.append("v_seg,i = v_i - v_mix scaled by the local shear rate, pooled over the "
+                   "listed compositions, averaged in bins of f_j of width 0.02 and fitted by a "
+                   "line through the origin (per species); tau and t0 of each composition from "
+                   "its own centre-of-mass fit. ± is the HC1 standard error of the slope. "
+                   f"Shear rate by {opts.derivative} differences"
+                   + (" (at the strip centres, where v_seg is)." if opts.derivative == "central"
+                      else " (the study's: they belong half a strip above v_seg)."))
+    T.notes.append("Study: " + PUBLISHED["segregation_length"]["where"] + ".")
+    have_pub = False
+    best = _family_sd(sd)
+    for key, entry in sd.items():
+        fam, unit = entry["family"], entry["groups"]
+        # The study's Table 2 pools compositions: compare only the widest pooling.
+        pub = _pub_sd(fam) if best.get(fam) is entry else {}
+        have_pub |= bool(pub)
+        for tf, r in entry["by_tf"].items():
+            p = pub.get(tf, {})
+            base = {"family": _family_label(fam), "scope": _scope(unit), "t_f": tf,
+                    "pub_light": p.get("light"), "pub_heavy": p.get("heavy"),
+                    "pub_mean": p.get("mean")}
+            if "reason" in r:
+                T.unavailable(r["reason"], **base)
+                continue
+            L, Hh = unit[0].light, unit[0].heavy
+            T.rows.append({**base, "S_D_light": _val(r["S"][L], r["se"][L]),
+                           "S_D_heavy": _val(r["S"][Hh], r["se"][Hh]),
+                           "S_D_mean": _val(r["mean"], r["mean_se"]),
+                           "n_samples": r["n_samples"], "notes": "; ".join(r["notes"])})
+    if not have_pub:
+        P = PUBLISHED["segregation_length"]
+        for row in P["rows"]:
+            T.unavailable("no binary runs at rho = 3, theta = 25, mixed",
+                          family="rho=3 theta=25 mixed", scope="pooled 0.2,0.4,0.5,0.6,0.8",
+                          t_f=row["t_f"], pub_light=row["light"], pub_heavy=row["heavy"],
+                          pub_mean=row["mean"])
+    if not any(g.binary for g in groups):
+        T.notes.append("No binary runs: S_D is defined here for binary mixtures only.")
+    return T
+
+
+
+def table_cd(cd: Dict) -> Table:
+    T = Table("c_d", "C_D in S_D(i,j)/d = C_D ln(rho_j/rho_i), across density ratios",
+              [("theta", "theta"), ("arrangement", "start"), ("t_f", "t_f [tau]"),
+               ("c_d", "C_D"), ("c_d_published", "study C_D (derived)"),
+               ("density_ratios", "rho used"), ("notes", "notes")])
+    T.notes.append("Least squares through the origin of the mean abs S_D of each density ratio "
+                   "(each pooled over its compositions) against ln rho; ± from the residual "
+                   "scatter (n - 1 degrees of freedom).")
+    T.notes.append("Study: " + PUBLISHED["c_d"]["where"] + ".")
+    pubrows = {r["t_f"]: r["c_d"] for r in PUBLISHED["c_d"]["rows"]}
+    seen25 = False
+    for (theta, arr), res in cd.items():
+        is_pub = theta == PUBLISHED["c_d"]["theta"] and arr == PUBLISHED["c_d"]["arrangement"]
+        seen25 |= is_pub
+        for tf, r in res.items():
+            base = {"theta": theta, "arrangement": arr, "t_f": tf,
+                    "c_d_published": pubrows.get(tf) if is_pub else None,
+                    "density_ratios": ", ".join(f"{x:g}" for x in r["rhos"]) or None}
+            if "reason" in r:
+                T.unavailable(r["reason"], **base)
+            else:
+                T.rows.append({**base, "c_d": _val(r["c_d"], r["c_d_se"]), "notes": ""})
+    if not seen25:
+        for tf, c in pubrows.items():
+            T.unavailable("no binary runs at theta = 25, mixed", theta=25.0,
+                          arrangement="mixed", t_f=tf, c_d_published=c)
+    return T
+
+
+
+def table_quadratic(quad: Dict) -> Table:
+    cols = [("family", "rho, theta, start"), ("scope", "compositions"), ("mode", "fit")]
+    for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
+        cols.append((k, k))
+    for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
+        cols.append((f"pub_{k}", f"study {k}"))
+    cols += [("b", "b used"), ("dropped", "bins thinned by the floor"), ("notes", "notes")]
+    T = Table("quadratic", "Quadratic model parameters, v_seg,i/shear_rate = d f_j (A_ij + "
+              "B_ij f_j), steady data 2 tau <= t <= 4 tau", cols)
+    T.notes.append("v_seg,i = v_i - v_mix + (D/f_i) df_i/dy with D = b shear_rate d^2 (b of "
+                   "each composition in the 'b used' column), bins of f_j of width 0.02. "
+                   "per-species: each species' own fit (the study's way); consistent: one pair "
+                   "with A_HL = -(A_LH + B_LH), B_HL = B_LH (zero net volume flux). ± is the "
+                   "HC1 standard error.")
+    T.notes.append("Floor of the diffusional correction: strips holding fewer than "
+                   "min_particles particles of species i (window mean of particle_count) are "
+                   "left out, since 1/f_i there is set by single particles (Poisson error "
+                   "~1/sqrt(N_i)); the 'bins thinned' column lists, per species and f_j bin, "
+                   "how many samples the floor removed out of how many.")
+    T.notes.append("Study: " + PUBLISHED["quadratic"]["where"] + "; per-composition heavy "
+                   "species: " + PUBLISHED["quadratic_heavy_by_composition"]["where"] + ".")
+    covered = set()
+    for key, e in quad.items():
+        fam, unit = e["family"], e["groups"]
+        pub = _pub_quad(fam, unit)
+        if pub and len(unit) > 1:
+            covered.add((float(fam[0]), fam[1]))
+        for mode in ("per-species", "consistent"):
+            r = e[mode]
+            base = {"family": _family_label(fam), "scope": _scope(unit), "mode": mode}
+            if mode == "per-species":
+                base.update({f"pub_{k}": pub.get(k) for k in ("A_LH", "B_LH", "A_HL", "B_HL")})
+            if "reason" in r:
+                T.unavailable(r["reason"], **base)
+                continue
+            row = dict(base)
+            for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
+                row[k] = _val(r[k], r[f"{k}_se"])
+            row["b"] = ", ".join(f"{c}: {bv:.3g} ({src.split(' (')[0]})"
+                                 for c, (bv, src) in e["b"].items())
+            row["dropped"] = _dropped_summary(r["dropped"]) or "none"
+            row["notes"] = "; ".join(e["notes"] + ([f"study: {pub['where']}"] if pub and
+                                                    mode == "per-species" else []))
+            T.rows.append(row)
+    for r in PUBLISHED["quadratic"]["rows"]:
+        if (r["rho"], r["theta"]) not in covered:
+            T.unavailable(f"no pooled binary runs at rho = {r['rho']:g}, theta = "
+                          f"{r['theta']:g}, mixed", family=f"rho={r['rho']:g} "
+                          f"theta={r['theta']:g} mixed", scope="pooled", mode="per-species",
+                          **{f"pub_{k}": r[k] for k in ("A_LH", "B_LH", "A_HL", "B_HL")})
+    return T
+
+
+
+def table_diffusivity(groups: List[Group], opts: Optional[Options] = None) -> Table:
+    opts = opts or Options()
+    T = Table("diffusivity", "Mean diffusivity D_avg (steady state) and b in D = b shear_rate d^2",
+              [("group", "group"), ("D_avg", "D_avg [d^2 sqrt(g/d)]"),
+               ("D_published", "study D_avg"), ("b", "b"), ("b_published", "study b"),
+               ("b_used", "b used"), ("window", "windows t"), ("n_strips", "strips"),
+               ("notes", "notes")])
+    T.notes.append("D(y) = <dy^2>/(2 dt) fitted through the origin over the MSD lags "
+                   "(analysis.diffusivity), species-averaged weighted by particle count, "
+                   "time-averaged over the steady windows; D_avg = its mean over the strips of "
+                   f"the flowing layer (phi > 0.1, y <= H). b: least squares of D against "
+                   f"shear_rate d^2 over those strips (shear rate by {opts.derivative} "
+                   "differences).")
+    T.notes.append("Study: " + PUBLISHED["mean_diffusivity"]["where"] + ".")
+    T.notes.append("'b used' is the b of the diffusional correction and of the continuum "
+                   "predictions of that run: " + ("the run's own measured b" if opts.b ==
+                                                  "measured" else f"b = {float(opts.b):g}") + ".")
+    P = PUBLISHED["mean_diffusivity"]
+    pubmap = {(r["theta"], r["f_L"]): r["D_avg"] for r in P["rows"]}
+    covered = set()
+    for g in groups:
+        pubD = None
+        if g.binary and g.ratio_value == P["rho"] and g.arrangement == P["arrangement"]:
+            pubD = pubmap.get((g.theta, round(g.f_light, 6)))
+            if pubD is not None:
+                covered.add((g.theta, round(g.f_light, 6)))
+        st = g.steady
+        base = {"group": g.label, "D_published": pubD, "b_published": P["b"],
+                "b_used": f"{g.b_used:.4g} ({g.b_source})",
+                "window": f"{st['start']:g}..{st['end']:g}"}
+        res = g.diffusion or {"reason": "not analysed"}
+        if "reason" in res:
+            T.unavailable(res["reason"], **base)
+            continue
+        T.rows.append({**base, "D_avg": _val(res["D_avg"]), "b": _val(res["b"], res["b_se"]),
+                       "n_strips": res["n"], "notes": "; ".join(st["flags"])})
+    for (theta, fL), v in pubmap.items():
+        if (theta, fL) not in covered:
+            T.unavailable(f"no run at rho = 3, f_L = {fL:g}, theta = {theta:g}, mixed",
+                          group=f"rho=3 f_L={fL:g} theta={theta:g} mixed", D_published=v,
+                          b_published=P["b"])
+    return T
+
+
+
+def table_rmsd(pred: Dict) -> Table:
+    T = Table("rmsd", "RMSD of the continuum predictions against the DEM steady profile",
+              [("group", "group"), ("species", "species"), ("linear", "linear"),
+               ("quadratic", "quadratic"), ("particle_force", "particle force"),
+               ("quadratic_published", "study quadratic"), ("sample", "fit data"),
+               ("b", "b"), ("height", "H [d]"), ("window", "windows t"), ("notes", "notes")])
+    T.notes.append("RMSD_j = sqrt(mean over the strips below H of (f_j^th - f_j^DEM)^2); "
+                   "binary rows give the light species (the heavy one is identical). Every "
+                   "model of a run uses that run's b (column b) in D = b shear_rate d^2; the "
+                   "mass constraint uses the DEM's depth-averaged composition.")
+    T.notes.append("'fit data' says, per model, whether this run's own data entered the fit of "
+                   "the parameters it is predicted with (in-sample) or not (out-of-sample): "
+                   "linear C_D and quadratic A, B are left-one-composition-out where the "
+                   "density ratio has other compositions; the drag c is fitted on one run.")
+    T.notes.append("Study: " + PUBLISHED["rmsd"]["where"] + " (with the parameters averaged "
+                   "over compositions; with composition-specific parameters: 0.05, 0.04, 0.03 "
+                   "at rho = 1.5 and 0.02 at rho = 3, f_L = 0.8). Qualitative: "
+                   + PUBLISHED["rmsd"]["qualitative"] + ".")
+    for slug, r in pred.items():
+        g = r["group"]
+        st = g.steady
+        species = [g.light] if g.binary else g.species
+        srcs = "; ".join(f"{m}: {s}" for m, s in r["source"].items())
+        why = "; ".join(f"{m}: {NA}: {s}" for m, s in r["reason"].items())
+        flags = "; ".join(st["flags"])
+        for s in species:
+            row = {"group": g.label, "species": s, "height": st["height"],
+                   "window": f"{st['start']:g}..{st['end']:g}",
+                   "quadratic_published": _pub_rmsd(g) if g.binary else None,
+                   "sample": "; ".join(f"{m}: {lab}" for m, lab in r["sample"].items()),
+                   "b": f"{g.b_used:.4g} ({g.b_source.split(' (')[0]})",
+                   "notes": "; ".join(x for x in (flags, why, srcs) if x)}
+            for m, col in (("linear", "linear"), ("quadratic", "quadratic"),
+                           ("particle-force", "particle_force")):
+                row[col] = _val(r["rmsd"][m][s]) if m in r["rmsd"] else None
+            T.rows.append(row)
+    if not T.rows:
+        T.unavailable("no mixture runs with a steady profile")
+    return T
+
+
+
+def _markdown_table(T: Table) -> List[str]:
+    cols = [c for c in T.columns]
+    lines = ["| " + " | ".join(h for _, h in cols) + " |",
+             "|" + "|".join("---" for _ in cols) + "|"]
+    for row in T.rows:
+        lines.append("| " + " | ".join(_fmt(row.get(k)) if not (k == "notes" and not row.get(k))
+                                       else "" for k, _ in cols) + " |")
+    return lines
