@@ -3,17 +3,21 @@ import os
 from pathlib import Path
 
 import nbformat
+import pytest
 from nbclient import NotebookClient
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_walkthrough_notebook_executes(tmp_path):
     nb = nbformat.read(ROOT / "examples" / "analysis_walkthrough.ipynb", as_version=4)
     env_path = os.environ.get("PYTHONPATH", "")
     os.environ["PYTHONPATH"] = str(ROOT) + (os.pathsep + env_path if env_path else "")
     try:
-        NotebookClient(nb, timeout=300, kernel_name="python3",
+        # allow_errors: a failing cell is recorded in its outputs (and reported below, with
+        # its traceback) instead of nbclient raising on the first one.
+        NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,
                        resources={"metadata": {"path": str(ROOT)}}).execute()
     finally:
         if env_path:
@@ -22,7 +26,7 @@ def test_walkthrough_notebook_executes(tmp_path):
             os.environ.pop("PYTHONPATH", None)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if o.get("output_type") == "error"]
-    assert not errors
+    assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                    for o in c.get("outputs", []) if o.get("output_type") == "stream")
     assert "mass-constraint error" in text

@@ -129,6 +129,7 @@ def test_empty_config_file_is_refused_and_says_why(tmp_path):
         assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_memory_estimate_matches_the_fields_the_engine_allocates(taichi_cpu):
     """The per-particle part of the estimate is the engine's, neighbour list's and reducer's
     field sizes; count the allocated fields and compare."""

@@ -62,6 +62,7 @@ def test_extxyz_refuses_names_it_cannot_write():
                         theta=0)
 
 
+@pytest.mark.slow
 def test_run_writes_snapshots_matching_the_final_state(tmp_path):
     """Snapshots every 0.4 of a 1.2-long flow: four files, the last one is the run's final
     state (compared with the checkpoint written at the same step), base particles included."""
