@@ -275,3 +275,13 @@ def test_effects_table_follows_the_reports_it_summarises(results, tmp_path):
     md = (tmp_path / "effects.md").read_text()
     assert "| study's b |" in md and "| measured b |" in md
     assert json.loads((tmp_path / "effects.json").read_text())[1]["step"] == "measured b"
+
+
+@pytest.mark.parametrize("args,name", [(["--min-particles", "-1"], "min_particles"),
+                                       (["--bin-width", "2"], "bin_width")])
+def test_bad_option_is_one_line_and_exit_2(results, tmp_path, capsys, args, name):
+    root, _ = results
+    assert report.main([str(root), "--out", str(tmp_path / "r"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("analysis.report: " + name) and "\n" not in err
+    assert not (tmp_path / "r").exists()

@@ -77,6 +77,24 @@ class ReportError(RuntimeError):
 
 
 
+def make_options(bin_width=0.02, b="measured", derivative="central",
+                 min_particles=sg.MIN_PARTICLES, dilation="mixture-plateau",
+                 out_of_sample=True) -> Options:
+    """Validated analysis choices (ValueError naming the option and its allowed values)."""
+    if b != "measured":
+        try:
+            b = _checks.positive("b", b)
+        except (TypeError, ValueError):
+            raise ValueError(f"b must be 'measured' or a number > 0, got {b!r}") from None
+    _checks.choice("derivative", derivative, ("central", "forward"))
+    _checks.choice("dilation", dilation, timescale.DILATION_METHODS)
+    return Options(bin_width=_checks.in_range("bin_width", bin_width, 0, 1, lo_open=True), b=b,
+                   derivative=derivative,
+                   min_particles=_checks.positive("min_particles", min_particles,
+                                                  allow_zero=True),
+                   dilation=dilation, out_of_sample=bool(out_of_sample))
+
+
 def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                  b: Any = "measured", derivative: str = "central",
                  min_particles: float = sg.MIN_PARTICLES, dilation: str = "mixture-plateau",
@@ -116,15 +134,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     ReportError
         When ``results_dir`` does not exist or holds no readable run.
     """
-    if b != "measured":
-        b = _checks.positive("b", b)
-    _checks.choice("derivative", derivative, ("central", "forward"))
-    _checks.choice("dilation", dilation, timescale.DILATION_METHODS)
-    _checks.positive("bin_width", bin_width)
-    opts = Options(bin_width=float(bin_width), b=b, derivative=derivative,
-                   min_particles=_checks.positive("min_particles", min_particles,
-                                                  allow_zero=True),
-                   dilation=dilation, out_of_sample=bool(out_of_sample))
+    opts = make_options(bin_width, b, derivative, min_particles, dilation, out_of_sample)
     if not os.path.isdir(results_dir):
         raise ReportError(f"results directory {results_dir!r} does not exist")
     dirs = find_run_dirs(results_dir)
@@ -311,6 +321,11 @@ def _b_arg(text: str):
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        make_options(args.bin_width, args.b, args.derivative, args.min_particles, args.dilation)
+    except ValueError as e:  # before any compute
+        print(f"analysis.report: {e}", file=sys.stderr)
+        return 2
     try:
         doc = build_report(args.results_dir, args.out, bin_width=args.bin_width, b=args.b,
                            derivative=args.derivative, min_particles=args.min_particles,
