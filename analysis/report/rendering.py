@@ -197,7 +197,12 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     walls = [row["wall_time_s"] for row in run_rows if row["wall_time_s"] is not None]
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     order = ["timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rmsd"]
-    doc = {"generated": now, "results_dir": os.path.abspath(results_dir),
+    # Relative to the working directory when inside it, so a committed report names no machine.
+    where = os.path.abspath(results_dir)
+    rel = os.path.relpath(where)
+    if not rel.startswith(os.pardir):
+        where = rel
+    doc = {"generated": now, "results_dir": where,
            "options": {"bin_width": opts.bin_width, "b": opts.b, "derivative": opts.derivative,
                        "min_particles": opts.min_particles, "dilation": opts.dilation,
                        "out_of_sample": opts.out_of_sample, "description": opts.describe()},
@@ -226,7 +231,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         fh.write("\n")
 
     md = ["# Reproduction report: density segregation in periodic chute flows", "",
-          f"Generated {now} by `python -m analysis.report` from `{os.path.abspath(results_dir)}`.",
+          f"Generated {now} by `python -m analysis.report` from `{where}`.",
           "", f"**{len(runs)} run(s) found** in {len(groups)} mixture group(s)"
           + (f" and {len(mono)} monodisperse run(s)" if mono else "")
           + (f"; {len(unreadable)} unreadable" if unreadable else "") + ".", ""]
