@@ -15,6 +15,7 @@ compare       RMSD of predictions against DEM profiles
 figures       the study's figure types (matplotlib, return the Figure)
 synthetic     synthetic Datasets with known parameters (tests, notebook)
 predict       ``python -m analysis.predict`` command line
+report        ``python -m analysis.report``: the study's tables and figures from a results directory
 """
 from . import profiles, segregation, timescale, diffusivity, fits, rheology  # noqa: F401
 from . import continuum, compare  # noqa: F401
