@@ -102,6 +102,7 @@ def built(results, tmp_path_factory):
     return rc, out, doc, truth
 
 
+@pytest.mark.slow
 def test_cli_entry_exits_zero_and_writes_report_and_pngs(built):
     rc, out, doc, _ = built
     assert rc == 0
@@ -118,6 +119,7 @@ def test_cli_entry_exits_zero_and_writes_report_and_pngs(built):
     assert doc["figure_failures"] == []
 
 
+@pytest.mark.slow
 def test_header_states_runs_fidelity_and_wall_times(built):
     _, out, doc, _ = built
     md = (out / "report.md").read_text()
@@ -130,6 +132,7 @@ def test_header_states_runs_fidelity_and_wall_times(built):
     assert sorted(r["wall_time_s"] for r in doc["runs"]) == [100.0, 101.0, 102.0, 103.0, 104.0]
 
 
+@pytest.mark.slow
 def test_every_table_present_with_published_values(built):
     _, out, doc, _ = built
     md = (out / "report.md").read_text()
@@ -173,6 +176,7 @@ def test_every_table_present_with_published_values(built):
         assert r["linear"]["value"] < 0.02
 
 
+@pytest.mark.slow
 def test_recovered_tau_within_its_uncertainty(built):
     _, _, doc, truth = built
     rows = [r for r in doc["tables"]["timescale"]["rows"]
@@ -185,6 +189,7 @@ def test_recovered_tau_within_its_uncertainty(built):
         assert r["t0"]["value"] == pytest.approx(T0, abs=r["t0"]["stderr"] + 20.0)
 
 
+@pytest.mark.slow
 def test_missing_inputs_give_not_available_rows_via_cli(tmp_path):
     """One short run that never reached steady state and has no MSD: every table is still
     there, C_D and the diffusivity say why they are missing, and the profile is flagged."""

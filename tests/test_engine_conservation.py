@@ -17,6 +17,7 @@ def potential_energy(pos, box):
     return 0.5 * K_N * (delta ** 2).sum()
 
 
+@pytest.mark.slow
 def test_elastic_periodic_gas_conserves_energy_and_momentum(taichi_cpu):
     from taichi_chute.engine import Engine
     rng = np.random.default_rng(7)
@@ -53,6 +54,7 @@ def test_elastic_periodic_gas_conserves_energy_and_momentum(taichi_cpu):
     e.destroy()
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_arrays(taichi_cpu):
     from taichi_chute import Simulation
     from taichi_chute.config import Config

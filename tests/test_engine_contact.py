@@ -130,6 +130,7 @@ def wall_engine(taichi_cpu):
     e.destroy()
 
 
+@pytest.mark.slow
 def test_sliding_sphere_reaches_rolling_at_five_sevenths(wall_engine):
     e = wall_engine
     g = 1.0

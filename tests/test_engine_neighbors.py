@@ -63,6 +63,7 @@ def test_random_configuration_equals_brute_force(taichi_cpu, tables):
     e.destroy()
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(1, 250))
 def test_property_list_equals_brute_force(taichi_cpu, tables, seed, n):
@@ -74,6 +75,7 @@ def test_property_list_equals_brute_force(taichi_cpu, tables, seed, n):
     e.destroy()
 
 
+@pytest.mark.slow
 def test_overflow_grows_and_never_drops(taichi_cpu, tables):
     rng = np.random.default_rng(2)
     pos, base = random_scene(rng, 300, 60)
@@ -84,6 +86,7 @@ def test_overflow_grows_and_never_drops(taichi_cpu, tables):
     e.destroy()
 
 
+@pytest.mark.slow
 def test_skin_list_stays_complete_while_moving(taichi_cpu, tables):
     """Every touching pair is listed at every step; each rebuild equals the brute force."""
     rng = np.random.default_rng(3)
@@ -124,6 +127,7 @@ def test_particle_far_above_surface_is_safe(taichi_cpu, tables):
     e.destroy()
 
 
+@pytest.mark.slow
 def test_spring_history_survives_rebuilds(taichi_cpu):
     """A sphere held by static friction on a base sphere: forced rebuilds change nothing."""
     from taichi_chute.engine import Engine

@@ -252,6 +252,7 @@ def test_finished_run_extended_with_resume_equals_longer_run(tmp_path):
         first["wall_time"] + second["wall_time_last_invocation"], rel=0.05)
 
 
+@pytest.mark.slow
 def test_arch_auto_falls_back_to_cpu_without_a_gpu(tmp_path):
     """'auto' must not crash on a machine without GPU drivers (it once did: SIGSEGV)."""
     import ctypes.util

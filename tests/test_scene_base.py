@@ -52,6 +52,7 @@ def test_base_without_gaps_is_unchanged():
     assert added == 0 and sealed is raw
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seal", [0.0, 0.05])
 def test_particle_shot_into_a_gap(taichi_cpu, seal):
     """A particle driven down into the punched gap falls through the raw base and is stopped by

@@ -60,6 +60,7 @@ def settle_tilt_flow(cfg, settle=1.5, flow=1.5, scene_arrays=None, hook=None):
     return sim, b0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("ratio", [10.0, 100.0])
 def test_density_ratio(taichi_cpu, ratio):
     cfg = small_config(densities=(1.0, ratio))
@@ -70,6 +71,7 @@ def test_density_ratio(taichi_cpu, ratio):
     sim.close()
 
 
+@pytest.mark.slow
 def test_light_near_base_inverted_start(taichi_cpu):
     cfg = small_config(n=200, arrangement="light_near_base")
     sim, b0 = settle_tilt_flow(cfg)
@@ -127,6 +129,7 @@ def test_simulation_validates_its_config():
         Simulation(cfg)
 
 
+@pytest.mark.slow
 def test_particle_ejected_far_above_surface(taichi_cpu):
     cfg = small_config()
 
@@ -143,6 +146,7 @@ def test_particle_ejected_far_above_surface(taichi_cpu):
     sim.close()
 
 
+@pytest.mark.slow
 def test_single_particle(taichi_cpu):
     cfg = small_config(n=1)
     cfg.scene.species = [Species("only", 1.0, 1.0)]
