@@ -50,77 +50,9 @@ def run_paths(directory: str) -> RunPaths:
                     j(directory, STATUS_NAME), j(directory, CONFIG_NAME))
 
 
-# ---- metadata (docs/dataset.md) -------------------------------------------------------------
-
-# name -> (dims, units, long_name)
-COORDINATES: Dict[str, Tuple[Tuple[str, ...], str, str]] = {
-    "time": (("time",), "sqrt(d/g)", "time at the centre of the averaging window, from tilting"),
-    "time_bounds": (("time", "bnds"), "sqrt(d/g)", "start and end of the averaging window"),
-    "y": (("y",), "d", "height of the strip centre above the base"),
-    "y_bounds": (("y", "bnds"), "d", "lower and upper edge of the strip"),
-    "species": (("species",), "1", "species name"),
-    "density": (("species",), "rho_lightest", "particle density relative to the lightest species"),
-    "mass": (("species",), "m_lightest", "particle mass"),
-    "diameter": (("species",), "d", "particle diameter"),
-    "lag": (("lag",), "sqrt(d/g)", "mean-square-displacement lag time"),
-}
-
-_TYS = ("time", "y", "species")
-_TY = ("time", "y")
-_TS = ("time", "species")
-VARIABLES: Dict[str, Tuple[Tuple[str, ...], str, str]] = {
-    "packing_fraction": (_TYS, "1", "packing fraction of the species in the strip"),
-    "particle_count": (_TYS, "1", "mean number of particle centres of the species in the strip"),
-    "velocity_x": (_TYS, "sqrt(g d)", "volume-weighted mean x velocity of the species"),
-    "velocity_y": (_TYS, "sqrt(g d)", "volume-weighted mean y velocity of the species"),
-    "velocity_z": (_TYS, "sqrt(g d)", "volume-weighted mean z velocity of the species"),
-    "mixture_velocity_x": (_TY, "sqrt(g d)", "volume-weighted mean x velocity of all particles"),
-    "mixture_velocity_y": (_TY, "sqrt(g d)", "volume-weighted mean y velocity of all particles"),
-    "mixture_velocity_z": (_TY, "sqrt(g d)", "volume-weighted mean z velocity of all particles"),
-    "granular_temperature": (_TY, "g d", "granular temperature, one third of the volume-weighted "
-                                         "mean squared velocity fluctuation"),
-    "stress_xx": (_TY, "m g / d^2", "stress tensor xx component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_yy": (_TY, "m g / d^2", "stress tensor yy component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_zz": (_TY, "m g / d^2", "stress tensor zz component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_xy": (_TY, "m g / d^2", "stress tensor xy component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_xz": (_TY, "m g / d^2", "stress tensor xz component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_yz": (_TY, "m g / d^2", "stress tensor yz component, kinetic + contact, "
-                                   "compressive positive"),
-    "center_of_mass_y": (_TS, "d", "mean centre height of the species"),
-    "kinetic_energy_translational": (_TS, "m g d", "total translational kinetic energy of "
-                                                  "the species"),
-    "kinetic_energy_rotational": (_TS, "m g d", "total rotational kinetic energy of the species"),
-    "msd_y": (("time", "lag", "y", "species"), "d^2",
-              "mean-square y displacement of particles of the species by strip of origin"),
-}
-
-# sampling.fields entry -> the variables it produces
-FIELD_VARIABLES: Dict[str, Tuple[str, ...]] = {
-    "packing_fraction": ("packing_fraction",),
-    "particle_count": ("particle_count",),
-    "velocity": ("velocity_x", "velocity_y", "velocity_z",
-                 "mixture_velocity_x", "mixture_velocity_y", "mixture_velocity_z"),
-    "granular_temperature": ("granular_temperature",),
-    "stress": ("stress_xx", "stress_yy", "stress_zz", "stress_xy", "stress_xz", "stress_yz"),
-    "center_of_mass": ("center_of_mass_y",),
-    "kinetic_energy": ("kinetic_energy_translational", "kinetic_energy_rotational"),
-    "msd": ("msd_y",),
-}
-
-
-def variables_for_fields(fields: Iterable[str]) -> List[str]:
-    """Data variable names that ``sampling.fields`` asks for, in a stable order."""
-    out: List[str] = []
-    for f in fields:
-        if f not in FIELD_VARIABLES:
-            raise ValueError(f"unknown sampling field {f!r}; known: {', '.join(FIELD_VARIABLES)}")
-        out.extend(v for v in FIELD_VARIABLES[f] if v not in out)
-    return out
+# ---- metadata (docs/dataset.md): the one table lives in variables.py ---------------------------
+from .variables import (COORDINATES, FIELD_VARIABLES, SAMPLING_FIELDS,  # noqa: E402,F401
+                        VARIABLES, variables_for_fields)
 
 
 # ---- global attributes ----------------------------------------------------------------------

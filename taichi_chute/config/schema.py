@@ -17,16 +17,8 @@ DAMPING_CONVENTIONS = ("gamma", "restitution")
 BASE_KINDS = ("bumpy", "flat")
 ARCHS = ("cpu", "cuda", "vulkan", "metal", "auto")
 PRECISIONS = ("f32", "f64")
-SAMPLING_FIELDS = (
-    "packing_fraction",
-    "particle_count",
-    "velocity",
-    "granular_temperature",
-    "stress",
-    "center_of_mass",
-    "kinetic_energy",
-    "msd",
-)
+# the sampling fields are defined with the Dataset variables they produce
+from ..variables import SAMPLING_FIELDS  # noqa: E402
 
 
 @dataclass
