@@ -404,3 +404,29 @@ def test_three_tiny_real_runs_through_the_runner(tmp_path):
         assert cfg.scene.theta == float(name[5:]) and cfg.scene.n_particles == 60
     p = _cli(path, *sets, runner=real)
     assert p.returncode == 0 and "all finished already" in p.stdout
+
+
+def _record_start(task):
+    import time as _t
+    with open(task["log"], "a", encoding="utf-8") as fh:
+        fh.write(task["name"] + "\n")
+    _t.sleep(0.05)
+    return task["name"]
+
+
+@pytest.mark.slow
+def test_dask_runs_in_the_sweep_files_order(tmp_path):
+    # one worker: the order in which runs start is the order they were submitted in
+    from taichi_chute.sweep.executors import DaskExecutor
+    log = tmp_path / "order.txt"
+    ex = DaskExecutor(scheduler=None, workers=1, threads=1, quiet=True)
+    try:
+        names = [f"run{i:02d}" for i in range(12)]
+        futs = [ex.submit(_record_start, {"name": n, "log": str(log)}) for n in names]
+        left = list(futs)
+        while left:
+            done = ex.wait_any(left)
+            left = [f for f in left if f not in done]
+    finally:
+        ex.close()
+    assert log.read_text().split() == names

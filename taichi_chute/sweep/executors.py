@@ -104,8 +104,11 @@ class DaskExecutor:
     def submit(self, fn, task):
         self._n += 1
         key = f"sweep-{sanitize(task['name'])}-{task.get('attempt', 1)}-{self._n}"
+        # Dask does not run independent tasks in submission order; the sweep file's order is
+        # the user's (whole tables first, longest runs first), so earlier runs get a higher
+        # priority
         return self.client.submit(fn, task, key=key, pure=False, resources=self.resources,
-                                  retries=0)
+                                  retries=0, priority=-self._n)
 
     def wait_any(self, futures):
         from distributed import wait
