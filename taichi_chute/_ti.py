@@ -15,11 +15,12 @@ _settings: dict | None = None
 
 
 def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
-         debug: bool = False) -> dict:
+         debug: bool = False, kernel_profiler: bool = False) -> dict:
     """Initialise Taichi once for this process and return the settings in force.
 
     Calling again with the same settings is a no-op; different settings raise RuntimeError,
     because Taichi cannot re-initialise without invalidating every field made so far.
+    ``kernel_profiler`` times every kernel launch (benchmarks; see ``kernel_profile``).
     """
     global _settings
     if arch not in _ARCHS:
@@ -43,6 +44,7 @@ def init(arch: str = "cpu", precision: str = "f64", threads: int | None = None,
         debug=debug,
         log_level=ti.WARN,
         offline_cache=True,
+        kernel_profiler=bool(kernel_profiler),
     )
     cache = os.environ.get("TAICHI_CHUTE_CACHE")
     if cache:
@@ -87,6 +89,26 @@ def _auto_arch(precision: str) -> str:
     if sys.platform == "darwin" and precision == "f32":
         return "metal"
     return "cpu"
+
+
+def kernel_profile(clear: bool = True) -> dict:
+    """Time per kernel since the last clear (needs ``init(kernel_profiler=True)``):
+    {name: {"calls", "total_ms"}}, names without Taichi's instance suffix."""
+    import re
+    from taichi.lang import impl
+    prog = impl.get_runtime().prog
+    prog.sync_kernel_profiler()
+    prog.update_kernel_profiler()
+    out: dict = {}
+    for rec in prog.get_kernel_profiler_records():
+        # records are per offloaded task: "<kernel>_c<id>_<n>_kernel_<k>_<kind>"
+        name = re.sub(r"_c\d+_\d+(_kernel_\d+_\w+)?$", "", rec.name)
+        row = out.setdefault(name, {"calls": 0, "total_ms": 0.0})
+        row["calls"] += 1
+        row["total_ms"] += float(rec.kernel_time)
+    if clear:
+        prog.clear_kernel_profiler()
+    return out
 
 
 def settings() -> dict | None:

@@ -4,6 +4,12 @@ Flowing particles are integrated with velocity Verlet (translation and rotation,
 ``fix nve/sphere``); base particles are fixed, stored separately, never integrated. The kernels
 are specialised at compile time to the scene: friction on/off (a frictionless scene has no spring
 history at all), bumpy or flat base, precision.
+
+A time step is two kernel launches (half-kick and drift, then the forces and the second
+half-kick) and no read back to the host: the list's validity (every particle within skin/2 of where the list was
+built) is checked on the device at every step, and a stale list makes the force pass hold until
+the host, which looks once per batch of steps, rebuilds it. The rebuild therefore happens at
+exactly the step where a per-step check would have made it.
 """
 
 import math
@@ -24,7 +30,7 @@ class Engine:
                  box_z: float, dt: float, base_positions=None, flat_base: bool = False,
                  theta_deg: float = 0.0, gravity: float = 1.0, skin: float = 0.3,
                  capacity: int = 0, y_hi=None, base_diameter: float = 1.0,
-                 track_energy: bool = False):
+                 track_energy: bool = False, record_contact_forces: bool = False):
         positions = np.asarray(positions, float).reshape(-1, 3)
         species = np.asarray(species, np.int32).reshape(-1)
         if base_positions is None:
@@ -46,6 +52,14 @@ class Engine:
         self.track_energy = bool(track_energy)
         self.flat_base = bool(flat_base)
         self.skin = float(skin)
+        self.half_skin2 = (0.5 * self.skin) ** 2
+        # per-pair forces of the last step of each ``step`` call are kept only when a stress
+        # reduction needs them (they cost a store per pair)
+        self.record_contact_forces = bool(record_contact_forces)
+        self.forces_recorded_at = None
+        from ._ti import settings
+        arch = (settings() or {}).get("actual_arch", "x64")
+        self.slot_major = arch not in ("x64", "arm64")
         self.base_radius = 0.5 * float(base_diameter)
         self.gravity_magnitude = float(gravity)
         dmax = float(max(tables.diameter.max(), base_diameter))
@@ -63,15 +77,19 @@ class Engine:
         self.f = ti.Vector.field(3, R)
         self.tq = ti.Vector.field(3, R)
         self.x_ref = ti.Vector.field(3, R)
+        self.v_half = ti.Vector.field(3, R)
+        self.w_half = ti.Vector.field(3, R)
         self.species = ti.field(ti.i32)
         # structure of arrays: one block per quantity (interleaving x, v, w measured no faster
         # on the CPU backend, and separate blocks keep host transfers contiguous)
-        for fld in (self.x, self.v, self.w, self.f, self.tq, self.x_ref, self.species):
+        for fld in (self.x, self.v, self.w, self.f, self.tq, self.x_ref, self.v_half,
+                    self.w_half, self.species):
             fb.dense(ti.i, n1).place(fld)
         if self.track_energy:
-            self.e_gravity = ti.field(ti.f64)  # work done by gravity on i (accumulated)
-            self.e_dissipated = ti.field(ti.f64)  # energy dissipated in i's contacts
-            self.e_elastic = ti.field(ti.f64)  # i's share of the current elastic energy
+            # in the engine's precision: f32 backends (Metal) have no f64
+            self.e_gravity = ti.field(R)  # work done by gravity on i (accumulated)
+            self.e_dissipated = ti.field(R)  # energy dissipated in i's contacts
+            self.e_elastic = ti.field(R)  # i's share of the current elastic energy
             fb.dense(ti.i, n1).place(self.e_gravity, self.e_dissipated, self.e_elastic)
         self.xb = ti.Vector.field(3, R)
         fb.dense(ti.i, max(self.n_base, 1)).place(self.xb)
@@ -90,11 +108,24 @@ class Engine:
         if self.flat_base and self.friction:
             self.wall_xi = ti.Vector.field(3, R)
             fb.dense(ti.i, n1).place(self.wall_xi)
+        self.wall_force = None
+        if self.flat_base and self.record_contact_forces:
+            self.wall_force = ti.Vector.field(3, R)
+            fb.dense(ti.i, n1).place(self.wall_force)
         self.gravity = ti.Vector.field(3, R, shape=())
-        self.params = ti.field(R, shape=5)  # k_n, k_t, gamma_t, mu, dt
-        self.max_disp2 = ti.field(R, shape=())
+        # the contact law's scalars and the time step, by name (set_tables, set_dt)
+        self.k_n = ti.field(R, shape=())
+        self.k_t = ti.field(R, shape=())
+        self.gamma_t = ti.field(R, shape=())
+        self.mu = ti.field(R, shape=())
+        self.dt = ti.field(R, shape=())
+        # step (in the current batch) at which the list went stale, -1 while valid; halted: the
+        # force pass saw it stale and the remaining steps of the batch hold
+        self.stale_step = ti.field(ti.i32, shape=())
+        self.halted = ti.field(ti.i32, shape=())
         self.health_i = ti.field(ti.i32, shape=3)  # first non-finite, first below base, worst
         self.health_f = ti.field(R, shape=())      # largest overlap / min diameter
+        self.y_floor = ti.field(R, shape=())
         self._tree = fb.finalize()
 
         self.set_tables(tables)
@@ -133,15 +164,14 @@ class Engine:
 
     def _new_list(self, capacity: int) -> NeighborList:
         return NeighborList(self.n, self.n_base, capacity, self.box_x, self.box_z, self.cut,
-                            self._grid_range[0], self._grid_range[1], self.friction)
+                            self._grid_range[0], self._grid_range[1], self.friction,
+                            self.base_radius, self.skin, self.record_contact_forces,
+                            self.slot_major)
 
     def _pad(self, a):
         out = np.zeros((max(self.n, 1), 3), np_real())
         out[: self.n] = a
         return out
-
-    def _xi_field(self):
-        return self.nl.xi if self.friction else self.nl.nbr  # placeholder when frictionless
 
     def set_tables(self, t: physics.PairTables):
         if t.n_species != self.n_species:
@@ -162,8 +192,11 @@ class Engine:
 
     def _params_to_device(self):
         t = self.tables
-        self.params.from_numpy(np.array([t.k_n, t.k_t, t.gamma_t, t.mu, self.dt_value],
-                                        np_real()))
+        self.k_n[None] = t.k_n
+        self.k_t[None] = t.k_t
+        self.gamma_t[None] = t.gamma_t
+        self.mu[None] = t.mu
+        self.dt[None] = self.dt_value
 
     def set_dt(self, dt: float):
         self.dt_value = float(dt)
@@ -174,10 +207,6 @@ class Engine:
         self.theta_deg = float(theta_deg)
         g = self.gravity_magnitude
         self.gravity[None] = [g * math.sin(th), -g * math.cos(th), 0.0]
-
-    def set_gravity(self, g: float):
-        self.gravity_magnitude = float(g)
-        self.set_theta(self.theta_deg)
 
     # --------------------------------------------------------------- kernels
     @ti.func
@@ -203,154 +232,218 @@ class Engine:
             self.x[i] = p
 
     @ti.kernel
-    def _kick_drift(self):
-        dt = self.params[4]
+    def _kick_drift(self, k: ti.i32):
+        """First half-kick and drift of step k of a batch, into the half-step velocities
+        (the force pass reads those and writes the full-step ones, so no particle's update
+        races with its partners' reads). A particle that has moved more than skin/2 since
+        the last rebuild marks the list stale at step k (the force pass then holds, see
+        ``step``)."""
+        dt = self.dt[None]
         for i in range(self.n):
-            s = self.species[i]
-            v = self.v[i] + 0.5 * dt * self.f[i] * self.inv_mass[s]
-            self.w[i] += 0.5 * dt * self.tq[i] * self.inv_inertia[s]
-            p = self.x[i] + dt * v
-            if ti.static(self.track_energy):
-                self.e_gravity[i] += self.mass[s] * self.gravity[None].dot(dt * v)
-            p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
-            p[2] -= self.box_z * ti.floor(p[2] / self.box_z)
-            self.v[i] = v
-            self.x[i] = p
-            d = self.min_image(p - self.x_ref[i])
-            ti.atomic_max(self.max_disp2[None], d.dot(d))
+            if self.halted[None] == 0:
+                s = self.species[i]
+                v = self.v[i] + 0.5 * dt * self.f[i] * self.inv_mass[s]
+                self.w_half[i] = self.w[i] + 0.5 * dt * self.tq[i] * self.inv_inertia[s]
+                p = self.x[i] + dt * v
+                if ti.static(self.track_energy):
+                    self.e_gravity[i] += self.mass[s] * self.gravity[None].dot(dt * v)
+                p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
+                p[2] -= self.box_z * ti.floor(p[2] / self.box_z)
+                self.v_half[i] = v
+                self.x[i] = p
+                d = self.min_image(p - self.x_ref[i])
+                if d.dot(d) > self.half_skin2:
+                    self.stale_step[None] = k  # every writer writes the same k
+
+    @ti.kernel
+    def _copy_half_velocities(self):
+        # a force pass outside a step (set-up, set_state) sees the state's own velocities
+        for i in range(self.n):
+            self.v_half[i] = self.v[i]
+            self.w_half[i] = self.w[i]
 
     @ti.kernel
     def _set_reference(self):
-        self.max_disp2[None] = 0.0
+        self.stale_step[None] = -1
+        self.halted[None] = 0
         for i in range(self.n):
             self.x_ref[i] = self.x[i]
 
+    @ti.func
+    def _contact(self, i, k, si, Ri, xi_pos, vi, wi, nbr: ti.template(), xi: ti.template(),
+                 lower: ti.template()):
+        """Force and torque on i from its listed partner in slot k (zero if not touching),
+        its dissipation rate and elastic energy. ``lower``: the partner has the lower index;
+        the pair is then evaluated with the operands in the lower index's order, which makes
+        the result the exact negative of the partner's own evaluation."""
+        j = nbr[i, k]
+        # only the position (and radius) of a listed partner is needed to tell whether it
+        # touches; most listed pairs do not (skin), so its velocity, spin and the pair tables
+        # are loaded only for actual contacts
+        xj = ti.Vector([0.0, 0.0, 0.0])
+        Rj = self.base_radius * 1.0
+        sj = 0
+        flowing = j < self.n
+        if flowing:
+            sj = self.species[j]
+            xj = self.x[j]
+            Rj = self.radius[sj]
+        else:
+            xj = self.xb[j - self.n]
+        d = self.min_image(xi_pos - xj)
+        r2 = d.dot(d)
+        rsum = Ri + Rj
+        fc = ti.Vector([0.0, 0.0, 0.0])
+        tc = ti.Vector([0.0, 0.0, 0.0])
+        dr = 0.0
+        el = 0.0
+        if r2 < rsum * rsum:
+            vj = ti.Vector([0.0, 0.0, 0.0])
+            wj = ti.Vector([0.0, 0.0, 0.0])
+            m_eff = self.mass[si]
+            gamma_n = self.gamma_nb[si]
+            if flowing:
+                vj = self.v_half[j]
+                wj = self.w_half[j]
+                m_eff = self.m_eff[si, sj]
+                gamma_n = self.gamma_n[si, sj]
+            h = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(self.friction):
+                h = xi[i, k]
+            spin = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(lower):
+                spin = Rj * wj + Ri * wi
+            else:
+                spin = Ri * wi + Rj * wj
+            ft = ti.Vector([0.0, 0.0, 0.0])
+            nrm = ti.Vector([0.0, 0.0, 0.0])
+            h_new = ti.Vector([0.0, 0.0, 0.0])
+            fc, ft, nrm, h_new, dr, el = pair_force(
+                d, ti.sqrt(r2), rsum, vi - vj, spin, m_eff, gamma_n, self.k_n[None],
+                self.k_t[None], self.gamma_t[None], self.mu[None], h, self.dt[None],
+                self.friction, self.track_energy)
+            if ti.static(self.friction):
+                xi[i, k] = h_new
+                if ti.static(lower):
+                    # as the partner's row computes it: (R_i / R_j) (-R_j n_ji) x F_t,ji
+                    tc = (Ri / Rj) * ((-Rj * (-nrm)).cross(-ft))
+                else:
+                    tc = (-Ri * nrm).cross(ft)
+        else:
+            if ti.static(self.friction):
+                xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
+        return fc, tc, dr, el
+
     @ti.kernel
-    def _forces_pairs(self, nbr: ti.template(), half: ti.template(), xi: ti.template(),
-                      pf: ti.template(), ptj: ti.template()):
-        """Pass 1: each pair once, in the row of its lower index (base contacts always)."""
-        k_n = self.params[0]
-        k_t = self.params[1]
-        gamma_t = self.params[2]
-        mu = self.params[3]
-        dt = self.params[4]
+    def _forces(self, nbr: ti.template(), half: ti.template(), count: ti.template(),
+                xi: ti.template(), cf: ti.template(), kick: ti.template(),
+                record: ti.template()):
+        """Forces and torques on every particle from all its contacts (at the half-step
+        velocities), then the second half-kick into the full-step velocities; ``record``
+        keeps each pair's force (leading half of the row) and the wall force for the stress.
+        Holds while the list is stale."""
+        dt = self.dt[None]
         g = self.gravity[None]
         for i in range(self.n):
-            si = self.species[i]
-            Ri = self.radius[si]
-            xi_pos = self.x[i]
-            vi = self.v[i]
-            wi = self.w[i]
-            force = self.mass[si] * g
-            torque = ti.Vector([0.0, 0.0, 0.0])
-            diss = 0.0
-            elastic = 0.0
-            for k in range(half[i]):
-                j = nbr[i, k]
-                if True:
-                    # only the position (and radius) of a listed partner is needed to tell
-                    # whether it touches; most listed pairs do not (skin), so its velocity,
-                    # spin and the pair tables are loaded only for actual contacts
-                    xj = ti.Vector([0.0, 0.0, 0.0])
-                    Rj = self.base_radius * 1.0
-                    sj = 0
-                    flowing = j < self.n
-                    if flowing:
-                        sj = self.species[j]
-                        xj = self.x[j]
-                        Rj = self.radius[sj]
-                    else:
-                        xj = self.xb[j - self.n]
-                    d = self.min_image(xi_pos - xj)
-                    r2 = d.dot(d)
-                    rsum = Ri + Rj
+            if self.stale_step[None] < 0:
+                si = self.species[i]
+                Ri = self.radius[si]
+                xi_pos = self.x[i]
+                vi = self.v_half[i]
+                wi = self.w_half[i]
+                force = self.mass[si] * g
+                torque = ti.Vector([0.0, 0.0, 0.0])
+                diss = 0.0
+                elastic = 0.0
+                for k in range(half[i]):
+                    fc, tc, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, False)
+                    force += fc
+                    torque += tc
+                    if ti.static(self.track_energy):
+                        # each pair's energy is booked once, by its lower index
+                        diss += dr
+                        elastic += el
+                    if ti.static(record):
+                        cf[i, k] = fc
+                if ti.static(self.flat_base):
+                    # frictional flat wall at y = 0 (the rolling test and flat-base chutes)
                     fc = ti.Vector([0.0, 0.0, 0.0])
-                    tc = ti.Vector([0.0, 0.0, 0.0])
-                    if r2 < rsum * rsum:
-                        vj = ti.Vector([0.0, 0.0, 0.0])
-                        wj = ti.Vector([0.0, 0.0, 0.0])
-                        m_eff = self.mass[si]
-                        gamma_n = self.gamma_nb[si]
-                        if flowing:
-                            vj = self.v[j]
-                            wj = self.w[j]
-                            m_eff = self.m_eff[si, sj]
-                            gamma_n = self.gamma_n[si, sj]
+                    if xi_pos[1] < Ri:
+                        r = ti.max(xi_pos[1], 1e-12 * Ri)
+                        d = ti.Vector([0.0, r, 0.0])
                         h = ti.Vector([0.0, 0.0, 0.0])
                         if ti.static(self.friction):
-                            h = xi[i, k]
-                        fc, tc, h_new, dr, el = pair_force(d, ti.sqrt(r2), rsum, Ri, vi - vj,
-                                                           Ri * wi + Rj * wj, m_eff, gamma_n,
-                                                           k_n, k_t, gamma_t, mu, h, dt,
-                                                           self.friction, self.track_energy)
+                            h = self.wall_xi[i]
+                        ft = ti.Vector([0.0, 0.0, 0.0])
+                        nrm = ti.Vector([0.0, 0.0, 0.0])
+                        h_new = ti.Vector([0.0, 0.0, 0.0])
+                        dr = 0.0
+                        el = 0.0
+                        fc, ft, nrm, h_new, dr, el = pair_force(
+                            d, r, Ri, vi, Ri * wi, self.mass[si], self.gamma_nb[si],
+                            self.k_n[None], self.k_t[None], self.gamma_t[None], self.mu[None],
+                            h, dt, self.friction, self.track_energy)
                         force += fc
-                        torque += tc
                         if ti.static(self.friction):
-                            xi[i, k] = h_new
+                            torque += (-Ri * nrm).cross(ft)
+                            self.wall_xi[i] = h_new
                         if ti.static(self.track_energy):
                             diss += dr
                             elastic += el
                     else:
                         if ti.static(self.friction):
-                            xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
-                    if flowing:
-                        pf[i, k] = fc
-                        # torque on j: (-R_j (-n)) x (-F_t) = (R_j / R_i) (-R_i n) x F_t
-                        ptj[i, k] = (Rj / Ri) * tc
-            if ti.static(self.flat_base):
-                # frictional flat wall at y = 0 (used for the rolling test and flat-base chutes)
-                if xi_pos[1] < Ri:
-                    r = ti.max(xi_pos[1], 1e-12 * Ri)
-                    d = ti.Vector([0.0, r, 0.0])
-                    h = ti.Vector([0.0, 0.0, 0.0])
-                    if ti.static(self.friction):
-                        h = self.wall_xi[i]
-                    fc, tc, h_new, dr, el = pair_force(d, r, Ri, Ri, vi, Ri * wi,
-                                                       self.mass[si], self.gamma_nb[si], k_n,
-                                                       k_t, gamma_t, mu, h, dt, self.friction,
-                                                       self.track_energy)
+                            self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
+                    if ti.static(record):
+                        self.wall_force[i] = fc
+                for k in range(half[i], count[i]):
+                    fc, tc, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, True)
                     force += fc
                     torque += tc
-                    diss += dr
-                    elastic += el
-                    if ti.static(self.friction):
-                        self.wall_xi[i] = h_new
-                else:
-                    if ti.static(self.friction):
-                        self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
-            self.f[i] = force
-            self.tq[i] = torque
-            if ti.static(self.track_energy):
-                self.e_dissipated[i] += dt * diss
-                self.e_elastic[i] = elastic
+                self.f[i] = force
+                self.tq[i] = torque
+                if ti.static(self.track_energy):
+                    self.e_dissipated[i] += dt * diss
+                    self.e_elastic[i] = elastic
+                if ti.static(kick):
+                    self.v[i] = vi + 0.5 * dt * force * self.inv_mass[si]
+                    self.w[i] = wi + 0.5 * dt * torque * self.inv_inertia[si]
+            else:
+                self.halted[None] = 1
 
-    @ti.kernel
-    def _forces_gather(self, nbr: ti.template(), half: ti.template(), count: ti.template(),
-                       rev: ti.template(), pf: ti.template(), ptj: ti.template(),
-                       kick: ti.template()):
-        """Pass 2: the higher index takes the opposite of the stored pair force; with
-        ``kick`` the second half-kick of velocity Verlet follows in the same pass."""
-        dt = self.params[4]
-        for i in range(self.n):
-            force = self.f[i]
-            torque = self.tq[i]
-            for k in range(half[i], count[i]):
-                j = nbr[i, k]
-                m = rev[i, k]
-                force -= pf[j, m]
-                torque += ptj[j, m]
-            self.f[i] = force
-            self.tq[i] = torque
-            if ti.static(kick):
-                s = self.species[i]
-                self.v[i] += 0.5 * dt * force * self.inv_mass[s]
-                self.w[i] += 0.5 * dt * torque * self.inv_inertia[s]
-
-    def compute_forces(self, kick: bool = False):
+    def _launch_forces(self, record: bool, kick: bool = True):
         nl = self.nl
-        self._forces_pairs(nl.nbr, nl.half, self._xi_field(), nl.pair_force, nl.pair_torque_j)
-        self._forces_gather(nl.nbr, nl.half, nl.count, nl.rev, nl.pair_force, nl.pair_torque_j,
-                            kick)
+        record = bool(record and nl.contact_force is not None)
+        placeholder = nl.nbr
+        self._forces(nl.nbr, nl.half, nl.count, nl.xi if self.friction else placeholder,
+                     nl.contact_force if record else placeholder, kick, record)
+
+    def enable_contact_force_record(self):
+        """Keep each contact's force from now on (for the stress). The list is moved to one
+        with a force slot per entry, rows and spring history unchanged; the first record is
+        made by the next ``step``."""
+        if self.record_contact_forces:
+            return
+        rows = self.nl.export()
+        old_rows = self.nl.export_old()
+        self.record_contact_forces = True
+        if self.flat_base:
+            fb = ti.FieldsBuilder()
+            self.wall_force = ti.Vector.field(3, real())
+            fb.dense(ti.i, max(self.n, 1)).place(self.wall_force)
+            self._wall_tree = fb.finalize()
+        cap = self.nl.capacity
+        self.nl.destroy()
+        self.nl = self._new_list(cap)
+        self.nl.load(old_rows, into_old=True)
+        self.nl.load(rows)
+        self.forces_recorded_at = None
+
+    def compute_forces(self):
+        """Forces and torques of the current state (no time step)."""
+        self._copy_half_velocities()
+        self._launch_forces(record=True, kick=False)
+        if self.record_contact_forces:
+            self.forces_recorded_at = self.step_count
 
     @ti.func
     def worst_overlap(self, i, nbr: ti.template(), count: ti.template()):
@@ -372,7 +465,7 @@ class Engine:
         return worst
 
     @ti.kernel
-    def _health(self, nbr: ti.template(), count: ti.template(), y_floor: ti.f64):
+    def _health(self, nbr: ti.template(), count: ti.template()):
         big = 2147483647
         self.health_i[0] = big
         self.health_i[1] = big
@@ -387,7 +480,7 @@ class Engine:
                     ok = False
             if not ok:
                 ti.atomic_min(self.health_i[0], i)
-            if p[1] < y_floor:
+            if p[1] < self.y_floor[None]:
                 ti.atomic_min(self.health_i[1], i)
             worst = self.worst_overlap(i, nbr, count)
             ti.atomic_max(self.health_f[None], worst)
@@ -403,7 +496,8 @@ class Engine:
                    else -float(self.tables.diameter.max()))
         if not hasattr(self, "_y_floor"):
             self._y_floor = y_floor
-        self._health(self.nl.nbr, self.nl.count, self._y_floor)
+            self.y_floor[None] = y_floor
+        self._health(self.nl.nbr, self.nl.count)
         big = 2147483647
         hi = self.health_i.to_numpy()
         return {"nonfinite": None if hi[0] == big else int(hi[0]),
@@ -412,9 +506,12 @@ class Engine:
                 "max_overlap_particle": int(hi[2]) if hi[2] >= 0 else None}
 
     # ------------------------------------------------------------- stepping
+    #: steps launched between two looks at the device's stale-list flag: one host read per
+    #: batch; a rebuild inside a batch idles the rest of it (two empty launches per step)
+    check_every = 32
+
     def rebuild(self, first: bool = False):
-        ok = self.nl.build(self.x, self.xb, self.species, self.radius, self.base_radius,
-                           self.skin, save_old=not first)
+        ok = self.nl.build(self.x, self.xb, self.species, self.radius, save_old=not first)
         while not ok:
             need = int(self.nl.max_count[None])
             old = self.nl.export_old()
@@ -422,22 +519,35 @@ class Engine:
             self.nl = self._new_list(int(math.ceil(need * 1.25)) + 2)
             self.nl.load(old, into_old=True)
             self.list_grows += 1
-            ok = self.nl.build(self.x, self.xb, self.species, self.radius, self.base_radius,
-                               self.skin, save_old=False)
+            ok = self.nl.build(self.x, self.xb, self.species, self.radius, save_old=False)
         self._set_reference()
+        self.forces_recorded_at = None
         self.rebuilds += 1
 
     def step(self, n: int = 1):
-        """Advance n time steps."""
-        half_skin2 = (0.5 * self.skin) ** 2
-        nl = self.nl
-        for _ in range(int(n)):
-            self._kick_drift()
-            if self.max_disp2[None] > half_skin2:
-                self.rebuild()
-                nl = self.nl
-            self.compute_forces(kick=True)
+        """Advance n time steps (with ``record_contact_forces``, the last one keeps each
+        contact's force for the stress)."""
+        n = int(n)
+        done = 0
+        while done < n:
+            m = min(self.check_every, n - done)
+            for k in range(m):
+                self._kick_drift(k)
+                self._launch_forces(self.record_contact_forces and done + k == n - 1)
+            k = int(self.stale_step[None])
+            if k < 0:
+                done += m
+                self.step_count += m
+                continue
+            # step k drifted with a list that is stale for its new positions, and everything
+            # after it held: rebuild at those positions and finish step k
+            self.step_count += k
+            self.rebuild()
+            self._launch_forces(self.record_contact_forces and done + k == n - 1)
             self.step_count += 1
+            done += k + 1
+        if n > 0 and self.record_contact_forces:
+            self.forces_recorded_at = self.step_count
 
     # -------------------------------------------------------------- host I/O
     def get_state(self, history: bool = False) -> dict:
@@ -452,9 +562,8 @@ class Engine:
             out["forces"] = self.f.to_numpy()[:n]
             out["torques"] = self.tq.to_numpy()[:n]
             out["x_ref"] = self.x_ref.to_numpy()[:n]
-            out["max_disp2"] = np.array(self.max_disp2[None])
             for k, a in self.nl.export().items():
-                out["nbr_" + k] = a[:n]
+                out["nbr_" + k] = a[:n] if a.ndim else a
             if self.wall_xi is not None:
                 out["wall_xi"] = self.wall_xi.to_numpy()[:n]
         return out
@@ -481,7 +590,10 @@ class Engine:
         self.f.from_numpy(self._pad(state["forces"]).astype(R))
         self.tq.from_numpy(self._pad(state["torques"]).astype(R))
         self.x_ref.from_numpy(self._pad(state["x_ref"]).astype(R))
-        self.max_disp2[None] = float(state["max_disp2"])
+        # saved between steps, when the list is valid for the saved positions by construction
+        self.stale_step[None] = -1
+        self.halted[None] = 0
+        self.forces_recorded_at = None
         rows = {k[4:]: state[k] for k in state if k.startswith("nbr_")}
         need = int(rows["count"].max(initial=0))
         if need > self.nl.capacity or rows["nbr"].shape[1] != self.nl.capacity:
@@ -513,3 +625,5 @@ class Engine:
     def destroy(self):
         self.nl.destroy()
         self._tree.destroy()
+        if hasattr(self, "_wall_tree"):
+            self._wall_tree.destroy()

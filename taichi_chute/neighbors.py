@@ -5,12 +5,16 @@
   row, which keeps every search correct (distances are still checked) with fixed memory.
 * Binning uses integer atomics only, then each cell's slice is sorted by index, so the list order
   (and with it the force summation order) is the same on every run.
-* The list is full (each pair appears in both particles' rows). Forces are computed once per
-  pair, in the row of the lower index, stored per slot, and gathered by the higher index through
-  ``rev`` (the slot of i in row j), so no float atomics are needed and sums have a fixed order.
-  Base particles are items ``n + b`` in the same grid; they have no rows.
-* The tangential spring history lives in the list slots and is carried over each rebuild by
-  looking each new partner up in the particle's previous row.
+* The list is full (each pair appears in both particles' rows, partners with a higher index
+  first: ``half[i]`` of them). The force kernel evaluates each pair from both sides and every
+  particle writes only its own sums, so no float atomics are needed, sums have a fixed order and
+  nothing per pair is stored between passes (the contact law is exactly antisymmetric, see
+  ``contact.py``). Base particles are items ``n + b`` in the same grid; they have no rows.
+* The tangential spring history lives in the list slots, one copy in each partner's row (the
+  copies are exact negatives of each other), and is carried over each rebuild by looking each
+  new partner up in the particle's previous row.
+* Layout: rows are contiguous on the CPU (one thread walks one row); on GPUs slot k of
+  consecutive particles is contiguous instead, so a warp's loads of ``nbr[i, k]`` coalesce.
 * Capacity is checked: a row that would overflow is detected, the list grows and is rebuilt.
 """
 
@@ -24,9 +28,13 @@ from ._ti import np_real, real, ti
 @ti.data_oriented
 class NeighborList:
     def __init__(self, n: int, n_base: int, capacity: int, box_x: float, box_z: float,
-                 cut: float, y_lo: float, y_hi: float, friction: bool):
+                 cut: float, y_lo: float, y_hi: float, friction: bool, base_radius: float,
+                 skin: float, record_forces: bool = False, slot_major: bool = False):
         self.n, self.n_base, self.capacity = int(n), int(n_base), int(capacity)
         self.friction = bool(friction)
+        self.base_radius = float(base_radius)
+        self.skin = float(skin)
+        self.slot_major = bool(slot_major)
         self.box_x, self.box_z = float(box_x), float(box_z)
         self.nx = max(1, int(box_x // cut))
         self.nz = max(1, int(box_z // cut))
@@ -48,30 +56,38 @@ class NeighborList:
         fb.dense(ti.i, max(items, 1)).place(self.cell_items, self.item_cell)
         self.nbr = ti.field(ti.i32)
         self.nbr_old = ti.field(ti.i32)
+        n1 = max(self.n, 1)
         # separate blocks: the hot loops stream nbr (and xi) row by row, and interleaving them
         # with the previous list's copies would halve the useful bytes per cache line
-        shape = (max(self.n, 1), self.capacity)
-        fb.dense(ti.ij, shape).place(self.nbr)
-        fb.dense(ti.ij, shape).place(self.nbr_old)
+        self._place_slots(fb, self.nbr)
+        self._place_slots(fb, self.nbr_old)
         self.count = ti.field(ti.i32)
         self.count_old = ti.field(ti.i32)
-        fb.dense(ti.i, max(self.n, 1)).place(self.count, self.count_old)
+        fb.dense(ti.i, n1).place(self.count, self.count_old)
         self.half = ti.field(ti.i32)  # leading slots of row i hold j > i, the rest j < i
-        fb.dense(ti.i, max(self.n, 1)).place(self.half)
-        self.rev = ti.field(ti.i32)
-        self.pair_force = ti.Vector.field(3, real())
-        self.pair_torque_j = ti.Vector.field(3, real())
-        fb.dense(ti.ij, (max(self.n, 1), self.capacity)).place(self.rev, self.pair_force,
-                                                             self.pair_torque_j)
+        fb.dense(ti.i, n1).place(self.half)
         if self.friction:
             self.xi = ti.Vector.field(3, real())
             self.xi_old = ti.Vector.field(3, real())
-            fb.dense(ti.ij, (max(self.n, 1), self.capacity)).place(self.xi)
-            fb.dense(ti.ij, (max(self.n, 1), self.capacity)).place(self.xi_old)
+            self._place_slots(fb, self.xi)
+            self._place_slots(fb, self.xi_old)
         else:
             self.xi = self.xi_old = None
+        # the force each contact applied at the last recorded step (leading half of the row:
+        # each pair once), for the stress; only allocated when a reduction asks for it
+        self.contact_force = None
+        if record_forces:
+            self.contact_force = ti.Vector.field(3, real())
+            self._place_slots(fb, self.contact_force)
         self.max_count = ti.field(ti.i32, shape=())
         self._tree = fb.finalize()
+
+    def _place_slots(self, fb, fld):
+        n1 = max(self.n, 1)
+        if self.slot_major:
+            fb.dense(ti.j, self.capacity).dense(ti.i, n1).place(fld)
+        else:
+            fb.dense(ti.ij, (n1, self.capacity)).place(fld)
 
     def destroy(self):
         self._tree.destroy()
@@ -139,7 +155,7 @@ class NeighborList:
 
     @ti.kernel
     def _build(self, x: ti.template(), xb: ti.template(), species: ti.template(),
-               radius: ti.template(), base_radius: ti.f64, skin: ti.f64):
+               radius: ti.template()):
         self.max_count[None] = 0
         for i in range(self.n):
             pi = x[i]
@@ -152,6 +168,8 @@ class NeighborList:
             # two sweeps: partners with a higher index first, then lower ones, so the force
             # kernels loop over contiguous halves instead of branching on j > i per slot
             for sweep in ti.static(range(2)):
+                if ti.static(sweep == 1):
+                    self.half[i] = ti.min(cnt, self.capacity)
                 for oy in range(noy):
                     yy = cy + oy - 1
                     if 0 <= yy < self.ny:
@@ -168,7 +186,7 @@ class NeighborList:
                                     j = self.cell_items[a]
                                     if (sweep == 0 and j > i) or (sweep == 1 and j < i):
                                         pj = ti.Vector([0.0, 0.0, 0.0])
-                                        Rj = base_radius * 1.0
+                                        Rj = self.base_radius * 1.0
                                         if j < self.n:
                                             pj = x[j]
                                             Rj = radius[species[j]]
@@ -177,7 +195,7 @@ class NeighborList:
                                         d = pi - pj
                                         d[0] -= self.box_x * ti.round(d[0] / self.box_x)
                                         d[2] -= self.box_z * ti.round(d[2] / self.box_z)
-                                        rc = Ri + Rj + skin
+                                        rc = Ri + Rj + self.skin
                                         if d.dot(d) < rc * rc:
                                             if cnt < self.capacity:
                                                 self.nbr[i, cnt] = j
@@ -191,76 +209,70 @@ class NeighborList:
             self.count[i] = ti.min(cnt, self.capacity)
             ti.atomic_max(self.max_count[None], cnt)
 
-    @ti.kernel
-    def _build_reverse(self) -> ti.i32:
-        missing = 0
-        for i in range(self.n):
-            h = 0
-            while h < self.count[i] and self.nbr[i, h] > i:
-                h += 1
-            self.half[i] = h
-            for k in range(self.count[i]):
-                j = self.nbr[i, k]
-                m = -1
-                if k >= h:
-                    if j > i:
-                        missing += 1  # rows must be ordered: higher partners first
-                    for q in range(self.count[j]):
-                        if self.nbr[j, q] == i:
-                            m = q
-                    if m < 0:
-                        missing += 1
-                self.rev[i, k] = m
-        return missing
-
-    def build_reverse(self):
-        if self._build_reverse() != 0:
-            raise RuntimeError("neighbour list is not symmetric (internal error)")
-
     def bin(self, x, xb):
         self._bin(x, xb)
         self._scan()
         self._fill_and_sort()
 
-    def build(self, x, xb, species, radius, base_radius: float, skin: float, save_old=True) -> bool:
+    def build(self, x, xb, species, radius, save_old=True) -> bool:
         """Rebuild the list; return False (list unusable) if some row overflowed."""
         if save_old:
             self._save_old()
         self.bin(x, xb)
-        self._build(x, xb, species, radius, base_radius, skin)
-        if self.max_count[None] > self.capacity:
-            return False
-        self.build_reverse()
-        return True
+        self._build(x, xb, species, radius)
+        return self.max_count[None] <= self.capacity
 
     # ------------------------------------------------------- host transfers
     def export(self) -> dict:
-        out = {"nbr": self.nbr.to_numpy(), "count": self.count.to_numpy()}
+        out = {"nbr": self.nbr.to_numpy(), "count": self.count.to_numpy(),
+               "half": self.half.to_numpy(), "both_copies": np.array(True)}
         if self.friction:
             out["xi"] = self.xi.to_numpy()
         return out
 
     def export_old(self) -> dict:
-        out = {"nbr": self.nbr_old.to_numpy(), "count": self.count_old.to_numpy()}
+        out = {"nbr": self.nbr_old.to_numpy(), "count": self.count_old.to_numpy(),
+               "both_copies": np.array(True)}
         if self.friction:
             out["xi"] = self.xi_old.to_numpy()
         return out
 
     def load(self, data: dict, into_old: bool = False):
-        """Load rows (possibly from a list of another capacity)."""
+        """Load rows (possibly from a list of another capacity).
+
+        Rows saved by an engine that kept one history copy per pair (in the lower index's row;
+        no "both_copies" entry) load too: the copy in the higher index's row becomes its
+        negative."""
         k = min(self.capacity, data["nbr"].shape[1])
         if int(data["count"].max(initial=0)) > self.capacity:
             raise ValueError("neighbour rows do not fit this capacity")
-        nbr = np.zeros((max(self.n, 1), self.capacity), np.int32)
-        nbr[: self.n, :k] = data["nbr"][: self.n, :k]
+        n = self.n
+        nbr = np.zeros((max(n, 1), self.capacity), np.int32)
+        nbr[:n, :k] = data["nbr"][:n, :k]
+        cnt = np.zeros(max(n, 1), np.int32)
+        cnt[:n] = data["count"][:n]
         (self.nbr_old if into_old else self.nbr).from_numpy(nbr)
-        cnt = np.zeros(max(self.n, 1), np.int32)
-        cnt[: self.n] = data["count"][: self.n]
         (self.count_old if into_old else self.count).from_numpy(cnt)
+        slots = np.arange(self.capacity)[None, :] < cnt[:, None]
+        rows = np.arange(max(n, 1))[:, None]
+        upper = slots & (nbr > rows)
         if not into_old:
-            self.build_reverse()
+            half = upper.sum(1).astype(np.int32)
+            if not np.array_equal(upper, np.arange(self.capacity)[None, :] < half[:, None]):
+                raise ValueError("neighbour rows must list higher partners first")
+            self.half.from_numpy(half)
         if self.friction:
-            xi = np.zeros((max(self.n, 1), self.capacity, 3))
+            xi = np.zeros((max(n, 1), self.capacity, 3))
             if "xi" in data:
-                xi[: self.n, :k] = data["xi"][: self.n, :k]
+                xi[:n, :k] = data["xi"][:n, :k]
+            old_format = "both_copies" not in data
+            lower = slots & (nbr < rows) if old_format else np.zeros_like(slots)
+            i_lo, k_lo = np.nonzero(lower)
+            if len(i_lo):
+                j = nbr[i_lo, k_lo]
+                # slot of i in row j (j < i: among j's leading, higher-partner slots)
+                match = (nbr[j] == i_lo[:, None]) & slots[j]
+                if not match.any(1).all():
+                    raise ValueError("neighbour list is not symmetric")
+                xi[i_lo, k_lo] = -xi[j, match.argmax(1)]
             (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))

@@ -1,9 +1,14 @@
 """On-the-fly reductions to strips (Taichi kernels), accumulated over averaging windows.
 
 Like LAMMPS ``fix ave/chunk`` with ``norm all``: every sample adds numerators and denominators to
-per-strip accumulators; a window's value is the ratio of the sums. Each strip is owned by one
-thread that visits the particles serially, so sums are deterministic (no float atomics) and a
-resumed run reproduces an uninterrupted one bit for bit.
+per-strip accumulators; a window's value is the ratio of the sums.
+
+Parallel over particles and deterministic: the particles are cut into a fixed number of index
+blocks (a function of n only, never of the thread count); one thread sums its block serially into
+its own partial sums, touching only the strips each particle overlaps, and the partials are then
+added block by block in index order. Sums are therefore the same on every run and on every
+backend's thread layout, the work is O(n + blocks x strips), and a resumed run reproduces an
+uninterrupted one bit for bit.
 
 Partial volumes: a sphere of radius R centred at y_c and a strip [y1, y2], with
 a = max(y1 - y_c, -R), b = min(y2 - y_c, R): V = pi (R^2 (b - a) - (b^3 - a^3)/3) if b > a.
@@ -11,6 +16,9 @@ a = max(y1 - y_c, -R), b = min(y2 - y_c, R): V = pi (R^2 (b - a) - (b^3 - a^3)/3
 Stress (compressive positive): sigma = (1/V_strip) [sum_i f_ik m_i dv dv + sum_c g_ck F_ij r_ij],
 with f_ik the fraction of particle i's volume in strip k, dv = v_i - v_mix(strip), F_ij the force on
 i from j, r_ij = x_i - x_j and g_ck the fraction of the branch vector's y-extent inside the strip.
+F_ij is the force the engine applied in the step that produced the sampled state (it keeps the
+contact forces of the last step of each ``step`` call when a stress is sampled); contacts with a
+flat wall enter with the branch vector from the contact point on the wall, (0, y_i, 0).
 """
 import math
 
@@ -23,6 +31,10 @@ PI = math.pi
 
 @ti.data_oriented
 class StripReducer:
+    #: particles per block: enough blocks to fill a GPU's threads at the study's sizes, few
+    #: enough that adding the partials stays small next to the particle pass
+    block_size = 64
+
     def __init__(self, engine, n_strips: int, strip_width: float, fields, msd_lag_samples=()):
         self.e = engine
         self.n_strips = int(n_strips)
@@ -34,13 +46,32 @@ class StripReducer:
         self.want_stress = "stress" in self.fields
         self.want_msd = "msd" in self.fields and len(msd_lag_samples) > 0
         self.lag_samples = [int(k) for k in msd_lag_samples]
+        if self.want_stress:
+            engine.enable_contact_force_record()
         K, S, n = self.n_strips, self.S, engine.n
+        self.n_blocks = max(1, -(-n // self.block_size))
+        B = self.n_blocks
         R = engine.x.dtype if hasattr(engine.x, "dtype") else ti.f64
         fb = ti.FieldsBuilder()
+        # per-block partial sums
+        self.p_vol = ti.field(R)
+        self.p_mom = ti.Vector.field(3, R)
+        self.p_count = ti.field(R)
+        fb.dense(ti.ijk, (B, K, S)).place(self.p_vol, self.p_mom, self.p_count)
+        self.p_ysum = ti.field(R)
+        self.p_n = ti.field(R)
+        self.p_ke_t = ti.field(R)
+        self.p_ke_r = ti.field(R)
+        fb.dense(ti.ij, (B, S)).place(self.p_ysum, self.p_n, self.p_ke_t, self.p_ke_r)
+        self.p_temp = ti.field(R)
+        self.p_stress = ti.Matrix.field(3, 3, R)
+        fb.dense(ti.ij, (B, K)).place(self.p_temp, self.p_stress)
         # per-sample values
         self.s_vol = ti.field(R)
         self.s_mom = ti.Vector.field(3, R)
         fb.dense(ti.ij, (K, S)).place(self.s_vol, self.s_mom)
+        self.s_vmix = ti.Vector.field(3, R)
+        fb.dense(ti.i, K).place(self.s_vmix)
         # window accumulators
         self.a_vol = ti.field(R)
         self.a_mom = ti.Vector.field(3, R)
@@ -63,6 +94,9 @@ class StripReducer:
             self.a_msd = ti.field(R)
             self.a_msd_n = ti.field(R)
             fb.dense(ti.ijk, (L, K, S)).place(self.a_msd, self.a_msd_n)
+            self.p_msd = ti.field(R)
+            self.p_msd_n = ti.field(R)
+            fb.dense(ti.ijk, (B, K, S)).place(self.p_msd, self.p_msd_n)
             self.origin_valid = np.zeros(self.n_origins, bool)
             self.sample_index = 0
         self._tree = fb.finalize()
@@ -77,6 +111,15 @@ class StripReducer:
         if b > a:
             v = PI * (R * R * (b - a) - (b * b * b - a * a * a) / 3.0)
         return v
+
+    @ti.func
+    def strip_of(self, y):
+        """Strip holding height y, clamped to [-1, n_strips] (outside: no strip)."""
+        return ti.min(ti.max(int(ti.floor(y / self.width)), -1), self.n_strips)
+
+    @ti.func
+    def block_range(self, b):
+        return b * self.block_size, ti.min((b + 1) * self.block_size, self.e.n)
 
     @ti.kernel
     def _clear(self):
@@ -93,133 +136,156 @@ class StripReducer:
             self.a_ke_r[s] = 0.0
 
     @ti.kernel
-    def _sample_volumes(self):
-        for k in range(self.n_strips):
-            y1 = k * self.width
-            y2 = y1 + self.width
+    def _partial_volumes(self):
+        """Per block: partial volumes, volume-weighted momenta and counts per strip and
+        species; heights, counts and kinetic energies per species."""
+        for b in range(self.n_blocks):
+            for k in range(self.n_strips):
+                for s in range(self.S):
+                    self.p_vol[b, k, s] = 0.0
+                    self.p_mom[b, k, s] = ti.Vector([0.0, 0.0, 0.0])
+                    self.p_count[b, k, s] = 0.0
             for s in range(self.S):
-                self.s_vol[k, s] = 0.0
-                self.s_mom[k, s] = ti.Vector([0.0, 0.0, 0.0])
-            for i in range(self.e.n):
+                self.p_ysum[b, s] = 0.0
+                self.p_n[b, s] = 0.0
+                self.p_ke_t[b, s] = 0.0
+                self.p_ke_r[b, s] = 0.0
+            i0, i1 = self.block_range(b)
+            for i in range(i0, i1):
                 s = self.e.species[i]
                 yc = self.e.x[i][1]
-                V = self.slab_volume(yc, self.e.radius[s], y1, y2)
-                if V > 0.0:
-                    self.s_vol[k, s] += V
-                    self.s_mom[k, s] += V * self.e.v[i]
-                if y1 <= yc < y2:
-                    self.a_count[k, s] += 1.0
-            for s in range(self.S):
-                self.a_vol[k, s] += self.s_vol[k, s]
-                self.a_mom[k, s] += self.s_mom[k, s]
-
-    @ti.func
-    def mixture_velocity(self, k):
-        vol = 0.0
-        mom = ti.Vector([0.0, 0.0, 0.0])
-        for s in range(self.S):
-            vol += self.s_vol[k, s]
-            mom += self.s_mom[k, s]
-        out = ti.Vector([0.0, 0.0, 0.0])
-        if vol > 0.0:
-            out = mom / vol
-        return out
+                v = self.e.v[i]
+                w = self.e.w[i]
+                R = self.e.radius[s]
+                k0 = ti.max(self.strip_of(yc - R), 0)
+                k1 = ti.min(self.strip_of(yc + R), self.n_strips - 1)
+                for k in range(k0, k1 + 1):
+                    y1 = k * self.width
+                    V = self.slab_volume(yc, R, y1, y1 + self.width)
+                    if V > 0.0:
+                        self.p_vol[b, k, s] += V
+                        self.p_mom[b, k, s] += V * v
+                kc = self.strip_of(yc)
+                if 0 <= kc < self.n_strips:
+                    self.p_count[b, kc, s] += 1.0
+                self.p_ysum[b, s] += yc
+                self.p_n[b, s] += 1.0
+                self.p_ke_t[b, s] += 0.5 * self.e.mass[s] * v.dot(v)
+                self.p_ke_r[b, s] += 0.5 / self.e.inv_inertia[s] * w.dot(w)
 
     @ti.kernel
-    def _sample_fluctuations(self, nbr: ti.template(), count: ti.template(),
-                             xi: ti.template()):
-        k_n = self.e.params[0]
-        k_t = self.e.params[1]
-        gamma_t = self.e.params[2]
-        mu = self.e.params[3]
-        reach = 2.0 * self.e.cut
+    def _sum_volumes(self):
         for k in range(self.n_strips):
-            y1 = k * self.width
-            y2 = y1 + self.width
-            vmix = self.mixture_velocity(k)
-            temp = 0.0
-            sig = ti.Matrix.zero(self.a_stress.dtype, 3, 3)
-            for i in range(self.e.n):
-                s = self.e.species[i]
-                Ri = self.e.radius[s]
-                yc = self.e.x[i][1]
-                V = self.slab_volume(yc, Ri, y1, y2)
-                if V > 0.0:
-                    dv = self.e.v[i] - vmix
-                    temp += V * dv.dot(dv)
-                    if ti.static(self.want_stress):
-                        frac = V / (4.0 / 3.0 * PI * Ri * Ri * Ri)
-                        sig += frac * self.e.mass[s] * dv.outer_product(dv)
-                if ti.static(self.want_stress):
-                    if y1 - reach < yc < y2 + reach:
-                        # each pair once: the leading half of the row (j > i) holds the
-                        # pair's spring history
-                        for c in range(self.e.nl.half[i]):
-                            j = nbr[i, c]
-                            if True:
-                                xj = ti.Vector([0.0, 0.0, 0.0])
-                                vj = ti.Vector([0.0, 0.0, 0.0])
-                                wj = ti.Vector([0.0, 0.0, 0.0])
-                                Rj = self.e.base_radius * 1.0
-                                m_eff = self.e.mass[s]
-                                gamma_n = self.e.gamma_nb[s]
-                                if j < self.e.n:
-                                    sj = self.e.species[j]
-                                    xj = self.e.x[j]
-                                    vj = self.e.v[j]
-                                    wj = self.e.w[j]
-                                    Rj = self.e.radius[sj]
-                                    m_eff = self.e.m_eff[s, sj]
-                                    gamma_n = self.e.gamma_n[s, sj]
-                                else:
-                                    xj = self.e.xb[j - self.e.n]
-                                d = self.e.min_image(self.e.x[i] - xj)
-                                r2 = d.dot(d)
-                                rsum = Ri + Rj
-                                if r2 < rsum * rsum:
-                                    r = ti.sqrt(r2)
-                                    nrm = d / r
-                                    vrel = self.e.v[i] - vj
-                                    vn = vrel.dot(nrm)
-                                    fn = k_n * (rsum - r) - m_eff * gamma_n * vn
-                                    f = fn * nrm
-                                    if ti.static(self.e.friction):
-                                        vt = vrel - vn * nrm - (Ri * self.e.w[i] + Rj * wj).cross(nrm)
-                                        ft = -k_t * xi[i, c] - m_eff * gamma_t * vt
-                                        cap = mu * ti.abs(fn)
-                                        ftl = ft.norm()
-                                        if ftl > cap:
-                                            ft *= cap / ftl
-                                        f += ft
-                                    lo = ti.min(yc, yc - d[1])
-                                    hi = ti.max(yc, yc - d[1])
-                                    g = 0.0
-                                    if hi - lo > 1e-12:
-                                        g = ti.max(0.0, ti.min(hi, y2) - ti.max(lo, y1)) / (hi - lo)
-                                    elif y1 <= lo < y2:
-                                        g = 1.0
-                                    sig += g * f.outer_product(d)
-            self.a_temp[k] += temp
-            if ti.static(self.want_stress):
-                self.a_stress[k] += sig
-
-    @ti.kernel
-    def _sample_species(self):
+            vol = 0.0
+            mom = ti.Vector([0.0, 0.0, 0.0])
+            for s in range(self.S):
+                sv = 0.0
+                sm = ti.Vector([0.0, 0.0, 0.0])
+                sc = 0.0
+                for b in range(self.n_blocks):
+                    sv += self.p_vol[b, k, s]
+                    sm += self.p_mom[b, k, s]
+                    sc += self.p_count[b, k, s]
+                self.s_vol[k, s] = sv
+                self.s_mom[k, s] = sm
+                self.a_vol[k, s] += sv
+                self.a_mom[k, s] += sm
+                self.a_count[k, s] += sc
+                vol += sv
+                mom += sm
+            vm = ti.Vector([0.0, 0.0, 0.0])
+            if vol > 0.0:
+                vm = mom / vol
+            self.s_vmix[k] = vm
         for s in range(self.S):
             ysum = 0.0
             nsum = 0.0
             ket = 0.0
             ker = 0.0
-            for i in range(self.e.n):
-                if self.e.species[i] == s:
-                    ysum += self.e.x[i][1]
-                    nsum += 1.0
-                    ket += 0.5 * self.e.mass[s] * self.e.v[i].dot(self.e.v[i])
-                    ker += 0.5 / self.e.inv_inertia[s] * self.e.w[i].dot(self.e.w[i])
+            for b in range(self.n_blocks):
+                ysum += self.p_ysum[b, s]
+                nsum += self.p_n[b, s]
+                ket += self.p_ke_t[b, s]
+                ker += self.p_ke_r[b, s]
             if nsum > 0:
                 self.a_com[s] += ysum / nsum
             self.a_ke_t[s] += ket
             self.a_ke_r[s] += ker
+
+    @ti.func
+    def add_branch(self, b, f, d, yc):
+        """Add F (x) r over the strips the branch [yc - d_y, yc] crosses, each with the
+        fraction of the branch's y-extent inside it."""
+        lo = ti.min(yc, yc - d[1])
+        hi = ti.max(yc, yc - d[1])
+        if hi - lo > 1e-12:
+            k0 = ti.max(self.strip_of(lo), 0)
+            k1 = ti.min(self.strip_of(hi), self.n_strips - 1)
+            for k in range(k0, k1 + 1):
+                y1 = k * self.width
+                g = ti.max(0.0, ti.min(hi, y1 + self.width) - ti.max(lo, y1)) / (hi - lo)
+                if g > 0.0:
+                    self.p_stress[b, k] += g * f.outer_product(d)
+        else:
+            k = self.strip_of(lo)
+            if 0 <= k < self.n_strips:
+                self.p_stress[b, k] += f.outer_product(d)
+
+    @ti.kernel
+    def _partial_fluctuations(self, nbr: ti.template(), half: ti.template(),
+                              cf: ti.template(), wall_f: ti.template()):
+        for b in range(self.n_blocks):
+            for k in range(self.n_strips):
+                self.p_temp[b, k] = 0.0
+                self.p_stress[b, k] = ti.Matrix.zero(self.p_stress.dtype, 3, 3)
+            i0, i1 = self.block_range(b)
+            for i in range(i0, i1):
+                s = self.e.species[i]
+                Ri = self.e.radius[s]
+                xi_pos = self.e.x[i]
+                yc = xi_pos[1]
+                vi = self.e.v[i]
+                k0 = ti.max(self.strip_of(yc - Ri), 0)
+                k1 = ti.min(self.strip_of(yc + Ri), self.n_strips - 1)
+                for k in range(k0, k1 + 1):
+                    y1 = k * self.width
+                    V = self.slab_volume(yc, Ri, y1, y1 + self.width)
+                    if V > 0.0:
+                        dv = vi - self.s_vmix[k]
+                        self.p_temp[b, k] += V * dv.dot(dv)
+                        if ti.static(self.want_stress):
+                            frac = V / (4.0 / 3.0 * PI * Ri * Ri * Ri)
+                            self.p_stress[b, k] += frac * self.e.mass[s] * dv.outer_product(dv)
+                if ti.static(self.want_stress):
+                    # each pair once: the leading half of the row (j > i, base included)
+                    for c in range(half[i]):
+                        f = cf[i, c]
+                        if f.dot(f) > 0.0:
+                            j = nbr[i, c]
+                            xj = ti.Vector([0.0, 0.0, 0.0])
+                            if j < self.e.n:
+                                xj = self.e.x[j]
+                            else:
+                                xj = self.e.xb[j - self.e.n]
+                            d = self.e.min_image(xi_pos - xj)
+                            self.add_branch(b, f, d, yc)
+                    if ti.static(self.e.wall_force is not None):
+                        f = wall_f[i]
+                        if f.dot(f) > 0.0:
+                            self.add_branch(b, f, ti.Vector([0.0, yc, 0.0]), yc)
+
+    @ti.kernel
+    def _sum_fluctuations(self):
+        for k in range(self.n_strips):
+            temp = 0.0
+            sig = ti.Matrix.zero(self.a_stress.dtype, 3, 3)
+            for b in range(self.n_blocks):
+                temp += self.p_temp[b, k]
+                if ti.static(self.want_stress):
+                    sig += self.p_stress[b, k]
+            self.a_temp[k] += temp
+            if ti.static(self.want_stress):
+                self.a_stress[k] += sig
 
     @ti.kernel
     def _store_origin(self, o: ti.i32):
@@ -229,14 +295,31 @@ class StripReducer:
             self.o_strip[o, i] = int(ti.floor(yc / self.width))
 
     @ti.kernel
-    def _accumulate_msd(self, li: ti.i32, o: ti.i32):
-        for k in range(self.n_strips):
-            for i in range(self.e.n):
-                if self.o_strip[o, i] == k:
+    def _partial_msd(self, o: ti.i32):
+        for b in range(self.n_blocks):
+            for k in range(self.n_strips):
+                for s in range(self.S):
+                    self.p_msd[b, k, s] = 0.0
+                    self.p_msd_n[b, k, s] = 0.0
+            i0, i1 = self.block_range(b)
+            for i in range(i0, i1):
+                k = self.o_strip[o, i]
+                if 0 <= k < self.n_strips:
                     s = self.e.species[i]
                     dy = self.e.x[i][1] - self.o_y[o, i]
-                    self.a_msd[li, k, s] += dy * dy
-                    self.a_msd_n[li, k, s] += 1.0
+                    self.p_msd[b, k, s] += dy * dy
+                    self.p_msd_n[b, k, s] += 1.0
+
+    @ti.kernel
+    def _sum_msd(self, li: ti.i32):
+        for k, s in ti.ndrange(self.n_strips, self.S):
+            num = 0.0
+            den = 0.0
+            for b in range(self.n_blocks):
+                num += self.p_msd[b, k, s]
+                den += self.p_msd_n[b, k, s]
+            self.a_msd[li, k, s] += num
+            self.a_msd_n[li, k, s] += den
 
     @ti.kernel
     def _clear_msd(self):
@@ -255,11 +338,21 @@ class StripReducer:
     def sample(self):
         """Add one sample of the engine's current state to the window."""
         e = self.e
-        self._sample_volumes()
+        self._partial_volumes()
+        self._sum_volumes()
         if self.want_temperature or self.want_stress:
-            xi = e.nl.xi if e.friction else e.nl.nbr
-            self._sample_fluctuations(e.nl.nbr, e.nl.count, xi)
-        self._sample_species()
+            nl = e.nl
+            cf, wall_f = nl.nbr, nl.nbr  # placeholders when no stress is sampled
+            if self.want_stress:
+                if e.forces_recorded_at != e.step_count:
+                    raise RuntimeError(
+                        "the stress needs the contact forces of the step that produced this "
+                        "state: step the engine after building the reducer (or restoring)")
+                cf = nl.contact_force
+                if e.wall_force is not None:
+                    wall_f = e.wall_force
+            self._partial_fluctuations(nl.nbr, nl.half, cf, wall_f)
+            self._sum_fluctuations()
         if self.want_msd:
             # origin slots form a ring indexed by sample number; a lag of L samples pairs the
             # current state with the origin stored L samples ago
@@ -268,7 +361,8 @@ class StripReducer:
             self.origin_valid[t % self.n_origins] = True
             for li, L in enumerate(self.lag_samples):
                 if t - L >= 0 and self.origin_valid[(t - L) % self.n_origins]:
-                    self._accumulate_msd(li, (t - L) % self.n_origins)
+                    self._partial_msd((t - L) % self.n_origins)
+                    self._sum_msd(li)
             self.sample_index += 1
         self.n_samples += 1
 

@@ -5,10 +5,9 @@ from scipy.stats import spearmanr
 
 
 @pytest.fixture(scope="module")
-def chute(taichi_cpu):
+def chute(make_config):
     from taichi_chute import Simulation
-    from taichi_chute.config import Config
-    cfg = Config()
+    cfg = make_config()
     cfg.scene.box_x = cfg.scene.box_z = 10.0
     cfg.scene.n_particles = 2000
     cfg.scene.seed = 3

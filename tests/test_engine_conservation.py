@@ -17,7 +17,7 @@ def potential_energy(pos, box):
     return 0.5 * K_N * (delta ** 2).sum()
 
 
-def test_elastic_periodic_gas_conserves_energy_and_momentum(taichi_cpu):
+def test_elastic_periodic_gas_conserves_energy_and_momentum(taichi_arch):
     from taichi_chute.engine import Engine
     rng = np.random.default_rng(7)
     box = 8.0
@@ -53,12 +53,11 @@ def test_elastic_periodic_gas_conserves_energy_and_momentum(taichi_cpu):
     e.destroy()
 
 
-def test_same_seed_gives_identical_arrays(taichi_cpu):
+def test_same_seed_gives_identical_arrays(make_config):
     from taichi_chute import Simulation
-    from taichi_chute.config import Config
     out = []
     for _ in range(2):
-        cfg = Config()
+        cfg = make_config()
         cfg.scene.box_x = cfg.scene.box_z = 6.0
         cfg.scene.n_particles = 250
         cfg.scene.seed = 11
@@ -75,7 +74,7 @@ def test_same_seed_gives_identical_arrays(taichi_cpu):
     assert np.abs(a["nbr_xi"]).max() > 0  # friction history was exercised
 
 
-def test_different_seed_differs(taichi_cpu):
+def test_different_seed_differs(taichi_arch):
     from taichi_chute.scene import build_scene
     from taichi_chute.config import Config
     c1, c2 = Config(), Config()

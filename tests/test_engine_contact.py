@@ -13,7 +13,7 @@ def _tables(ratio, damping, mu=0.5):
 
 
 @pytest.fixture(scope="module")
-def pair_engine(taichi_cpu):
+def pair_engine(taichi_arch):
     from taichi_chute.engine import Engine
     t = _tables(1.0, "gamma")
     e = Engine([[3.0, 5.0, 3.0], [4.5, 5.0, 3.0]], [0, 1], t, 8.0, 8.0,
@@ -23,7 +23,7 @@ def pair_engine(taichi_cpu):
 
 
 @pytest.fixture(scope="module")
-def base_engine(taichi_cpu):
+def base_engine(taichi_arch):
     from taichi_chute.engine import Engine
     t = _tables(1.0, "gamma")
     e = Engine([[3.0, 2.0, 3.0]], [1], t, 8.0, 8.0, physics.choose_dt(t),
@@ -122,7 +122,7 @@ def test_dt_refused_with_limit():
 
 
 @pytest.fixture(scope="module")
-def wall_engine(taichi_cpu):
+def wall_engine(taichi_arch):
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], K_N, gamma_n=50.0, mu=0.5)
     e = Engine([[3.0, 0.5, 3.0]], [0], t, 8.0, 8.0, physics.choose_dt(t), flat_base=True)

@@ -48,7 +48,7 @@ def make_engine(pos, species, base, tables, capacity=0, gravity=0.0):
                   skin=SKIN, capacity=capacity, gravity=gravity, y_hi=7.0)
 
 
-def test_random_configuration_equals_brute_force(taichi_cpu, tables):
+def test_random_configuration_equals_brute_force(taichi_arch, tables):
     rng = np.random.default_rng(1)
     pos, base = random_scene(rng, 300, 60)
     e = make_engine(pos, rng.integers(0, 2, 300), base, tables)
@@ -65,7 +65,7 @@ def test_random_configuration_equals_brute_force(taichi_cpu, tables):
 
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 2 ** 31 - 1), n=st.integers(1, 250))
-def test_property_list_equals_brute_force(taichi_cpu, tables, seed, n):
+def test_property_list_equals_brute_force(taichi_arch, tables, seed, n):
     rng = np.random.default_rng(seed)
     pos, base = random_scene(rng, n, 20)
     e = make_engine(pos, rng.integers(0, 2, n), base, tables, capacity=40)
@@ -74,7 +74,7 @@ def test_property_list_equals_brute_force(taichi_cpu, tables, seed, n):
     e.destroy()
 
 
-def test_overflow_grows_and_never_drops(taichi_cpu, tables):
+def test_overflow_grows_and_never_drops(taichi_arch, tables):
     rng = np.random.default_rng(2)
     pos, base = random_scene(rng, 300, 60)
     e = make_engine(pos, rng.integers(0, 2, 300), base, tables, capacity=2)
@@ -84,7 +84,7 @@ def test_overflow_grows_and_never_drops(taichi_cpu, tables):
     e.destroy()
 
 
-def test_skin_list_stays_complete_while_moving(taichi_cpu, tables):
+def test_skin_list_stays_complete_while_moving(taichi_arch, tables):
     """Every touching pair is listed at every step; each rebuild equals the brute force."""
     rng = np.random.default_rng(3)
     # a dense gas: lattice with small random shifts and fast random velocities
@@ -111,7 +111,7 @@ def test_skin_list_stays_complete_while_moving(taichi_cpu, tables):
     e.destroy()
 
 
-def test_particle_far_above_surface_is_safe(taichi_cpu, tables):
+def test_particle_far_above_surface_is_safe(taichi_arch, tables):
     rng = np.random.default_rng(4)
     pos, base = random_scene(rng, 100, 30)
     pos[0] = [1.0, 1e4, 1.0]   # ejected far above the grid
@@ -124,7 +124,7 @@ def test_particle_far_above_surface_is_safe(taichi_cpu, tables):
     e.destroy()
 
 
-def test_spring_history_survives_rebuilds(taichi_cpu):
+def test_spring_history_survives_rebuilds(taichi_arch):
     """A sphere held by static friction on a base sphere: forced rebuilds change nothing."""
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], 2e5, mu=0.5)

@@ -29,7 +29,7 @@ def _engine(pos, species, velocities=None, base=None, box=4.0, theta=0.0, gravit
     return e
 
 
-def test_partial_volumes_sum_to_particle_volume(taichi_cpu):
+def test_partial_volumes_sum_to_particle_volume(taichi_arch):
     from taichi_chute.reduce import StripReducer
     rng = np.random.default_rng(0)
     n = 40
@@ -47,7 +47,7 @@ def test_partial_volumes_sum_to_particle_volume(taichi_cpu):
     e.destroy()
 
 
-def test_packing_fraction_and_counts_of_simple_cubic_lattice(taichi_cpu):
+def test_packing_fraction_and_counts_of_simple_cubic_lattice(taichi_arch):
     from taichi_chute.reduce import StripReducer
     g = np.stack(np.meshgrid(np.arange(4) + 0.5, np.arange(5) + 0.5, np.arange(4) + 0.5,
                              indexing="ij"), -1).reshape(-1, 3)
@@ -67,7 +67,7 @@ def test_packing_fraction_and_counts_of_simple_cubic_lattice(taichi_cpu):
     e.destroy()
 
 
-def test_volume_weighted_velocities(taichi_cpu):
+def test_volume_weighted_velocities(taichi_arch):
     from taichi_chute.reduce import StripReducer
     # two particles straddling the strip boundary y = 1 with different species and velocities
     pos = np.array([[1.0, 0.8, 1.0], [2.5, 1.5, 2.5], [1.0, 1.4, 3.0]])
@@ -100,11 +100,10 @@ def test_volume_weighted_velocities(taichi_cpu):
     e.destroy()
 
 
-def test_settled_bed_stress_balances_weight(taichi_cpu):
+def test_settled_bed_stress_balances_weight(make_config):
     from taichi_chute import Simulation
-    from taichi_chute.config import Config
     from taichi_chute.reduce import StripReducer
-    cfg = Config()
+    cfg = make_config()
     cfg.scene.box_x = cfg.scene.box_z = 8.0
     cfg.scene.n_particles = 450
     cfg.scene.seed = 5
