@@ -78,7 +78,6 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
     with Timer() as t_compile:
         sim.step(1)
         sim.engine.rebuild()
-        sim.step(1)
     sim.engine.set_state(positions=st["positions"], velocities=st["velocities"],
                          omegas=st["omegas"])
     times, rebuilds = [], []

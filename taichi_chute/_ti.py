@@ -99,13 +99,16 @@ def kernel_profile(clear: bool = True) -> dict:
     prog = impl.get_runtime().prog
     prog.sync_kernel_profiler()
     prog.update_kernel_profiler()
-    out: dict = {}
+    tasks: dict = {}
     for rec in prog.get_kernel_profiler_records():
         # records are per offloaded task: "<kernel>_c<id>_<n>_kernel_<k>_<kind>"
-        name = re.sub(r"_c\d+_\d+(_kernel_\d+_\w+)?$", "", rec.name)
-        row = out.setdefault(name, {"calls": 0, "total_ms": 0.0})
-        row["calls"] += 1
-        row["total_ms"] += float(rec.kernel_time)
+        m = re.match(r"(.*?)_c\d+_\d+(_kernel_\d+_\w+)?$", rec.name)
+        name, task = (m.group(1), m.group(2)) if m else (rec.name, "")
+        t = tasks.setdefault(name, {}).setdefault(task, [0, 0.0])
+        t[0] += 1
+        t[1] += float(rec.kernel_time)
+    out = {name: {"calls": max(c for c, _ in ts.values()),
+                  "total_ms": sum(ms for _, ms in ts.values())} for name, ts in tasks.items()}
     if clear:
         prog.clear_kernel_profiler()
     return out

@@ -10,11 +10,11 @@ from ._ti import real, ti
 
 
 @ti.func
-def pair_force(dx, r, rsum, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, mu, xi, dt,
+def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, mu, xi, dt,
                friction: ti.template(), track_energy: ti.template()):
-    """Force on i from a contact with j, its tangential part, the unit normal (j to i), the
-    updated tangential spring, the dissipation rate m_eff gamma_n v_n^2 - F_t . v_t and the
-    stored elastic energy. The torque on i is (-R_i n) x F_t.
+    """Force and torque on i from a contact with j, the force's tangential part, the unit
+    normal (j to i), the updated tangential spring, the dissipation rate
+    m_eff gamma_n v_n^2 - F_t . v_t and the stored elastic energy.
 
     dx = x_i - x_j (minimum image), r = |dx| < rsum, v_rel = v_i - v_j,
     spin_sum = R_i w_i + R_j w_j, so the contact-point slip is v_rel - spin_sum x n.
@@ -27,6 +27,7 @@ def pair_force(dx, r, rsum, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, 
     fn = k_n * delta - m_eff * gamma_n * vn
     force = fn * n
     ft = ti.Vector([0.0, 0.0, 0.0])
+    torque = ti.Vector([0.0, 0.0, 0.0])
     xi_new = ti.Vector([0.0, 0.0, 0.0])
     dissipation = 0.0
     elastic = 0.0
@@ -50,6 +51,7 @@ def pair_force(dx, r, rsum, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, 
             # the spring is reset to the length that produces the Coulomb force (sliding)
             xi_new = -(ft + m_eff * gamma_t * vt) / k_t
         force += ft
+        torque = (-R_i * n).cross(ft)
         if ti.static(track_energy):
             # power of the tangential force on the slip over the step: the midpoint of the
             # spring force before and after the step (the end value alone overcounts
@@ -60,4 +62,4 @@ def pair_force(dx, r, rsum, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, 
                 ft0 *= cap / ti.sqrt(ft0_len2)
             dissipation -= 0.5 * (ft + ft0).dot(vt)
             elastic += 0.5 * k_t * xi_new.dot(xi_new)
-    return force, ft, n, xi_new, dissipation, elastic
+    return force, torque, ft, n, xi_new, dissipation, elastic

@@ -318,8 +318,8 @@ class Engine:
             ft = ti.Vector([0.0, 0.0, 0.0])
             nrm = ti.Vector([0.0, 0.0, 0.0])
             h_new = ti.Vector([0.0, 0.0, 0.0])
-            fc, ft, nrm, h_new, dr, el = pair_force(
-                d, ti.sqrt(r2), rsum, vi - vj, spin, m_eff, gamma_n, self.k_n[None],
+            fc, tc, ft, nrm, h_new, dr, el = pair_force(
+                d, ti.sqrt(r2), rsum, Ri, vi - vj, spin, m_eff, gamma_n, self.k_n[None],
                 self.k_t[None], self.gamma_t[None], self.mu[None], h, self.dt[None],
                 self.friction, self.track_energy)
             if ti.static(self.friction):
@@ -327,8 +327,6 @@ class Engine:
                 if ti.static(lower):
                     # as the partner's row computes it: (R_i / R_j) (-R_j n_ji) x F_t,ji
                     tc = (Ri / Rj) * ((-Rj * (-nrm)).cross(-ft))
-                else:
-                    tc = (-Ri * nrm).cross(ft)
         else:
             if ti.static(self.friction):
                 xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
@@ -374,18 +372,19 @@ class Engine:
                         h = ti.Vector([0.0, 0.0, 0.0])
                         if ti.static(self.friction):
                             h = self.wall_xi[i]
+                        tc = ti.Vector([0.0, 0.0, 0.0])
                         ft = ti.Vector([0.0, 0.0, 0.0])
                         nrm = ti.Vector([0.0, 0.0, 0.0])
                         h_new = ti.Vector([0.0, 0.0, 0.0])
                         dr = 0.0
                         el = 0.0
-                        fc, ft, nrm, h_new, dr, el = pair_force(
-                            d, r, Ri, vi, Ri * wi, self.mass[si], self.gamma_nb[si],
+                        fc, tc, ft, nrm, h_new, dr, el = pair_force(
+                            d, r, Ri, Ri, vi, Ri * wi, self.mass[si], self.gamma_nb[si],
                             self.k_n[None], self.k_t[None], self.gamma_t[None], self.mu[None],
                             h, dt, self.friction, self.track_energy)
                         force += fc
+                        torque += tc
                         if ti.static(self.friction):
-                            torque += (-Ri * nrm).cross(ft)
                             self.wall_xi[i] = h_new
                         if ti.static(self.track_energy):
                             diss += dr

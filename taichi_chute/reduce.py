@@ -48,6 +48,7 @@ class StripReducer:
         self.lag_samples = [int(k) for k in msd_lag_samples]
         if self.want_stress:
             engine.enable_contact_force_record()
+        self.with_wall = bool(self.want_stress and engine.wall_force is not None)
         K, S, n = self.n_strips, self.S, engine.n
         self.n_blocks = max(1, -(-n // self.block_size))
         B = self.n_blocks
@@ -269,7 +270,7 @@ class StripReducer:
                                 xj = self.e.xb[j - self.e.n]
                             d = self.e.min_image(xi_pos - xj)
                             self.add_branch(b, f, d, yc)
-                    if ti.static(self.e.wall_force is not None):
+                    if ti.static(self.with_wall):
                         f = wall_f[i]
                         if f.dot(f) > 0.0:
                             self.add_branch(b, f, ti.Vector([0.0, yc, 0.0]), yc)

@@ -100,10 +100,14 @@ def test_volume_weighted_velocities(taichi_arch):
     e.destroy()
 
 
-def test_settled_bed_stress_balances_weight(make_config):
+@pytest.mark.parametrize("base", ["bumpy", "flat"])
+def test_settled_bed_stress_balances_weight(make_config, base):
+    """The stress of a bed at rest carries the weight above, down to the lowest strip (on a
+    flat base only the wall contacts carry it there)."""
     from taichi_chute import Simulation
     from taichi_chute.reduce import StripReducer
     cfg = make_config()
+    cfg.scene.base = base
     cfg.scene.box_x = cfg.scene.box_z = 8.0
     cfg.scene.n_particles = 450
     cfg.scene.seed = 5
