@@ -30,7 +30,8 @@ class Engine:
                  box_z: float, dt: float, base_positions=None, flat_base: bool = False,
                  theta_deg: float = 0.0, gravity: float = 1.0, skin: float = 0.3,
                  capacity: int = 0, y_hi=None, base_diameter: float = 1.0,
-                 track_energy: bool = False, record_contact_forces: bool = False):
+                 track_energy: bool = False, record_contact_forces: bool = False,
+                 slot_major: bool | None = None):
         positions = np.asarray(positions, float).reshape(-1, 3)
         species = np.asarray(species, np.int32).reshape(-1)
         if base_positions is None:
@@ -57,9 +58,12 @@ class Engine:
         # reduction needs them (they cost a store per pair)
         self.record_contact_forces = bool(record_contact_forces)
         self.forces_recorded_at = None
-        from ._ti import settings
-        arch = (settings() or {}).get("actual_arch", "x64")
-        self.slot_major = arch not in ("x64", "arm64")
+        # neighbour slots: rows contiguous on the CPU, slot k contiguous across particles on
+        # GPUs (coalesced loads); None picks by backend
+        if slot_major is None:
+            from ._ti import settings
+            slot_major = (settings() or {}).get("actual_arch", "x64") not in ("x64", "arm64")
+        self.slot_major = bool(slot_major)
         self.base_radius = 0.5 * float(base_diameter)
         self.gravity_magnitude = float(gravity)
         dmax = float(max(tables.diameter.max(), base_diameter))
