@@ -1,9 +1,10 @@
 """The contact law: linear spring-dashpot normal force, Coulomb-capped tangential spring.
 
 Written so that evaluating the pair (j, i) gives exactly the negated force and history of the
-pair (i, j) in IEEE arithmetic (every term is antisymmetric under n -> -n, v_rel -> -v_rel),
-which is what lets the engine gather forces over a full neighbour list without float atomics
-and still conserve momentum to round-off.
+pair (i, j) in IEEE arithmetic (every term is antisymmetric under n -> -n, v_rel -> -v_rel,
+xi -> -xi, given the same ``spin_sum`` operands in the same order), which is what lets the
+engine evaluate every pair from both sides over a full neighbour list, without float atomics,
+and still conserve momentum to round-off and keep the two history copies equal and opposite.
 """
 from ._ti import real, ti
 
@@ -11,8 +12,9 @@ from ._ti import real, ti
 @ti.func
 def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, mu, xi, dt,
                friction: ti.template(), track_energy: ti.template()):
-    """Force and torque on i from a contact with j, the updated tangential spring, the
-    dissipation rate m_eff gamma_n v_n^2 - F_t . v_t and the stored elastic energy.
+    """Force and torque on i from a contact with j, the force's tangential part, the unit
+    normal (j to i), the updated tangential spring, the dissipation rate
+    m_eff gamma_n v_n^2 - F_t . v_t and the stored elastic energy.
 
     dx = x_i - x_j (minimum image), r = |dx| < rsum, v_rel = v_i - v_j,
     spin_sum = R_i w_i + R_j w_j, so the contact-point slip is v_rel - spin_sum x n.
@@ -24,6 +26,7 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
     # analytic restitution and contact time exact and matches LAMMPS gran/hooke
     fn = k_n * delta - m_eff * gamma_n * vn
     force = fn * n
+    ft = ti.Vector([0.0, 0.0, 0.0])
     torque = ti.Vector([0.0, 0.0, 0.0])
     xi_new = ti.Vector([0.0, 0.0, 0.0])
     dissipation = 0.0
@@ -59,4 +62,4 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
                 ft0 *= cap / ti.sqrt(ft0_len2)
             dissipation -= 0.5 * (ft + ft0).dot(vt)
             elastic += 0.5 * k_t * xi_new.dot(xi_new)
-    return force, torque, xi_new, dissipation, elastic
+    return force, torque, ft, n, xi_new, dissipation, elastic

@@ -1,0 +1,148 @@
+"""The step loop: rebuilds decided on the device at the step a per-step host check would make
+them, two kernel launches per steady step, and the stress read from the forces the engine
+applied (flat-wall contacts included)."""
+import numpy as np
+import pytest
+
+from taichi_chute import physics
+
+
+def _falling_scene(make_config, n=300, seed=4):
+    from taichi_chute import Simulation
+    cfg = make_config()
+    cfg.scene.box_x = cfg.scene.box_z = 6.0
+    cfg.scene.n_particles = n
+    cfg.scene.seed = seed
+    return Simulation(cfg)
+
+
+@pytest.fixture(scope="module")
+def batches(make_config):
+    """The same falling bed stepped with the stale-list flag read every step, every 7 and
+    every 32 steps (the default)."""
+    from taichi_chute.engine import Engine
+    out = {}
+    default = Engine.check_every
+    try:
+        for every in (1, 7, 32):
+            Engine.check_every = every
+            sim = _falling_scene(make_config)
+            sim.step(1500)  # falling onto the base: many contacts, many rebuilds
+            sim.engine.set_theta(25.0)
+            sim.step(700)
+            out[every] = (sim.engine.get_state(history=True), sim.engine.rebuilds)
+            sim.close()
+    finally:
+        Engine.check_every = default
+    return out
+
+
+def test_rebuild_schedule_does_not_depend_on_how_often_the_host_looks(batches):
+    ref, rebuilds = batches[1]
+    assert rebuilds > 5
+    for every in (7, 32):
+        state, rb = batches[every]
+        assert rb == rebuilds, every
+        for k in ref:
+            np.testing.assert_array_equal(state[k], ref[k], err_msg=f"{k}, every {every}")
+
+
+def test_history_copies_are_exact_negatives(batches):
+    """Each pair's spring history is kept in both rows and evolves as exact negatives."""
+    s, _ = batches[32]
+    nbr, cnt, half, xi = s["nbr_nbr"], s["nbr_count"], s["nbr_half"], s["nbr_xi"]
+    n = len(cnt)
+    pairs = 0
+    for i in range(n):
+        for k in range(half[i]):
+            j = nbr[i, k]
+            if j >= n:
+                continue
+            m = list(nbr[j, :cnt[j]]).index(i)
+            assert m >= half[j]
+            np.testing.assert_array_equal(xi[j, m], -xi[i, k])
+            pairs += np.any(xi[i, k] != 0)
+    assert pairs > 3  # contacts really carried history
+
+
+def test_steady_steps_launch_two_kernels_each(taichi_arch):
+    """Steady stepping (no rebuild due) is two launches per step and nothing else."""
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0], [1.0], 2e5, mu=0.5)
+    grid = np.stack(np.meshgrid(np.arange(4) * 1.5 + 0.5, np.arange(3) * 1.5 + 1.0,
+                                np.arange(4) * 1.5 + 0.5, indexing="ij"), -1).reshape(-1, 3)
+    e = Engine(grid, np.zeros(len(grid), int), t, 6.0, 6.0, physics.choose_dt(t),
+               gravity=0.0, y_hi=6.0)
+    e.set_state(velocities=np.full((len(grid), 3), 0.01))
+    launches = []
+
+    def counting(name, fn):
+        def call(*a, **k):
+            launches.append(name)
+            return fn(*a, **k)
+        return call
+
+    for obj in (e, e.nl):
+        for name in dir(type(obj)):
+            attr = getattr(type(obj), name, None)
+            if getattr(attr, "_is_wrapped_kernel", False):
+                setattr(obj, name, counting(name, getattr(obj, name)))
+    rb0 = e.rebuilds
+    e.step(100)
+    assert e.rebuilds == rb0  # 100 steps at speed 0.017 stay inside skin/2
+    assert launches == ["_kick_drift", "_forces"] * 100
+    e.destroy()
+
+
+def test_stress_reads_the_applied_wall_force(taichi_arch):
+    """A sphere rolling on the flat wall: the strip stress is the wall force the engine
+    applied times the branch from the contact point, (0, y, 0)."""
+    from taichi_chute.engine import Engine
+    from taichi_chute.reduce import StripReducer
+    t = physics.build_tables([1.0], [1.0], 2e5, gamma_n=50.0, mu=0.5)
+    e = Engine([[3.0, 0.5, 3.0]], [0], t, 8.0, 8.0, physics.choose_dt(t), flat_base=True,
+               theta_deg=20.0)
+    r = StripReducer(e, n_strips=3, strip_width=1.0, fields=["stress"])
+    with pytest.raises(RuntimeError, match="step the engine"):
+        r.sample()
+    e.step(3000)  # on the wall, rolling
+    r.sample()
+    w = r.window(area=64.0)
+    s = e.get_state(history=True)
+    m = t.mass[0]
+    g = e.gravity.to_numpy()
+    wall = s["forces"][0] - m * g
+    y = s["positions"][0, 1]
+    assert wall[1] == pytest.approx(m * np.cos(np.radians(20.0)), rel=1e-3)
+    # rolling down the slope: friction F_t = (2/7) m g sin(theta) (up to the spring's ringing)
+    assert abs(wall[0]) == pytest.approx(2.0 / 7.0 * m * np.sin(np.radians(20.0)), rel=0.2)
+    # (no kinetic part: a lone particle moves with its strip's mixture velocity)
+    np.testing.assert_allclose(w["stress_yy"][0] * 64.0, wall[1] * y, rtol=1e-9)
+    np.testing.assert_allclose(w["stress_xy"][0] * 64.0, wall[0] * y, rtol=1e-9)
+    assert w["stress_yy"][1] == 0.0
+    r.destroy()
+    e.destroy()
+
+
+def test_gpu_slot_layout_gives_the_same_trajectory(taichi_arch):
+    """The slot-major neighbour layout (GPUs: coalesced loads of slot k across particles)
+    changes where entries live, not what is computed."""
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
+    rng = np.random.default_rng(5)
+    grid = np.stack(np.meshgrid(np.arange(4) * 1.2 + 0.5, np.arange(5) * 1.2 + 1.0,
+                                np.arange(4) * 1.2 + 0.5, indexing="ij"), -1).reshape(-1, 3)
+    base = np.stack(np.meshgrid(np.arange(6) + 0.5, [0.0], np.arange(6) + 0.5,
+                                indexing="ij"), -1).reshape(-1, 3)
+    out = []
+    for slot_major in (False, True):
+        e = Engine(grid, rng.integers(0, 2, len(grid)) * 0 + np.arange(len(grid)) % 2, t,
+                   6.0, 6.0, physics.choose_dt(t), base_positions=base, y_hi=8.0,
+                   slot_major=slot_major)
+        assert e.nl.slot_major == slot_major
+        e.step(2500)
+        out.append(e.get_state(history=True))
+        e.destroy()
+    assert out[0]["nbr_count"].sum() > 0
+    for k in out[0]:
+        np.testing.assert_array_equal(out[0][k], out[1][k], err_msg=k)
