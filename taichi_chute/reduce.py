@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from ._ti import np_real, ti
+from .resources import REDUCTION_BLOCK_SIZE
 
 PI = math.pi
 
@@ -33,7 +34,7 @@ PI = math.pi
 class StripReducer:
     #: particles per block: enough blocks to fill a GPU's threads at the study's sizes, few
     #: enough that adding the partials stays small next to the particle pass
-    block_size = 64
+    block_size = REDUCTION_BLOCK_SIZE
 
     def __init__(self, engine, n_strips: int, strip_width: float, fields, msd_lag_samples=()):
         self.e = engine

@@ -31,6 +31,10 @@ PROCESS_BASE_BYTES = 300 * 2 ** 20
 _I32 = 4
 
 
+#: particles per block of the strip reductions (StripReducer.block_size reads it)
+REDUCTION_BLOCK_SIZE = 64
+
+
 def _real_bytes(cfg: Config) -> int:
     return 8 if cfg.engine.precision == "f64" else 4
 
@@ -71,14 +75,26 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
     C = neighbor_capacity(cfg)
     friction = cfg.contact.friction > 0
     flat = cfg.scene.base == "flat"
-    # x, v, w, f, tq, x_ref (3 reals each) and species; a frictional flat wall keeps a spring
-    particles = n * (6 * 3 * R + _I32) + (n * 3 * R if flat and friction else 0) + nb * 3 * R
-    # nbr, nbr_old, rev (int32) and pair_force, pair_torque_j (3 reals) per slot; xi, xi_old
-    # (3 reals) per slot with friction; count, count_old, half per row; two ints per item
-    slots = n * C * (3 * _I32 + 2 * 3 * R + (2 * 3 * R if friction else 0))
+    stress = "stress" in cfg.sampling.fields
+    # x, v, w, f, tq, x_ref and the half-step v, w the force pass reads (3 reals each) and
+    # species; a frictional flat wall keeps a spring, and the stress records its force
+    particles = (n * (8 * 3 * R + _I32) + (n * 3 * R if flat and friction else 0)
+                 + (n * 3 * R if flat and stress else 0) + nb * 3 * R)
+    # nbr, nbr_old (int32) per slot; xi, xi_old (3 reals) per slot with friction; the applied
+    # contact force (3 reals) per slot when the stress is sampled; count, count_old, half per
+    # row; two ints per cell item
+    slots = n * C * (2 * _I32 + (2 * 3 * R if friction else 0) + (3 * R if stress else 0))
     rows = n * 3 * _I32 + (n + nb) * 2 * _I32
     reducer = msd_origins(cfg) * n * (R + _I32)
-    return {"particles": particles, "neighbor_list": slots + rows, "msd_origins": reducer}
+    # the strip reductions' per-block partial sums (StripReducer.block_size particles a block):
+    # per (block, strip, species) volume, momentum, count; per (block, species) centre-of-mass
+    # and energy sums; per (block, strip) temperature and stress; MSD sums when asked for
+    from .run import n_strips_for  # local: run imports this module
+    blocks = max(1, -(-n // REDUCTION_BLOCK_SIZE))
+    K, S = n_strips_for(cfg), len(cfg.scene.species)
+    per_block = (K * S * 5 + S * 4 + K * 10 + (K * S * 2 if "msd" in cfg.sampling.fields else 0))
+    return {"particles": particles, "neighbor_list": slots + rows, "msd_origins": reducer,
+            "reduction_blocks": blocks * per_block * R}
 
 
 def host_bytes(cfg: Config, n_base: Optional[int] = None) -> int:
