@@ -66,6 +66,7 @@ SEP_WINDOW = (20.0, 600.0)     # segregation rate and S_D: after the dilation at
 D_START = 100.0                # D_avg: developed flow only
 PROFILE_SPAN = 100.0           # last-window profiles: the final 100 time units
 BULK_PHI = 0.3                 # strips counted as the dense layer
+REPLICATES = 3                 # seeds per setting in the sweep file
 
 
 def _setting_of(run_name: str):
@@ -456,12 +457,23 @@ def cmd_analyse(args) -> int:
               "definitions": __doc__.split("``python benchmarks/segregation_error.py analyse``")[1]
               .strip()}
     os.makedirs(OUT, exist_ok=True)
-    _write_json(os.path.join(OUT, "segregation_error.json"), result)
     md = _md(rows, floor_note)
     from taichi_chute.io import write_text_atomic
+    n_taichi = sum(len(v) for k, v in per.items() if k != "lammps_ref")
+    n_planned = REPLICATES * (len(SETTINGS) - 1)
+    n_lammps = len(per.get("lammps_ref", []))
+    status = ""
+    if n_taichi < n_planned or n_lammps < REPLICATES:
+        status = (f"**Partial: {n_taichi} of {n_planned} Taichi runs and {n_lammps} of "
+                  f"{REPLICATES} LAMMPS runs have finished** (`run` resumes the rest); a setting "
+                  "with fewer replicates than the reference's three has no noise floor of its "
+                  "own yet.\n\n")
+    result["finished_runs"] = {"taichi": n_taichi, "taichi_planned": n_planned,
+                               "lammps": n_lammps, "lammps_planned": REPLICATES}
+    _write_json(os.path.join(OUT, "segregation_error.json"), result)
     write_text_atomic(os.path.join(OUT, "segregation_error.md"),
                       "# Speed against error on segregation (benchmarks/segregation_error.py)\n\n"
-                      + md)
+                      + status + md)
     _plot(per, os.path.join(OUT, "segregation_error.png"))
     print(md)
     return 0
