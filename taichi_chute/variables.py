@@ -28,26 +28,16 @@ _TS = ("time", "species")
 VARIABLES: Dict[str, Tuple[Tuple[str, ...], str, str]] = {
     "packing_fraction": (_TYS, "1", "packing fraction of the species in the strip"),
     "particle_count": (_TYS, "1", "mean number of particle centres of the species in the strip"),
-    "velocity_x": (_TYS, "sqrt(g d)", "volume-weighted mean x velocity of the species"),
-    "velocity_y": (_TYS, "sqrt(g d)", "volume-weighted mean y velocity of the species"),
-    "velocity_z": (_TYS, "sqrt(g d)", "volume-weighted mean z velocity of the species"),
-    "mixture_velocity_x": (_TY, "sqrt(g d)", "volume-weighted mean x velocity of all particles"),
-    "mixture_velocity_y": (_TY, "sqrt(g d)", "volume-weighted mean y velocity of all particles"),
-    "mixture_velocity_z": (_TY, "sqrt(g d)", "volume-weighted mean z velocity of all particles"),
+    **{f"velocity_{c}": (_TYS, "sqrt(g d)", f"volume-weighted mean {c} velocity of the species")
+       for c in "xyz"},
+    **{f"mixture_velocity_{c}": (_TY, "sqrt(g d)",
+                                 f"volume-weighted mean {c} velocity of all particles")
+       for c in "xyz"},
     "granular_temperature": (_TY, "g d", "granular temperature, one third of the volume-weighted "
                                          "mean squared velocity fluctuation"),
-    "stress_xx": (_TY, "m g / d^2", "stress tensor xx component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_yy": (_TY, "m g / d^2", "stress tensor yy component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_zz": (_TY, "m g / d^2", "stress tensor zz component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_xy": (_TY, "m g / d^2", "stress tensor xy component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_xz": (_TY, "m g / d^2", "stress tensor xz component, kinetic + contact, "
-                                   "compressive positive"),
-    "stress_yz": (_TY, "m g / d^2", "stress tensor yz component, kinetic + contact, "
-                                   "compressive positive"),
+    **{f"stress_{c}": (_TY, "m g / d^2", f"stress tensor {c} component, kinetic + contact, "
+                                         "compressive positive")
+       for c in ("xx", "yy", "zz", "xy", "xz", "yz")},
     "center_of_mass_y": (_TS, "d", "mean centre height of the species"),
     "kinetic_energy_translational": (_TS, "m g d", "total translational kinetic energy of "
                                                   "the species"),
