@@ -170,15 +170,20 @@ def parse_log(text: str) -> dict:
 # input writing
 
 
-def _write_data(path: Path, flow_x, flow_v, flow_w, flow_m, base_x, box_x, box_z, ylo, yhi):
+def _write_data(path: Path, flow_x, flow_v, flow_w, flow_m, base_x, box_x, box_z, ylo, yhi,
+                flow_types=None):
+    """``flow_types`` (1-based, one per flowing atom; default all 1) lets a caller give each
+    species its own type for per-species groups; the base is the next type after them."""
     n_f, n_b = len(flow_x), len(base_x)
+    types = np.ones(n_f, int) if flow_types is None else np.asarray(flow_types, int)
+    base_type = int(types.max()) + 1 if n_f else 1
     # The base's mass never enters: LAMMPS uses the flowing partner's mass against a frozen
     # particle, and frozen particles are not integrated. Density 1 just keeps rmass > 0.
     lines = [
-        "taichi-chute scene for LAMMPS (diameter 1 spheres; type 1 flowing, type 2 frozen base)",
+        "taichi-chute scene for LAMMPS (diameter 1 spheres; flowing types first, frozen base last)",
         "",
         f"{n_f + n_b} atoms",
-        "2 atom types",
+        f"{base_type} atom types",
         "",
         f"0 {box_x!r} xlo xhi",
         f"{ylo!r} {yhi!r} ylo yhi",
@@ -190,9 +195,9 @@ def _write_data(path: Path, flow_x, flow_v, flow_w, flow_m, base_x, box_x, box_z
     fmt = "%d %d 1 %.17g %.17g %.17g %.17g"
     rho = flow_m / SPHERE_VOLUME_D1
     for i in range(n_f):
-        lines.append(fmt % (i + 1, 1, rho[i], *flow_x[i]))
+        lines.append(fmt % (i + 1, types[i], rho[i], *flow_x[i]))
     for k in range(n_b):
-        lines.append(fmt % (n_f + k + 1, 2, 1.0 / SPHERE_VOLUME_D1, *base_x[k]))
+        lines.append(fmt % (n_f + k + 1, base_type, 1.0 / SPHERE_VOLUME_D1, *base_x[k]))
     lines += ["", "Velocities", ""]
     vfmt = "%d %.17g %.17g %.17g %.17g %.17g %.17g"
     for i in range(n_f):

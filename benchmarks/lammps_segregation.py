@@ -37,7 +37,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 sys.path.insert(0, REPO)
 
-from benchmarks.lammps_peer import SPHERE_VOLUME_D1, lammps_executable, parse_log  # noqa: E402
+from benchmarks.lammps_peer import _write_data, lammps_executable, parse_log  # noqa: E402
 
 SWEEP = os.path.join(REPO, "runs", "sweeps", "segregation_error.toml")
 COM_FILE = "com.txt"
@@ -54,27 +54,6 @@ def reference_config(seed: int):
     ref = [r for r in sweep.runs if r.name.startswith("ref_s")][0].config
     ref.scene.seed = int(seed)
     return ref
-
-
-def _write_data(path: Path, arrays, masses, box_x, box_z, ylo, yhi):
-    x, v, sp, b = arrays.positions, arrays.velocities, arrays.species, arrays.base_positions
-    n, nb, n_types = len(x), len(b), len(masses) + 1
-    lines = ["taichi-chute scene for LAMMPS (types 1..S flowing species, S+1 frozen base)", "",
-             f"{n + nb} atoms", f"{n_types} atom types", "",
-             f"0 {box_x!r} xlo xhi", f"{ylo!r} {yhi!r} ylo yhi", f"0 {box_z!r} zlo zhi", "",
-             "Atoms # sphere", ""]
-    for i in range(n):
-        rho = masses[sp[i]] / SPHERE_VOLUME_D1
-        lines.append("%d %d 1 %.17g %.17g %.17g %.17g" % (i + 1, sp[i] + 1, rho, *x[i]))
-    for k in range(nb):
-        lines.append("%d %d 1 %.17g %.17g %.17g %.17g" % (n + k + 1, n_types,
-                                                          1.0 / SPHERE_VOLUME_D1, *b[k]))
-    lines += ["", "Velocities", ""]
-    for i in range(n):
-        lines.append("%d %.17g %.17g %.17g 0 0 0" % (i + 1, *v[i]))
-    for k in range(nb):
-        lines.append("%d 0 0 0 0 0 0" % (n + k + 1))
-    path.write_text("\n".join(lines) + "\n")
 
 
 def _script(cfg, t, dt, species, *, resume_from=None, data_file="scene.data"):
@@ -153,8 +132,11 @@ def run_seed(seed: int, root: str, cores: int, overrides=()) -> dict:
     if resume is None:
         arrays = build_scene(cfg.scene, np.random.default_rng(cfg.scene.seed))
         ally = np.concatenate([arrays.positions[:, 1], arrays.base_positions[:, 1]])
-        _write_data(wd / "scene.data", arrays, t.mass, cfg.scene.box_x, cfg.scene.box_z,
-                    float(ally.min()) - 1.0, float(ally.max()) + 1.0)
+        _write_data(wd / "scene.data", arrays.positions, arrays.velocities,
+                    np.zeros_like(arrays.positions), t.mass[arrays.species],
+                    arrays.base_positions, cfg.scene.box_x, cfg.scene.box_z,
+                    float(ally.min()) - 1.0, float(ally.max()) + 1.0,
+                    flow_types=arrays.species + 1)
         for f in (wd / COM_FILE,):
             if f.exists():
                 f.unlink()
