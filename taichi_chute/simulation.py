@@ -14,7 +14,7 @@ import numpy as np
 
 from . import physics
 from . import _ti
-from .config import Config, validate
+from .config import Config, pair_tables, validate
 from .scene import build_scene
 
 
@@ -32,11 +32,9 @@ class Simulation:
         # validate returns a copy, so later edits to ``config`` do not reach this simulation
         self.config = validate(config if config is not None else Config())
         cfg = self.config
-        sc, ct = cfg.scene, cfg.contact
+        sc = cfg.scene
         self.species_names = [s.name for s in sc.species]
-        self.tables = physics.build_tables(
-            [s.density for s in sc.species], [s.diameter for s in sc.species], ct.k_n, ct.k_t,
-            ct.damping, ct.gamma_n, ct.restitution, ct.gamma_t, ct.friction, ct.softening)
+        self.tables = pair_tables(cfg)  # the same tables the config was validated with
         self.dt = physics.choose_dt(self.tables, cfg.time.dt, cfg.time.steps_per_contact)
         self.settings = _ti.init(cfg.engine.arch, cfg.engine.precision, cfg.engine.threads)
         from .engine import Engine  # compiles nothing yet, but needs taichi initialised
