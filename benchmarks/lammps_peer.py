@@ -208,9 +208,13 @@ def _write_data(path: Path, flow_x, flow_v, flow_w, flow_m, base_x, box_x, box_z
 
 
 def _input_script(*, data_file, dump_file, theta_deg, k_n, k_t, gamma_n, gamma_t, mu, dt,
-                  n_steps, warmup_steps, skin, gravity, exclude_base_pairs, newton, has_base):
+                  n_steps, warmup_steps, skin, gravity, exclude_base_pairs, newton, has_base,
+                  pair_lines=None):
     th = math.radians(theta_deg)
     dampflag = 1 if gamma_t > 0 else 0
+    pair = list(pair_lines) if pair_lines else [
+        f"pair_style gran/hooke/history {k_n!r} {k_t!r} {gamma_n!r} {gamma_t!r} {mu!r} "
+        f"{dampflag}", "pair_coeff * *"]
     s = [
         "units lj",
         "atom_style sphere",
@@ -224,8 +228,7 @@ def _input_script(*, data_file, dump_file, theta_deg, k_n, k_t, gamma_n, gamma_t
         # Ghosts need velocities for the dashpot and the shear history update.
         "comm_modify vel yes",
         f"read_data {data_file}",
-        f"pair_style gran/hooke/history {k_n!r} {k_t!r} {gamma_n!r} {gamma_t!r} {mu!r} {dampflag}",
-        "pair_coeff * *",
+        *pair,
         f"neighbor {skin!r} bin",
         "neigh_modify delay 0 every 1 check yes",
         f"timestep {dt!r}",
@@ -273,7 +276,7 @@ def run_lammps_chute(base_positions, positions, velocities, omegas, masses_per_p
                      box_x, box_z, theta_deg, k_n, k_t, gamma_n, gamma_t, mu, dt, n_steps,
                      cores=2, skin=0.2, workdir=None, y_top=None, *, gravity=True,
                      warmup_steps=200, exclude_base_pairs=True, newton="off", bind=True,
-                     timeout_s=None) -> dict:
+                     timeout_s=None, pair_lines=None) -> dict:
     """Run the scene in LAMMPS for ``warmup_steps`` untimed + ``n_steps`` timed steps.
 
     Arrays: positions/velocities/omegas (N, 3), masses_per_particle (N,), base_positions
@@ -287,6 +290,8 @@ def run_lammps_chute(base_positions, positions, velocities, omegas, masses_per_p
     timed run only (LAMMPS's loop time excludes setup):
     'steps_per_s' = n_steps / loop_time, 'matom_steps_per_s' = steps_per_s * N_flowing / 1e6
     (LAMMPS's own figure counts the base too: 'matom_steps_per_s_all_printed').
+    ``pair_lines`` replaces the gran/hooke/history pair style and its coefficients (e.g.
+    ``pair_style granular`` with a Hertz-Mindlin ``pair_coeff``); k_n ... mu are then unused.
     """
     exe = lammps_executable()
     if exe is None or exe["mpirun"] is None:
@@ -332,7 +337,7 @@ def run_lammps_chute(base_positions, positions, velocities, omegas, masses_per_p
         k_n=float(k_n), k_t=float(k_t), gamma_n=float(gamma_n), gamma_t=float(gamma_t),
         mu=float(mu), dt=float(dt), n_steps=n_steps, warmup_steps=warmup_steps,
         skin=float(skin), gravity=gravity, exclude_base_pairs=exclude_base_pairs,
-        newton=newton, has_base=len(b) > 0))
+        newton=newton, has_base=len(b) > 0, pair_lines=pair_lines))
 
     cmd = [exe["mpirun"], "-np", str(cores)]
     if bind:

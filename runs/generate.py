@@ -49,7 +49,12 @@ NOTES = {"default.toml": (
     "# DEMO (what `python -m taichi_chute.run` runs with no CONFIG): rho 3 50/50 at 25 degrees,\n"
     "# half the study's depth, the study's material softened tenfold (contact.softening keeps\n"
     "# every pair's restitution; dt = t_c/20), 200 time units: ~2-3 min on 2 cores. The flow\n"
-    "# levels off and segregation starts; study runs are under runs/binary/ etc.\n")}
+    "# levels off and segregation starts; study runs are under runs/binary/ etc.\n"),
+    "hertz_mindlin.toml": (
+    "# The study's rho 3, f_L 0.5, 25 degree scene with the Hertz-Mindlin law instead of the\n"
+    "# linear spring-dashpot: E = 1e7, nu = 0.3, restitution 0.88 for every pair (Tsuji-form\n"
+    "# damping, the same at any impact speed), Mindlin tangential spring, mu 0.5. See\n"
+    "# docs/physics.md; `--dry-run` prints every pair's contact time.\n")}
 
 
 def _num(x: float) -> str:
@@ -91,6 +96,8 @@ def scenes() -> dict:
         out[rel] = (sp, 25.0, "mixed")
     # the `fast` preset: softer contacts with the same restitution, dt = t_c/20
     out["fast.toml"] = (binary(3.0, 0.5), 25.0, "mixed")
+    # the same scene with the Hertz-Mindlin law (restitution 0.88 for every pair)
+    out["hertz_mindlin.toml"] = (binary(3.0, 0.5), 25.0, "mixed")
     result = {"default.toml": copy.deepcopy(DEFAULT_SCENE)}
     for seed, (rel, (sp, theta, arr)) in enumerate(out.items(), start=1):
         result[rel] = _scene(rel, sp, theta, arr, seed)
@@ -100,6 +107,7 @@ def scenes() -> dict:
     result["fast.toml"]["contact"] = dict(result["fast.toml"].get("contact", {}), softening=10.0)
     result["fast.toml"]["time"] = dict(result["fast.toml"].get("time", {}),
                                        steps_per_contact=20.0)
+    result["hertz_mindlin.toml"]["contact"] = dict(model="hertz_mindlin", restitution=0.88)
     return result
 
 

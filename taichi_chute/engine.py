@@ -18,7 +18,7 @@ import numpy as np
 
 from . import physics
 from ._ti import np_real, real, ti
-from .contact import pair_force
+from .contact import law_for
 from .neighbors import NeighborList
 
 
@@ -102,12 +102,9 @@ class Engine:
         self.radius = ti.field(R)
         self.inv_mass = ti.field(R)
         self.inv_inertia = ti.field(R)
-        self.gamma_nb = ti.field(R)
-        fb.dense(ti.i, S).place(self.mass, self.radius, self.inv_mass, self.inv_inertia,
-                                self.gamma_nb)
-        self.gamma_n = ti.field(R)
-        self.m_eff = ti.field(R)
-        fb.dense(ti.ij, (S, S)).place(self.gamma_n, self.m_eff)
+        fb.dense(ti.i, S).place(self.mass, self.radius, self.inv_mass, self.inv_inertia)
+        # the contact law is compiled in: its parameter fields and its force function
+        self.law = law_for(tables)(S, fb)
         self.wall_xi = None
         if self.flat_base and self.friction:
             self.wall_xi = ti.Vector.field(3, R)
@@ -117,11 +114,6 @@ class Engine:
             self.wall_force = ti.Vector.field(3, R)
             fb.dense(ti.i, n1).place(self.wall_force)
         self.gravity = ti.Vector.field(3, R, shape=())
-        # the contact law's scalars and the time step, by name (set_tables, set_dt)
-        self.k_n = ti.field(R, shape=())
-        self.k_t = ti.field(R, shape=())
-        self.gamma_t = ti.field(R, shape=())
-        self.mu = ti.field(R, shape=())
         self.dt = ti.field(R, shape=())
         # step (in the current batch) at which the list went stale, -1 while valid; halted: the
         # force pass saw it stale and the remaining steps of the batch hold
@@ -182,6 +174,8 @@ class Engine:
             raise ValueError("species count is fixed when the engine is built")
         if (t.mu > 0.0) != self.friction:
             raise ValueError("friction on/off is compiled in; build a new engine to change it")
+        if law_for(t) is not type(self.law):
+            raise ValueError("the contact model is compiled in; build a new engine to change it")
         self.tables = t
         R = np_real()
         self.mass.from_numpy(t.mass.astype(R))
@@ -189,22 +183,11 @@ class Engine:
         self.inv_mass.from_numpy((1.0 / t.mass).astype(R))
         inertia = 0.4 * t.mass * (0.5 * t.diameter) ** 2
         self.inv_inertia.from_numpy((1.0 / inertia).astype(R))
-        self.gamma_nb.from_numpy(t.gamma_n_base.astype(R))
-        self.gamma_n.from_numpy(t.gamma_n.astype(R))
-        self.m_eff.from_numpy(t.m_eff.astype(R))
-        self._params_to_device()
-
-    def _params_to_device(self):
-        t = self.tables
-        self.k_n[None] = t.k_n
-        self.k_t[None] = t.k_t
-        self.gamma_t[None] = t.gamma_t
-        self.mu[None] = t.mu
-        self.dt[None] = self.dt_value
+        self.law.load(t, self.base_radius)
 
     def set_dt(self, dt: float):
         self.dt_value = float(dt)
-        self._params_to_device()
+        self.dt[None] = self.dt_value
 
     def set_theta(self, theta_deg: float):
         th = math.radians(theta_deg)
@@ -304,13 +287,11 @@ class Engine:
         if r2 < rsum * rsum:
             vj = ti.Vector([0.0, 0.0, 0.0])
             wj = ti.Vector([0.0, 0.0, 0.0])
-            m_eff = self.mass[si]
-            gamma_n = self.gamma_nb[si]
+            pj = self.n_species  # the law's column for a fixed base particle
             if flowing:
                 vj = self.v_half[j]
                 wj = self.w_half[j]
-                m_eff = self.m_eff[si, sj]
-                gamma_n = self.gamma_n[si, sj]
+                pj = sj
             h = ti.Vector([0.0, 0.0, 0.0])
             if ti.static(self.friction):
                 h = xi[i, k]
@@ -322,9 +303,8 @@ class Engine:
             ft = ti.Vector([0.0, 0.0, 0.0])
             nrm = ti.Vector([0.0, 0.0, 0.0])
             h_new = ti.Vector([0.0, 0.0, 0.0])
-            fc, tc, ft, nrm, h_new, dr, el = pair_force(
-                d, ti.sqrt(r2), rsum, Ri, vi - vj, spin, m_eff, gamma_n, self.k_n[None],
-                self.k_t[None], self.gamma_t[None], self.mu[None], h, self.dt[None],
+            fc, tc, ft, nrm, h_new, dr, el = self.law.force(
+                d, ti.sqrt(r2), rsum, Ri, vi - vj, spin, si, pj, h, self.dt[None],
                 self.friction, self.track_energy)
             if ti.static(self.friction):
                 xi[i, k] = h_new
@@ -382,10 +362,10 @@ class Engine:
                         h_new = ti.Vector([0.0, 0.0, 0.0])
                         dr = 0.0
                         el = 0.0
-                        fc, tc, ft, nrm, h_new, dr, el = pair_force(
-                            d, r, Ri, Ri, vi, Ri * wi, self.mass[si], self.gamma_nb[si],
-                            self.k_n[None], self.k_t[None], self.gamma_t[None], self.mu[None],
-                            h, dt, self.friction, self.track_energy)
+                        # the law's column S + 1: the flat wall
+                        fc, tc, ft, nrm, h_new, dr, el = self.law.force(
+                            d, r, Ri, Ri, vi, Ri * wi, si, self.n_species + 1, h, dt,
+                            self.friction, self.track_energy)
                         force += fc
                         torque += tc
                         if ti.static(self.friction):

@@ -28,6 +28,7 @@ class PairTables:
     k_t: float
     gamma_t: float
     mu: float
+    model: str = "linear"
 
     @property
     def n_species(self) -> int:
@@ -102,7 +103,10 @@ def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=5
                       gamma_t=float(gamma_t), mu=float(mu))
 
 
-def shortest_contact_time(t: PairTables, with_base: bool = True) -> float:
+def shortest_contact_time(t, with_base: bool = True) -> float:
+    """The lightest pair's contact time (any contact law's tables)."""
+    if t.model != "linear":
+        return t.shortest_contact_time(with_base)
     tc = contact_time(t.k_n, t.m_eff, t.gamma_n).min()
     if with_base:
         tc = min(tc, contact_time(t.k_n, t.mass, t.gamma_n_base).min())
@@ -110,7 +114,7 @@ def shortest_contact_time(t: PairTables, with_base: bool = True) -> float:
     return float(tc)
 
 
-def choose_dt(t: PairTables, dt=None, steps_per_contact: float = 50.0) -> float:
+def choose_dt(t, dt=None, steps_per_contact: float = 50.0) -> float:
     """dt = t_c/N of the lightest pair by default; refuse an unstable or under-resolved dt."""
     tc = shortest_contact_time(t)
     if steps_per_contact < MIN_STEPS_PER_CONTACT:

@@ -172,6 +172,20 @@ def resolve_pairs(cfg: Config) -> List[Dict[str, Any]]:
     t = pair_tables(cfg)
     names = [s.name for s in cfg.scene.species]
     rows = []
+    if t.model == "hertz_mindlin":
+        def hrow(name, m_eff, r_eff):
+            return {"pair": name, "m_eff": float(m_eff), "r_eff": float(r_eff),
+                    "E_star": t.e_star, "G_star": t.g_star, "damping_alpha": t.alpha,
+                    "tangential_damping": t.tangential_damping,
+                    "restitution": t.restitution,
+                    "contact_time": float(t.contact_time(m_eff, r_eff)),
+                    "impact_velocity": t.impact_velocity}
+        for i in range(len(names)):
+            for j in range(i, len(names)):
+                rows.append(hrow(f"{names[i]}-{names[j]}", t.m_eff[i, j], t.r_eff[i, j]))
+        for i in range(len(names)):
+            rows.append(hrow(f"{names[i]}-base", t.mass[i], t.base_r_eff()[i]))
+        return rows
 
     def row(name, m_eff, gamma_n):
         return {"pair": name, "m_eff": float(m_eff), "k_n": t.k_n, "k_t": t.k_t,
@@ -196,10 +210,12 @@ def resolve(cfg: Config) -> Dict[str, Any]:
         "dt": default_dt(cfg),
         "steps_per_contact": (cfg.time.steps_per_contact if cfg.time.dt is None
                               else physics.shortest_contact_time(t) / cfg.time.dt),
+        "model": ct.model,
         "pairs": resolve_pairs(cfg),
-        "damping": ct.damping,
         "friction": t.mu,
     }
+    if ct.model == "linear":
+        out["damping"] = ct.damping
     if hasattr(ct, "softening"):
         out["softening"] = float(getattr(ct, "softening", 1.0))
     out.update({

@@ -13,15 +13,16 @@ lightest particle, time in sqrt(d/g).
 from .coerce import config_to_dict
 from .loading import config_from_dict, load_config, validate
 from .overrides import apply_overrides
-from .schema import (ARCHS, ARRANGEMENTS, BASE_KINDS, DAMPING_CONVENTIONS, DEFAULT_SCENE,
-                     INACTIVE_CONTACT_KEYS, PRECISIONS, SAMPLING_FIELDS, SECTIONS, Config,
-                     ConfigError, ContactConfig, EngineConfig, OutputConfig, SamplingConfig,
-                     SceneConfig, Species, TimeConfig)
+from .schema import (ARCHS, ARRANGEMENTS, BASE_KINDS, CONTACT_MODELS, DAMPING_CONVENTIONS,
+                     DEFAULT_SCENE, INACTIVE_CONTACT_KEYS, PRECISIONS, SAMPLING_FIELDS, SECTIONS,
+                     Config, ConfigError, ContactConfig, EngineConfig, OutputConfig, SamplingConfig,
+                     SceneConfig, Species, TimeConfig, inactive_contact_keys)
 from .toml_io import config_from_toml, config_to_toml, read_toml, toml_value
 from .validation import FRACTION_TOL, MIN_BOX_CELLS, default_dt, min_contact_time, pair_tables
 
 __all__ = [
-    "ARCHS", "ARRANGEMENTS", "BASE_KINDS", "DAMPING_CONVENTIONS", "DEFAULT_SCENE",
+    "ARCHS", "ARRANGEMENTS", "BASE_KINDS", "CONTACT_MODELS", "DAMPING_CONVENTIONS",
+    "inactive_contact_keys", "DEFAULT_SCENE",
     "INACTIVE_CONTACT_KEYS", "PRECISIONS", "SAMPLING_FIELDS", "SECTIONS", "FRACTION_TOL",
     "MIN_BOX_CELLS", "Config", "ConfigError", "ContactConfig", "EngineConfig", "OutputConfig",
     "SamplingConfig", "SceneConfig", "Species", "TimeConfig", "apply_overrides",

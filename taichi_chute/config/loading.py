@@ -7,7 +7,7 @@ from typing import Any, Dict, Optional, Sequence
 
 from .coerce import _build, _to_dict, _typename
 from .overrides import apply_overrides
-from .schema import DEFAULT_SCENE, INACTIVE_CONTACT_KEYS, Config, ConfigError, ContactConfig
+from .schema import DEFAULT_SCENE, Config, ConfigError, ContactConfig, inactive_contact_keys
 from .toml_io import read_toml
 from .validation import _check, _fmt
 
@@ -23,12 +23,15 @@ def config_from_dict(d: Dict[str, Any]) -> Config:
     _check(cfg)
     contact = d.get("contact")
     if isinstance(contact, dict):
-        for k in INACTIVE_CONTACT_KEYS[cfg.contact.damping]:
+        ct = cfg.contact
+        for k in inactive_contact_keys(ct.model, ct.damping):
             default = getattr(ContactConfig(), k)
             if k in contact and contact[k] != default:
-                warnings.warn(f"contact.{k} = {_fmt(getattr(cfg.contact, k))} has no effect with "
-                              f"contact.damping = {cfg.contact.damping!r}; it is ignored",
-                              stacklevel=2)
+                why = (f"contact.model = {ct.model!r}" if ct.model == "hertz_mindlin"
+                       or k not in ("restitution", "gamma_n")
+                       else f"contact.damping = {ct.damping!r}")
+                warnings.warn(f"contact.{k} = {_fmt(getattr(ct, k))} has no effect with "
+                              f"{why}; it is ignored", stacklevel=2)
     return cfg
 
 

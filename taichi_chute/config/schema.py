@@ -14,6 +14,7 @@ from typing import Any, Dict, List, Optional
 
 ARRANGEMENTS = ("mixed", "heavy_near_base", "light_near_base", "tagged")
 DAMPING_CONVENTIONS = ("gamma", "restitution")
+CONTACT_MODELS = ("linear", "hertz_mindlin")
 BASE_KINDS = ("bumpy", "flat")
 ARCHS = ("cpu", "cuda", "vulkan", "metal", "auto")
 PRECISIONS = ("f32", "f64")
@@ -54,6 +55,11 @@ class SceneConfig:
 
 @dataclass
 class ContactConfig:
+    # "linear": spring-dashpot (the study's law; k_n, k_t, damping, gamma_n / restitution,
+    # gamma_t); "hertz_mindlin": Hertz normal force, Mindlin no-slip tangential spring, a
+    # speed-independent restitution (youngs_modulus, poisson_ratio, restitution,
+    # tangential_damping, impact_velocity); both use friction and softening (docs/physics.md)
+    model: str = "linear"
     k_n: float = 2.0e5
     k_t: Optional[float] = None  # None -> 2/7 k_n
     damping: str = "gamma"
@@ -65,6 +71,14 @@ class ContactConfig:
     # sqrt(s)): every pair's restitution, the damping ratio and friction are kept, contacts last
     # sqrt(s) longer and dt = t_c/steps_per_contact follows (physics.build_tables)
     softening: float = 1.0
+    # Hertz-Mindlin only. E in m_lightest g / d^2 (1e7: contacts as long as the linear k_n =
+    # 2e5 at impact speed 1); one material for every particle and the base
+    youngs_modulus: float = 1.0e7
+    poisson_ratio: float = 0.3
+    # tangential damping coefficient / normal one (as LAMMPS ``tangential mindlin`` x_gamma_t)
+    tangential_damping: float = 1.0
+    # head-on impact speed (sqrt(g d)) at which contacts are timed for dt = t_c/steps_per_contact
+    impact_velocity: float = 1.0
 
 
 @dataclass
@@ -167,3 +181,13 @@ DEFAULT_SCENE: Dict[str, Any] = {
 
 #: contact keys that only one damping convention reads; the other convention ignores them
 INACTIVE_CONTACT_KEYS = {"gamma": ("restitution",), "restitution": ("gamma_n",)}
+#: contact keys that only the other contact model reads
+HERTZ_MINDLIN_KEYS = ("youngs_modulus", "poisson_ratio", "tangential_damping", "impact_velocity")
+LINEAR_KEYS = ("k_n", "k_t", "damping", "gamma_n", "gamma_t")
+
+
+def inactive_contact_keys(model: str = "linear", damping: str = "gamma"):
+    """Contact keys that have no effect with this model (and, for the linear law, damping)."""
+    if model == "hertz_mindlin":
+        return LINEAR_KEYS
+    return HERTZ_MINDLIN_KEYS + INACTIVE_CONTACT_KEYS.get(damping, ())

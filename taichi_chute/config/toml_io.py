@@ -7,7 +7,7 @@ import tomli_w
 
 from ._toml import tomllib
 from .coerce import config_to_dict
-from .schema import SECTIONS, INACTIVE_CONTACT_KEYS, Config, ConfigError
+from .schema import SECTIONS, Config, ConfigError, inactive_contact_keys
 
 
 def read_toml(path, error=None, what: str = "config"):
@@ -41,7 +41,8 @@ def toml_value(v) -> str:
 def _drop_inactive(d: Dict[str, Any]) -> Dict[str, Any]:
     contact = d.get("contact")
     if isinstance(contact, dict):
-        for k in INACTIVE_CONTACT_KEYS.get(contact.get("damping", "gamma"), ()):
+        for k in inactive_contact_keys(contact.get("model", "linear"),
+                                       contact.get("damping", "gamma")):
             contact.pop(k, None)
     return d
 
@@ -49,9 +50,10 @@ def _drop_inactive(d: Dict[str, Any]) -> Dict[str, Any]:
 def config_to_toml(cfg: Config) -> str:
     """The full config as TOML text; ``config_from_toml`` of it gives an equal Config.
 
-    Keys the damping convention does not read (``restitution`` with ``damping = "gamma"``,
-    ``gamma_n`` with ``damping = "restitution"``) are left out, so a written config never
-    carries a value that has no effect."""
+    Keys the contact model or damping convention does not read (``restitution`` with
+    ``damping = "gamma"``, ``gamma_n`` with ``damping = "restitution"``, the Hertz-Mindlin
+    material with the linear model and the spring constants with Hertz-Mindlin) are left out,
+    so a written config never carries a value that has no effect."""
     d = _drop_inactive(config_to_dict(cfg))
     return ("# taichi-chute config (lengths in d, time in sqrt(d/g), masses in m_lightest)\n\n"
             + tomli_w.dumps({sec: d.get(sec, {}) for sec in SECTIONS}))

@@ -10,7 +10,8 @@ import math
 
 # Fewer steps per contact than this resolves a collision badly; shared with the engine.
 from ..physics import MIN_STEPS_PER_CONTACT
-from .schema import (ARCHS, ARRANGEMENTS, BASE_KINDS, DAMPING_CONVENTIONS, PRECISIONS,
+from .schema import (ARCHS, ARRANGEMENTS, BASE_KINDS, CONTACT_MODELS, DAMPING_CONVENTIONS,
+                     PRECISIONS,
                      SAMPLING_FIELDS, Config, ConfigError)
 
 FRACTION_TOL = 1e-9
@@ -20,10 +21,17 @@ MIN_BOX_CELLS = 3
 
 
 def pair_tables(cfg: Config):
-    """physics.PairTables for this config (raises ValueError when some pair is overdamped)."""
+    """The contact law's tables for this config: physics.PairTables (linear; raises ValueError
+    when some pair is overdamped) or hertz.HertzMindlinTables."""
     from .. import physics
 
     sc, ct = cfg.scene, cfg.contact
+    if ct.model == "hertz_mindlin":
+        from .. import hertz
+        return hertz.build_tables([s.density for s in sc.species],
+                                  [s.diameter for s in sc.species], ct.youngs_modulus,
+                                  ct.poisson_ratio, ct.restitution, ct.tangential_damping,
+                                  ct.friction, ct.softening, ct.impact_velocity)
     return physics.build_tables([s.density for s in sc.species], [s.diameter for s in sc.species],
                                 ct.k_n, ct.k_t, ct.damping, ct.gamma_n, ct.restitution,
                                 ct.gamma_t, ct.friction, ct.softening)
@@ -153,26 +161,38 @@ def _check(cfg: Config) -> None:
     _check_range("scene.initial_speed", sc.initial_speed, lo=0.0)
 
     # contact
-    _check_range("contact.k_n", ct.k_n, lo=0.0, lo_open=True)
-    if ct.k_t is not None:
-        _check_range("contact.k_t", ct.k_t, lo=0.0)
-    _check_choice("contact.damping", ct.damping, DAMPING_CONVENTIONS)
-    _check_range("contact.gamma_n", ct.gamma_n, lo=0.0)
-    _check_range("contact.restitution", ct.restitution, lo=0.0, hi=1.0, lo_open=True)
-    _check_range("contact.gamma_t", ct.gamma_t, lo=0.0)
-    _check_range("contact.friction", ct.friction, lo=0.0)
-    _check_range("contact.softening", ct.softening, lo=1.0)
-    try:
-        pair_tables(cfg)
-    except ValueError:
-        # A contact with a fixed base particle uses the flowing particle's mass, so the heaviest
-        # particle against the base has the largest m_eff and is the first to be overdamped.
-        m_max = max(s.density * s.diameter ** 3 for s in sc.species) / min(
-            s.density * s.diameter ** 3 for s in sc.species)
-        limit = 2.0 * math.sqrt(ct.k_n / m_max)
-        raise ConfigError("contact.gamma_n",
-                          f"{_fmt(ct.gamma_n)} overdamps the heaviest particle (no rebound); "
-                          f"allowed: 0 <= gamma_n < 2 sqrt(k_n/m_max) = {_fmt(limit)}") from None
+    _check_choice("contact.model", ct.model, CONTACT_MODELS)
+    if ct.model == "hertz_mindlin":
+        _check_range("contact.youngs_modulus", ct.youngs_modulus, lo=0.0, lo_open=True)
+        _check_range("contact.poisson_ratio", ct.poisson_ratio, lo=-1.0, hi=0.5, lo_open=True,
+                     hi_open=True)
+        _check_range("contact.restitution", ct.restitution, lo=0.01, hi=1.0)
+        _check_range("contact.tangential_damping", ct.tangential_damping, lo=0.0)
+        _check_range("contact.impact_velocity", ct.impact_velocity, lo=0.0, lo_open=True)
+        _check_range("contact.friction", ct.friction, lo=0.0)
+        _check_range("contact.softening", ct.softening, lo=1.0)
+    else:
+        _check_range("contact.k_n", ct.k_n, lo=0.0, lo_open=True)
+        if ct.k_t is not None:
+            _check_range("contact.k_t", ct.k_t, lo=0.0)
+        _check_choice("contact.damping", ct.damping, DAMPING_CONVENTIONS)
+        _check_range("contact.gamma_n", ct.gamma_n, lo=0.0)
+        _check_range("contact.restitution", ct.restitution, lo=0.0, hi=1.0, lo_open=True)
+        _check_range("contact.gamma_t", ct.gamma_t, lo=0.0)
+        _check_range("contact.friction", ct.friction, lo=0.0)
+        _check_range("contact.softening", ct.softening, lo=1.0)
+        try:
+            pair_tables(cfg)
+        except ValueError:
+            # A contact with a fixed base particle uses the flowing particle's mass, so the
+            # heaviest particle against the base has the largest m_eff and is overdamped first.
+            m_max = max(s.density * s.diameter ** 3 for s in sc.species) / min(
+                s.density * s.diameter ** 3 for s in sc.species)
+            limit = 2.0 * math.sqrt(ct.k_n / m_max)
+            raise ConfigError("contact.gamma_n",
+                              f"{_fmt(ct.gamma_n)} overdamps the heaviest particle (no "
+                              f"rebound); allowed: 0 <= gamma_n < 2 sqrt(k_n/m_max) = "
+                              f"{_fmt(limit)}") from None
 
     # time
     if tm.dt is not None:

@@ -1,4 +1,5 @@
-"""The contact law: linear spring-dashpot normal force, Coulomb-capped tangential spring.
+"""The linear spring-dashpot contact law: normal spring and dashpot, Coulomb-capped tangential
+spring (the study's model; numbers in ``physics.build_tables``).
 
 Written so that evaluating the pair (j, i) gives exactly the negated force and history of the
 pair (i, j) in IEEE arithmetic (every term is antisymmetric under n -> -n, v_rel -> -v_rel,
@@ -6,7 +7,9 @@ xi -> -xi, given the same ``spin_sum`` operands in the same order), which is wha
 engine evaluate every pair from both sides over a full neighbour list, without float atomics,
 and still conserve momentum to round-off and keep the two history copies equal and opposite.
 """
-from ._ti import real, ti
+import numpy as np
+
+from .._ti import np_real, real, ti
 
 
 @ti.func
@@ -63,3 +66,45 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
             dissipation -= 0.5 * (ft + ft0).dot(vt)
             elastic += 0.5 * k_t * xi_new.dot(xi_new)
     return force, torque, ft, n, xi_new, dissipation, elastic
+
+
+@ti.data_oriented
+class LinearLaw:
+    """The linear law's parameters on the device: [S, S + 2] tables of m_eff and gamma_n
+    (column S: a fixed base particle, column S + 1: the flat wall; both use the flowing
+    particle's mass) and the scalars k_n, k_t, gamma_t, mu."""
+
+    name = "linear"
+    #: components of per-contact history (the tangential spring) when friction is on
+    history = 3
+
+    def __init__(self, n_species: int, fb):
+        S = n_species
+        R = real()
+        self.m_eff = ti.field(R)
+        self.gamma_n = ti.field(R)
+        fb.dense(ti.ij, (S, S + 2)).place(self.m_eff, self.gamma_n)
+        self.k_n = ti.field(R, shape=())
+        self.k_t = ti.field(R, shape=())
+        self.gamma_t = ti.field(R, shape=())
+        self.mu = ti.field(R, shape=())
+
+    def load(self, t, base_radius: float):
+        R = np_real()
+        self.m_eff.from_numpy(np.concatenate(
+            [t.m_eff, t.mass[:, None], t.mass[:, None]], 1).astype(R))
+        gb = t.gamma_n_base[:, None]
+        self.gamma_n.from_numpy(np.concatenate([t.gamma_n, gb, gb], 1).astype(R))
+        self.k_n[None] = t.k_n
+        self.k_t[None] = t.k_t
+        self.gamma_t[None] = t.gamma_t
+        self.mu[None] = t.mu
+
+    @ti.func
+    def force(self, dx, r, rsum, R_i, v_rel, spin_sum, si, pj, xi, dt,
+              friction: ti.template(), track_energy: ti.template()):
+        """``pair_force`` with the pair's parameters; ``pj``: the partner's species, or S for a
+        base particle, S + 1 for the flat wall."""
+        return pair_force(dx, r, rsum, R_i, v_rel, spin_sum, self.m_eff[si, pj],
+                          self.gamma_n[si, pj], self.k_n[None], self.k_t[None],
+                          self.gamma_t[None], self.mu[None], xi, dt, friction, track_energy)
