@@ -106,7 +106,9 @@ def global_attrs(cfg, *, dt: float, threads: Optional[int], arch: Optional[str] 
         "box_x": float(sc.box_x),
         "box_z": float(sc.box_z),
         "strip_width": float(cfg.sampling.strip_width),
-        "damping_convention": cfg.contact.damping,
+        "contact_model": cfg.contact.model,
+        "damping_convention": (cfg.contact.damping if cfg.contact.model == "linear"
+                               else "restitution (Tsuji form)"),
     }
 
 

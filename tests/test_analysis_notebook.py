@@ -30,3 +30,26 @@ def test_walkthrough_notebook_executes(tmp_path):
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
                    for o in c.get("outputs", []) if o.get("output_type") == "stream")
     assert "mass-constraint error" in text
+
+
+@pytest.mark.slow
+def test_report_from_datasets_notebook_rebuilds_table_1(tmp_path):
+    """The committed-data notebook rebuilds Table 1 from the Datasets to round-off (its own
+    assert) and draws the centre-of-mass figure."""
+    nb = nbformat.read(ROOT / "examples" / "report_from_datasets.ipynb", as_version=4)
+    env_path = os.environ.get("PYTHONPATH", "")
+    os.environ["PYTHONPATH"] = str(ROOT) + (os.pathsep + env_path if env_path else "")
+    try:
+        NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,
+                       resources={"metadata": {"path": str(ROOT)}}).execute()
+    finally:
+        if env_path:
+            os.environ["PYTHONPATH"] = env_path
+        else:
+            os.environ.pop("PYTHONPATH", None)
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    errors = [o for o in outputs if o.get("output_type") == "error"]
+    assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
+    text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
+    assert "largest relative difference from the report" in text
+    assert any("image/png" in o.get("data", {}) for o in outputs)
