@@ -96,11 +96,14 @@ import json, sys, time
 from taichi_chute import io as tio
 from taichi_chute.config import load_config
 from taichi_chute.simulation import Simulation
-run_dir, span = sys.argv[1], float(sys.argv[2])
-cfg = load_config(run_dir + "/config.toml", ["engine.threads=1", "engine.arch=cpu"])
+run_dir, span, skin = sys.argv[1], float(sys.argv[2]), sys.argv[3]
+over = ["engine.threads=1", "engine.arch=cpu"] + ([f"engine.skin={skin}"] if skin else [])
+cfg = load_config(run_dir + "/config.toml", over)
 sim = Simulation(cfg)
 arrays, meta = tio.read_checkpoint(run_dir + "/checkpoint.npz")
 sim.restore(arrays, meta["simulation"])
+if skin:
+    sim.engine.rebuild()                # the checkpoint's list was built with its own skin
 sim.advance(0.02)                       # compiles the step outside the timed span
 r0, c0, w0 = sim.engine.rebuilds, time.process_time(), time.perf_counter()
 sim.advance(span)
@@ -155,7 +158,8 @@ def cmd_cost(args) -> int:
     # interleaved repeats: a slow spell of the machine hits every setting alike
     for rep in range(args.repeats):
         for k in todo:
-            out = subprocess.run([sys.executable, "-c", _COST_CHILD, runs[k][0], str(args.span)],
+            out = subprocess.run([sys.executable, "-c", _COST_CHILD, runs[k][0], str(args.span),
+                                  "" if args.skin is None else repr(args.skin)],
                                  cwd=REPO, capture_output=True, text=True,
                                  env=dict(os.environ, OMP_NUM_THREADS="1"))
             if out.returncode != 0:
@@ -169,6 +173,7 @@ def cmd_cost(args) -> int:
         done["settings"][k] = {
             "cpu_s_per_time_unit": float(np.median(cpu)), "repeats": len(cpu),
             "cpu_s_per_time_unit_all": cpu, "span": args.span, "from_run": os.path.basename(runs[k][0]),
+            "engine_skin": args.skin if args.skin is not None else "the run's",
             **{f: s[0][f] for f in ("steps_per_time_unit", "dt", "n")},
             "steps_per_rebuild": float(np.median([x["steps_per_rebuild"] for x in s])),
             "particle_steps_per_cpu_s": float(np.median([x["particle_steps_per_cpu_s"] for x in s]))}
@@ -368,7 +373,8 @@ def _md(rows, floor_note):
             s += " ± " + fmt.format(stat["std"])
         if stat.get("relative_difference") is not None:
             s += f" ({100 * stat['relative_difference']:+.0f} %"
-            s += ", in spread)" if stat.get("within_reference_spread") else ", OUT)"
+            w = stat.get("within_reference_spread")
+            s += (", reference spread n/a)" if w is None else ", in spread)" if w else ", OUT)")
         return s
 
     head = ("| setting | reps | CPU s / t.u. | speed-up | seg. rate d(Δy)/dt | D_avg | S_D (mean) "
@@ -442,7 +448,8 @@ def cmd_analyse(args) -> int:
     floor_note = (
         "Values: replicate mean ± standard deviation over seeds; (x %) = difference from the "
         "reference mean, 'in spread' when it is within one reference replicate standard "
-        "deviation. Profile RMS: the setting's mean last-100-t.u. profile against the "
+        "deviation ('reference spread n/a' while the reference has one replicate). Profile "
+        "RMS: the setting's mean last-100-t.u. profile against the "
         "reference's, over strips with phi > 0.3; in the reference row, its noise floor: each "
         "replicate against the mean of the others"
         + (f" (v_x {ref['velocity_profile_replicate_floor']:.3f}, phi "
@@ -489,6 +496,9 @@ def main(argv=None) -> int:
     c.add_argument("--root")
     c.add_argument("--repeats", type=int, default=3)
     c.add_argument("--span", type=float, default=1.0, help="time units per repeat")
+    c.add_argument("--skin", type=float, default=None,
+                   help="neighbour-list skin for every setting (speed only; default: each "
+                        "run's own)")
     c.add_argument("--force", action="store_true", help="re-measure settings already measured")
     a = sub.add_parser("analyse", help="table, JSON and figure from the finished runs")
     a.add_argument("--root")

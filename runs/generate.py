@@ -107,6 +107,8 @@ def scenes() -> dict:
     result["fast.toml"]["contact"] = dict(result["fast.toml"].get("contact", {}), softening=10.0)
     result["fast.toml"]["time"] = dict(result["fast.toml"].get("time", {}),
                                        steps_per_contact=20.0)
+    # 8x longer steps: a wider skin keeps the neighbour list ~16 steps instead of ~8
+    result["fast.toml"]["engine"] = dict(result["fast.toml"].get("engine", {}), skin=0.3)
     result["hertz_mindlin.toml"]["contact"] = dict(model="hertz_mindlin", restitution=0.88)
     return result
 

@@ -145,6 +145,7 @@ class Engine:
             capacity = self.default_capacity()
         self.nl = self._new_list(capacity)
         self.step_count = 0
+        self.launched_steps = 0  # step launches, the held ones after a stale list included
         self.rebuilds = 0
         self.list_grows = 0
         self.rebuild(first=True)
@@ -489,8 +490,12 @@ class Engine:
                 "max_overlap_particle": int(hi[2]) if hi[2] >= 0 else None}
 
     # ------------------------------------------------------------- stepping
-    #: steps launched between two looks at the device's stale-list flag: one host read per
-    #: batch; a rebuild inside a batch idles the rest of it (two empty launches per step)
+    #: most steps launched between two looks at the device's stale-list flag (one host read
+    #: per batch). A batch is cut to the steps the list is expected to last, judged by the
+    #: last list's lifetime: a rebuild inside a batch idles the rest of it (two empty launches
+    #: per step), which at the fast preset (a rebuild every ~8 steps) cost a third of the run
+    #: time with fixed batches of 32. Batching never changes the trajectory: the rebuild
+    #: happens at the step a per-step check would make it.
     check_every = 32
 
     def rebuild(self, first: bool = False):
@@ -507,13 +512,22 @@ class Engine:
         self.forces_recorded_at = None
         self.rebuilds += 1
 
+    def _batch(self, remaining: int) -> int:
+        life = getattr(self, "_list_life", self.check_every)
+        left = life - getattr(self, "_list_age", 0)
+        # past the last list's lifetime: look again in quarter-lifetime strides
+        m = left if left >= 1 else max(1, life // 4)
+        return max(1, min(m, self.check_every, remaining))
+
     def step(self, n: int = 1):
         """Advance n time steps (with ``record_contact_forces``, the last one keeps each
         contact's force for the stress)."""
         n = int(n)
         done = 0
+        age = getattr(self, "_list_age", 0)
         while done < n:
-            m = min(self.check_every, n - done)
+            m = self._batch(n - done)
+            self.launched_steps += m
             for k in range(m):
                 self._kick_drift(k)
                 self._launch_forces(self.record_contact_forces and done + k == n - 1)
@@ -521,14 +535,19 @@ class Engine:
             if k < 0:
                 done += m
                 self.step_count += m
+                age += m
+                self._list_age = age
                 continue
             # step k drifted with a list that is stale for its new positions, and everything
             # after it held: rebuild at those positions and finish step k
+            self._list_life = age + k + 1
             self.step_count += k
             self.rebuild()
             self._launch_forces(self.record_contact_forces and done + k == n - 1)
             self.step_count += 1
             done += k + 1
+            age = 1
+            self._list_age = age
         if n > 0 and self.record_contact_forces:
             self.forces_recorded_at = self.step_count
 

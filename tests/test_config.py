@@ -347,8 +347,8 @@ def test_runs_directory_complete():
     assert "arrangement/rho3_fL0.5_theta25_light_near_base.toml" in rel
     assert "control/tagged_fL0.5_theta25.toml" in rel
     assert len([r for r in rel if r.startswith("ternary/")]) == 4
-    assert "default.toml" in rel and "fast.toml" in rel
-    assert len(rel) == 59
+    assert "default.toml" in rel and "fast.toml" in rel and "hertz_mindlin.toml" in rel
+    assert len(rel) == 60
 
 
 @pytest.mark.parametrize("path", _run_files(), ids=lambda p: os.path.relpath(p, RUNS))

@@ -30,7 +30,8 @@ def batches(make_config):
             sim.step(1500)  # falling onto the base: many contacts, many rebuilds
             sim.engine.set_theta(25.0)
             sim.step(700)
-            out[every] = (sim.engine.get_state(history=True), sim.engine.rebuilds)
+            out[every] = (sim.engine.get_state(history=True), sim.engine.rebuilds,
+                          sim.engine.launched_steps / sim.engine.step_count)
             sim.close()
     finally:
         Engine.check_every = default
@@ -38,18 +39,53 @@ def batches(make_config):
 
 
 def test_rebuild_schedule_does_not_depend_on_how_often_the_host_looks(batches):
-    ref, rebuilds = batches[1]
+    ref, rebuilds, _ = batches[1]
     assert rebuilds > 5
     for every in (7, 32):
-        state, rb = batches[every]
+        state, rb, _ = batches[every]
         assert rb == rebuilds, every
         for k in ref:
             np.testing.assert_array_equal(state[k], ref[k], err_msg=f"{k}, every {every}")
 
 
+def test_batches_follow_the_list_lifetime(make_config):
+    """A fast, soft scene rebuilds every few steps; batches are cut to the last list's
+    lifetime, so the held launches after a stale list stay a small fraction of the steps (a
+    fixed 32-step batch would launch ~3x the steps), and the trajectory is the per-step one."""
+    from taichi_chute import Simulation
+    from taichi_chute.engine import Engine
+    out = {}
+    default = Engine.check_every
+    try:
+        for every in (1, 32):
+            Engine.check_every = every
+            cfg = make_config()
+            cfg.scene.box_x = cfg.scene.box_z = 6.0
+            cfg.scene.n_particles = 300
+            cfg.scene.seed = 9
+            cfg.scene.initial_speed = 10.0
+            cfg.contact.softening = 10.0
+            cfg.time.steps_per_contact = 20.0
+            sim = Simulation(cfg)
+            r0, l0, s0 = sim.engine.rebuilds, sim.engine.launched_steps, sim.engine.step_count
+            sim.step(600)
+            out[every] = (sim.engine.get_state(), (sim.engine.step_count - s0)
+                          / (sim.engine.rebuilds - r0),
+                          (sim.engine.launched_steps - l0) / (sim.engine.step_count - s0))
+            sim.close()
+    finally:
+        Engine.check_every = default
+    state, steps_per_rebuild, launched = out[32]
+    assert steps_per_rebuild < 12, steps_per_rebuild
+    assert 1.0 <= launched < 1.35, launched
+    assert out[1][2] == 1.0
+    for k in state:
+        np.testing.assert_array_equal(state[k], out[1][0][k], err_msg=k)
+
+
 def test_history_copies_are_exact_negatives(batches):
     """Each pair's spring history is kept in both rows and evolves as exact negatives."""
-    s, _ = batches[32]
+    s = batches[32][0]
     nbr, cnt, half, xi = s["nbr_nbr"], s["nbr_count"], s["nbr_half"], s["nbr_xi"]
     n = len(cnt)
     pairs = 0

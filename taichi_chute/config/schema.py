@@ -116,7 +116,10 @@ class EngineConfig:
     arch: str = "cpu"
     precision: str = "f64"
     threads: Optional[int] = None  # CPU threads; None -> all cores
-    skin: float = 0.15  # neighbour-list skin, d (benchmarks/throughput: speed only, no error)
+    # neighbour-list skin, d (speed only, no error). Softened contacts take ~8x longer steps, so
+    # a 0.15 list lasts only ~8 steps of a fast chute flow: the soft presets use 0.3 (a list
+    # per ~16 steps, 1.7x the particle-steps per CPU second; benchmarks/segregation_error.py)
+    skin: float = 0.15
     neighbor_capacity: int = 0  # 0 -> sized from the scene; grows on overflow
 
 
@@ -176,7 +179,7 @@ DEFAULT_SCENE: Dict[str, Any] = {
     },
     "output": {"directory": "out/default", "checkpoint_interval": 25.0,
                "snapshot_interval": 20.0},
-    "engine": {"arch": "cpu", "precision": "f64"},
+    "engine": {"arch": "cpu", "precision": "f64", "skin": 0.3},
 }
 
 #: contact keys that only one damping convention reads; the other convention ignores them
