@@ -146,6 +146,8 @@ class Engine:
         self.nl = self._new_list(capacity)
         self.step_count = 0
         self.launched_steps = 0  # step launches, the held ones after a stale list included
+        self._list_life = self.check_every  # steps the last neighbour list lasted
+        self._list_age = 0                  # steps taken with the current one
         self.rebuilds = 0
         self.list_grows = 0
         self.rebuild(first=True)
@@ -513,8 +515,8 @@ class Engine:
         self.rebuilds += 1
 
     def _batch(self, remaining: int) -> int:
-        life = getattr(self, "_list_life", self.check_every)
-        left = life - getattr(self, "_list_age", 0)
+        life = self._list_life
+        left = life - self._list_age
         # past the last list's lifetime: look again in quarter-lifetime strides
         m = left if left >= 1 else max(1, life // 4)
         return max(1, min(m, self.check_every, remaining))
@@ -524,7 +526,7 @@ class Engine:
         contact's force for the stress)."""
         n = int(n)
         done = 0
-        age = getattr(self, "_list_age", 0)
+        age = self._list_age
         while done < n:
             m = self._batch(n - done)
             self.launched_steps += m

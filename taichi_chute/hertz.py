@@ -182,13 +182,6 @@ def build_tables(densities, diameters, youngs_modulus=1.0e7, poisson_ratio=0.3, 
         base_diameter=float(base_diameter))
 
 
-def mindlin_tangential_ratio(poisson_ratio: float) -> float:
-    """k_t / (dF_n/d delta) = 4 G*/E* = 2 (1 - nu) / (2 - nu): the tangential to normal
-    stiffness ratio of a Hertz-Mindlin contact (2/7 ... 1 for nu in (-1, 0.5))."""
-    nu = poisson_ratio
-    return 2.0 * (1.0 - nu) / (2.0 - nu)
-
-
 __all__ = ["HertzMindlinTables", "build_tables", "contact_time", "damping_for_restitution",
            "integrated_restitution", "restitution_of_damping", "undamped_contact_time",
-           "DEFAULT_IMPACT_VELOCITY", "mindlin_tangential_ratio"]
+           "DEFAULT_IMPACT_VELOCITY"]

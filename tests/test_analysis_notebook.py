@@ -9,34 +9,11 @@ from nbclient import NotebookClient
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.slow
-def test_walkthrough_notebook_executes(tmp_path):
-    nb = nbformat.read(ROOT / "examples" / "analysis_walkthrough.ipynb", as_version=4)
-    env_path = os.environ.get("PYTHONPATH", "")
-    os.environ["PYTHONPATH"] = str(ROOT) + (os.pathsep + env_path if env_path else "")
-    try:
-        # allow_errors: a failing cell is recorded in its outputs (and reported below, with
-        # its traceback) instead of nbclient raising on the first one.
-        NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,
-                       resources={"metadata": {"path": str(ROOT)}}).execute()
-    finally:
-        if env_path:
-            os.environ["PYTHONPATH"] = env_path
-        else:
-            os.environ.pop("PYTHONPATH", None)
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
-              if o.get("output_type") == "error"]
-    assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
-    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
-                   for o in c.get("outputs", []) if o.get("output_type") == "stream")
-    assert "mass-constraint error" in text
-
-
-@pytest.mark.slow
-def test_report_from_datasets_notebook_rebuilds_table_1(tmp_path):
-    """The committed-data notebook rebuilds Table 1 from the Datasets to round-off (its own
-    assert) and draws the centre-of-mass figure."""
-    nb = nbformat.read(ROOT / "examples" / "report_from_datasets.ipynb", as_version=4)
+def _execute(name):
+    """Run examples/<name> with the repository on the kernel's path; the executed notebook, its
+    code outputs and the error outputs (allow_errors: a failing cell is recorded in its
+    outputs, with its traceback, instead of nbclient raising on the first one)."""
+    nb = nbformat.read(ROOT / "examples" / name, as_version=4)
     env_path = os.environ.get("PYTHONPATH", "")
     os.environ["PYTHONPATH"] = str(ROOT) + (os.pathsep + env_path if env_path else "")
     try:
@@ -49,7 +26,25 @@ def test_report_from_datasets_notebook_rebuilds_table_1(tmp_path):
             os.environ.pop("PYTHONPATH", None)
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     errors = [o for o in outputs if o.get("output_type") == "error"]
+    return outputs, errors
+
+
+def _stream_text(outputs):
+    return "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
+
+
+@pytest.mark.slow
+def test_walkthrough_notebook_executes(tmp_path):
+    outputs, errors = _execute("analysis_walkthrough.ipynb")
     assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
-    text = "".join(o.get("text", "") for o in outputs if o.get("output_type") == "stream")
-    assert "largest relative difference from the report" in text
+    assert "mass-constraint error" in _stream_text(outputs)
+
+
+@pytest.mark.slow
+def test_report_from_datasets_notebook_rebuilds_table_1(tmp_path):
+    """The committed-data notebook rebuilds Table 1 from the Datasets to round-off (its own
+    assert) and draws the centre-of-mass figure."""
+    outputs, errors = _execute("report_from_datasets.ipynb")
+    assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
+    assert "largest relative difference from the report" in _stream_text(outputs)
     assert any("image/png" in o.get("data", {}) for o in outputs)

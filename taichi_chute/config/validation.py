@@ -162,6 +162,8 @@ def _check(cfg: Config) -> None:
 
     # contact
     _check_choice("contact.model", ct.model, CONTACT_MODELS)
+    _check_range("contact.friction", ct.friction, lo=0.0)
+    _check_range("contact.softening", ct.softening, lo=1.0)
     if ct.model == "hertz_mindlin":
         _check_range("contact.youngs_modulus", ct.youngs_modulus, lo=0.0, lo_open=True)
         _check_range("contact.poisson_ratio", ct.poisson_ratio, lo=-1.0, hi=0.5, lo_open=True,
@@ -169,8 +171,6 @@ def _check(cfg: Config) -> None:
         _check_range("contact.restitution", ct.restitution, lo=0.01, hi=1.0)
         _check_range("contact.tangential_damping", ct.tangential_damping, lo=0.0)
         _check_range("contact.impact_velocity", ct.impact_velocity, lo=0.0, lo_open=True)
-        _check_range("contact.friction", ct.friction, lo=0.0)
-        _check_range("contact.softening", ct.softening, lo=1.0)
     else:
         _check_range("contact.k_n", ct.k_n, lo=0.0, lo_open=True)
         if ct.k_t is not None:
@@ -179,8 +179,6 @@ def _check(cfg: Config) -> None:
         _check_range("contact.gamma_n", ct.gamma_n, lo=0.0)
         _check_range("contact.restitution", ct.restitution, lo=0.0, hi=1.0, lo_open=True)
         _check_range("contact.gamma_t", ct.gamma_t, lo=0.0)
-        _check_range("contact.friction", ct.friction, lo=0.0)
-        _check_range("contact.softening", ct.softening, lo=1.0)
         try:
             pair_tables(cfg)
         except ValueError:

@@ -5,9 +5,8 @@ spring handling as the linear law (numbers and derivations in ``taichi_chute.her
 Antisymmetric under swapping the two particles exactly as the linear law is (R*, m* and every
 scalar are symmetric in the pair), so the engine's both-sides evaluation holds unchanged.
 """
-import numpy as np
-
-from .._ti import np_real, real, ti
+from .._ti import real, ti
+from ._tables import with_base_and_wall
 
 
 @ti.func
@@ -87,13 +86,10 @@ class HertzMindlinLaw:
         self.mu = ti.field(R, shape=())
 
     def load(self, t, base_radius: float):
-        R = np_real()
         radius = 0.5 * t.diameter
         r_base = radius * base_radius / (radius + base_radius)
-        self.m_eff.from_numpy(np.concatenate(
-            [t.m_eff, t.mass[:, None], t.mass[:, None]], 1).astype(R))
-        self.r_eff.from_numpy(np.concatenate(
-            [t.r_eff, r_base[:, None], radius[:, None]], 1).astype(R))
+        self.m_eff.from_numpy(with_base_and_wall(t.m_eff, t.mass, t.mass))
+        self.r_eff.from_numpy(with_base_and_wall(t.r_eff, r_base, radius))
         self.k_hertz[None] = t.k_hertz
         self.k_mindlin[None] = t.k_mindlin
         self.alpha[None] = t.alpha

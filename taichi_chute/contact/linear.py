@@ -7,9 +7,8 @@ xi -> -xi, given the same ``spin_sum`` operands in the same order), which is wha
 engine evaluate every pair from both sides over a full neighbour list, without float atomics,
 and still conserve momentum to round-off and keep the two history copies equal and opposite.
 """
-import numpy as np
-
-from .._ti import np_real, real, ti
+from .._ti import real, ti
+from ._tables import with_base_and_wall
 
 
 @ti.func
@@ -90,11 +89,8 @@ class LinearLaw:
         self.mu = ti.field(R, shape=())
 
     def load(self, t, base_radius: float):
-        R = np_real()
-        self.m_eff.from_numpy(np.concatenate(
-            [t.m_eff, t.mass[:, None], t.mass[:, None]], 1).astype(R))
-        gb = t.gamma_n_base[:, None]
-        self.gamma_n.from_numpy(np.concatenate([t.gamma_n, gb, gb], 1).astype(R))
+        self.m_eff.from_numpy(with_base_and_wall(t.m_eff, t.mass, t.mass))
+        self.gamma_n.from_numpy(with_base_and_wall(t.gamma_n, t.gamma_n_base, t.gamma_n_base))
         self.k_n[None] = t.k_n
         self.k_t[None] = t.k_t
         self.gamma_t[None] = t.gamma_t
