@@ -230,6 +230,7 @@ def test_empty_results_dir_is_a_clear_error(tmp_path):
         report.build_report(str(tmp_path / "missing"), str(tmp_path / "out2"))
 
 
+@pytest.mark.slow
 def test_analysis_choices_are_stated_and_predictions_labelled(built):
     _, out, doc, _ = built
     opts = doc["options"]
@@ -256,6 +257,7 @@ def test_analysis_choices_are_stated_and_predictions_labelled(built):
     assert any("particle-force: in-sample" in v for v in by_group.values())
 
 
+@pytest.mark.slow
 def test_in_sample_and_study_b_on_request(results, tmp_path):
     root, _ = results
     doc = report.build_report(str(root), str(tmp_path), b=0.041, out_of_sample=False,
@@ -269,6 +271,7 @@ def test_in_sample_and_study_b_on_request(results, tmp_path):
         report.build_report(str(root), str(tmp_path), derivative="backward")
 
 
+@pytest.mark.slow
 def test_effects_table_follows_the_reports_it_summarises(results, tmp_path):
     from analysis.report import effects
     root, _ = results

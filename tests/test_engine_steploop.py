@@ -38,6 +38,7 @@ def batches(make_config):
     return out
 
 
+@pytest.mark.slow
 def test_rebuild_schedule_does_not_depend_on_how_often_the_host_looks(batches):
     ref, rebuilds, _ = batches[1]
     assert rebuilds > 5
@@ -48,6 +49,7 @@ def test_rebuild_schedule_does_not_depend_on_how_often_the_host_looks(batches):
             np.testing.assert_array_equal(state[k], ref[k], err_msg=f"{k}, every {every}")
 
 
+@pytest.mark.slow
 def test_batches_follow_the_list_lifetime(make_config):
     """A fast, soft scene rebuilds every few steps; batches are cut to the last list's
     lifetime, so the held launches after a stale list stay a small fraction of the steps (a
@@ -83,6 +85,7 @@ def test_batches_follow_the_list_lifetime(make_config):
         np.testing.assert_array_equal(state[k], out[1][0][k], err_msg=k)
 
 
+@pytest.mark.slow
 def test_history_copies_are_exact_negatives(batches):
     """Each pair's spring history is kept in both rows and evolves as exact negatives."""
     s = batches[32][0]
@@ -160,6 +163,7 @@ def test_stress_reads_the_applied_wall_force(taichi_arch):
     e.destroy()
 
 
+@pytest.mark.slow
 def test_gpu_slot_layout_gives_the_same_trajectory(taichi_arch):
     """The slot-major neighbour layout (GPUs: coalesced loads of slot k across particles)
     changes where entries live, not what is computed."""

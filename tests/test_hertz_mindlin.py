@@ -200,6 +200,7 @@ def test_oblique_sliding_impact(pair_engine):
     assert jt == pytest.approx(mu * jn, rel=0.02)
 
 
+@pytest.mark.slow
 def test_hertz_chute_runs(make_config):
     """A small chute with the Hertz-Mindlin law: settles, flows, stays finite and above the
     base, with every contact set up through the config."""

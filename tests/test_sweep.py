@@ -329,6 +329,7 @@ def test_sigkilled_sweep_is_resumed_by_the_next_invocation(tmp_path):
     assert all(e["status"] == "finished" for e in idx.values())
 
 
+@pytest.mark.slow
 def test_killed_run_is_retried_with_resume_on_the_local_pool(tmp_path):
     """The no-Dask path; SIGKILL of the run subprocess, not of the sweep."""
     plan = {"default": {"steps": 2}, "runs": {"theta29": {"steps": 40, "sleep": 0.05}}}
