@@ -118,6 +118,16 @@ def settings() -> dict | None:
     return _settings
 
 
+def serial_cpu() -> bool:
+    """True on the CPU backend with one thread: the particle loops are then compiled serial.
+    A parallel loop goes through Taichi's thread pool even with one worker, a hand-off that
+    costs ~0.2 ms per launch on the machines measured (an empty serial launch: ~0.02 ms),
+    i.e. a third of a step of the study's 2500-particle scene; the loop bodies, and so the
+    results, are the same."""
+    s = _settings or {}
+    return s.get("actual_arch", "x64") in ("x64", "arm64") and s.get("threads_used") == 1
+
+
 def real():
     """The float type of this process (after init)."""
     if _settings is None:

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from . import physics
-from ._ti import np_real, real, ti
+from ._ti import np_real, real, serial_cpu, ti
 from .contact import law_for
 from .neighbors import NeighborList
 
@@ -64,6 +64,7 @@ class Engine:
             from ._ti import settings
             slot_major = (settings() or {}).get("actual_arch", "x64") not in ("x64", "arm64")
         self.slot_major = bool(slot_major)
+        self.serial = serial_cpu()  # one CPU thread: serial loops, no thread-pool hand-off
         self.base_radius = 0.5 * float(base_diameter)
         self.gravity_magnitude = float(gravity)
         dmax = float(max(tables.diameter.max(), base_diameter))
@@ -215,6 +216,7 @@ class Engine:
 
     @ti.kernel
     def _wrap(self):
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             p = self.x[i]
             p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
@@ -229,6 +231,7 @@ class Engine:
         the last rebuild marks the list stale at step k (the force pass then holds, see
         ``step``)."""
         dt = self.dt[None]
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             if self.halted[None] == 0:
                 s = self.species[i]
@@ -248,6 +251,7 @@ class Engine:
     @ti.kernel
     def _copy_half_velocities(self):
         # a force pass outside a step (set-up, set_state) sees the state's own velocities
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.v_half[i] = self.v[i]
             self.w_half[i] = self.w[i]
@@ -256,6 +260,7 @@ class Engine:
     def _set_reference(self):
         self.stale_step[None] = -1
         self.halted[None] = 0
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.x_ref[i] = self.x[i]
 
@@ -329,6 +334,7 @@ class Engine:
         Holds while the list is stale."""
         dt = self.dt[None]
         g = self.gravity[None]
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             if self.stale_step[None] < 0:
                 si = self.species[i]
@@ -457,6 +463,7 @@ class Engine:
         self.health_i[1] = big
         self.health_i[2] = -1
         self.health_f[None] = 0.0
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             p = self.x[i]
             v = self.v[i]
@@ -470,6 +477,7 @@ class Engine:
                 ti.atomic_min(self.health_i[1], i)
             worst = self.worst_overlap(i, nbr, count)
             ti.atomic_max(self.health_f[None], worst)
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             worst = self.worst_overlap(i, nbr, count)
             if worst == self.health_f[None] and worst > 0.0:

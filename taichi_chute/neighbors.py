@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from ._ti import np_real, real, ti
+from ._ti import np_real, real, serial_cpu, ti
 
 
 @ti.data_oriented
@@ -35,6 +35,7 @@ class NeighborList:
         self.base_radius = float(base_radius)
         self.skin = float(skin)
         self.slot_major = bool(slot_major)
+        self.serial = serial_cpu()  # see taichi_chute._ti.serial_cpu
         self.box_x, self.box_z = float(box_x), float(box_z)
         self.nx = max(1, int(box_x // cut))
         self.nz = max(1, int(box_z // cut))
@@ -106,9 +107,11 @@ class NeighborList:
 
     @ti.kernel
     def _bin(self, x: ti.template(), xb: ti.template()):
+        ti.loop_config(serialize=self.serial)
         for c in range(self.n_cells):
             self.cell_count[c] = 0
             self.cell_fill[c] = 0
+        ti.loop_config(serialize=self.serial)
         for k in range(self.n + self.n_base):
             p = ti.Vector([0.0, 0.0, 0.0])
             if k < self.n:
@@ -128,11 +131,13 @@ class NeighborList:
 
     @ti.kernel
     def _fill_and_sort(self):
+        ti.loop_config(serialize=self.serial)
         for k in range(self.n + self.n_base):
             c = self.item_cell[k]
             slot = ti.atomic_add(self.cell_fill[c], 1)
             self.cell_items[self.cell_start[c] + slot] = k
         # atomics fill each cell in a racy order; sorting the slice restores a fixed order
+        ti.loop_config(serialize=self.serial)
         for c in range(self.n_cells):
             s = self.cell_start[c]
             e = s + self.cell_count[c]
@@ -146,6 +151,7 @@ class NeighborList:
 
     @ti.kernel
     def _save_old(self):
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.count_old[i] = self.count[i]
             for k in range(self.count[i]):
@@ -157,6 +163,7 @@ class NeighborList:
     def _build(self, x: ti.template(), xb: ti.template(), species: ti.template(),
                radius: ti.template()):
         self.max_count[None] = 0
+        ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             pi = x[i]
             Ri = radius[species[i]]
