@@ -42,8 +42,9 @@ def run_child(module_args, timeout=3600):
 
 
 def save_json(name, payload):
-    os.makedirs(RESULTS, exist_ok=True)
-    path = os.path.join(RESULTS, name)
+    # a bare name goes to benchmarks/results/; a path (with a directory) is taken as given
+    path = name if os.path.dirname(name) else os.path.join(RESULTS, name)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path + ".tmp", "w") as f:
         json.dump(payload, f, indent=2, default=float)
     os.replace(path + ".tmp", path)
