@@ -16,7 +16,9 @@ Three steps, each picking up where it stopped:
     each setting continues from the final checkpoint of its first finished replicate (a
     developed flow of its own contact law) for ``--span`` time units, ``--repeats`` times in
     fresh single-thread processes; process CPU time, not wall time, so it holds on a shared
-    machine. Settings already measured are kept unless ``--force``.
+    machine. Settings already measured are kept unless ``--force``. ``--from-state RUN`` starts
+    every setting from RUN's final flow instead (same seed and base, springs reset, ``--warmup``
+    time units to relax to the setting's contacts), for runs whose checkpoints are gone.
 ``python benchmarks/segregation_error.py analyse``
     per run: centre-of-mass histories y_com,L(t), y_com,H(t); the segregation rate
     d(y_com,L - y_com,H)/dt (least squares over 20 <= t <= 600, i.e. after the dilation at the
@@ -96,14 +98,24 @@ import json, sys, time
 from taichi_chute import io as tio
 from taichi_chute.config import load_config
 from taichi_chute.simulation import Simulation
-run_dir, span, skin = sys.argv[1], float(sys.argv[2]), sys.argv[3]
+run_dir, span, skin, state, warmup = sys.argv[1], float(sys.argv[2]), sys.argv[3], sys.argv[4], float(sys.argv[5])
 over = ["engine.threads=1", "engine.arch=cpu"] + ([f"engine.skin={skin}"] if skin else [])
+if state:
+    # another run's developed flow: its seed, so that the base under it is the same
+    over.append("scene.seed=" + str(load_config(state + "/config.toml").scene.seed))
 cfg = load_config(run_dir + "/config.toml", over)
 sim = Simulation(cfg)
-arrays, meta = tio.read_checkpoint(run_dir + "/checkpoint.npz")
-sim.restore(arrays, meta["simulation"])
-if skin:
-    sim.engine.rebuild()                # the checkpoint's list was built with its own skin
+if state:
+    arrays, meta = tio.read_checkpoint(state + "/checkpoint.npz")
+    sim.engine.set_theta(cfg.scene.theta)
+    sim.engine.set_state(positions=arrays["positions"], velocities=arrays["velocities"],
+                         omegas=arrays["omegas"])   # springs start unloaded
+    sim.advance(warmup)                 # the flow relaxes to this setting's contacts
+else:
+    arrays, meta = tio.read_checkpoint(run_dir + "/checkpoint.npz")
+    sim.restore(arrays, meta["simulation"])
+    if skin:
+        sim.engine.rebuild()            # the checkpoint's list was built with its own skin
 sim.advance(0.02)                       # compiles the step outside the timed span
 r0, c0, w0 = sim.engine.rebuilds, time.process_time(), time.perf_counter()
 sim.advance(span)
@@ -145,12 +157,23 @@ def _write_json(path, obj):
     write_text_atomic(path, json.dumps(obj, indent=1, sort_keys=True) + "\n")
 
 
+def _commit() -> str:
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                         text=True)
+    return out.stdout.strip() or "unknown"
+
+
 def cmd_cost(args) -> int:
     root = args.root or _default_root()
     runs = _runs_by_setting(root)
     done = _load_json(COST_JSON, {"settings": {}})
     todo = [k for k in SETTINGS if k in runs and (args.force or k not in done["settings"])]
-    todo = [k for k in todo if os.path.isfile(os.path.join(runs[k][0], "checkpoint.npz"))]
+    state = os.path.abspath(args.from_state) if args.from_state else ""
+    if state and not os.path.isfile(os.path.join(state, "checkpoint.npz")):
+        print(f"cost: --from-state {args.from_state} has no checkpoint.npz", file=sys.stderr)
+        return 2
+    if not state:
+        todo = [k for k in todo if os.path.isfile(os.path.join(runs[k][0], "checkpoint.npz"))]
     if not todo:
         print("cost: nothing to measure (no finished run with a checkpoint, or all measured)")
         return 0
@@ -159,7 +182,8 @@ def cmd_cost(args) -> int:
     for rep in range(args.repeats):
         for k in todo:
             out = subprocess.run([sys.executable, "-c", _COST_CHILD, runs[k][0], str(args.span),
-                                  "" if args.skin is None else repr(args.skin)],
+                                  "" if args.skin is None else repr(args.skin), state,
+                                  str(args.warmup)],
                                  cwd=REPO, capture_output=True, text=True,
                                  env=dict(os.environ, OMP_NUM_THREADS="1"))
             if out.returncode != 0:
@@ -174,6 +198,9 @@ def cmd_cost(args) -> int:
             "cpu_s_per_time_unit": float(np.median(cpu)), "repeats": len(cpu),
             "cpu_s_per_time_unit_all": cpu, "span": args.span, "from_run": os.path.basename(runs[k][0]),
             "engine_skin": args.skin if args.skin is not None else "the run's",
+            "from_state": (f"{os.path.basename(state)} (its final flow, springs reset, "
+                           f"{args.warmup} time units to relax)") if state else "its own run's",
+            "engine_commit": _commit(),
             **{f: s[0][f] for f in ("steps_per_time_unit", "dt", "n")},
             "steps_per_rebuild": float(np.median([x["steps_per_rebuild"] for x in s])),
             "particle_steps_per_cpu_s": float(np.median([x["particle_steps_per_cpu_s"] for x in s]))}
@@ -500,6 +527,11 @@ def main(argv=None) -> int:
                    help="neighbour-list skin for every setting (speed only; default: each "
                         "run's own)")
     c.add_argument("--force", action="store_true", help="re-measure settings already measured")
+    c.add_argument("--from-state", help="a run directory whose final checkpoint every setting "
+                   "starts from (same seed and base; springs reset) instead of its own run's; "
+                   "for settings whose runs kept no checkpoint")
+    c.add_argument("--warmup", type=float, default=1.0,
+                   help="time units to relax a --from-state flow before timing")
     a = sub.add_parser("analyse", help="table, JSON and figure from the finished runs")
     a.add_argument("--root")
     a.add_argument("--lammps-root", help="benchmarks/lammps_segregation.py's root (default: "

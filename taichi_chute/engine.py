@@ -5,8 +5,9 @@ Flowing particles are integrated with velocity Verlet (translation and rotation,
 are specialised at compile time to the scene: friction on/off (a frictionless scene has no spring
 history at all), bumpy or flat base, precision.
 
-A time step is two kernel launches (half-kick and drift, then the forces and the second
-half-kick) and no read back to the host: the list's validity (every particle within skin/2 of where the list was
+A time step is two kernel launches on GPUs (half-kick and drift, then the forces and the second
+half-kick; each row evaluates all its pairs) and three on the CPU (there each pair is evaluated
+once and a gather pass adds the partners' shares), and no read back to the host: the list's validity (every particle within skin/2 of where the list was
 built) is checked on the device at every step, and a stale list makes the force pass hold until
 the host, which looks once per batch of steps, rebuilds it. The rebuild therefore happens at
 exactly the step where a per-step check would have made it.
@@ -31,7 +32,7 @@ class Engine:
                  theta_deg: float = 0.0, gravity: float = 1.0, skin: float = 0.3,
                  capacity: int = 0, y_hi=None, base_diameter: float = 1.0,
                  track_energy: bool = False, record_contact_forces: bool = False,
-                 slot_major: bool | None = None):
+                 slot_major: bool | None = None, newton: bool | None = None):
         positions = np.asarray(positions, float).reshape(-1, 3)
         species = np.asarray(species, np.int32).reshape(-1)
         if base_positions is None:
@@ -65,6 +66,13 @@ class Engine:
             slot_major = (settings() or {}).get("actual_arch", "x64") not in ("x64", "arm64")
         self.slot_major = bool(slot_major)
         self.serial = serial_cpu()  # one CPU thread: serial loops, no thread-pool hand-off
+        # Newton's third law: each pair evaluated once, by its lower index, and the partner
+        # gathers the negated force from the pair buffer in a second pass (one more launch per
+        # step, so GPUs keep the full list and its two launches); None picks by backend
+        if newton is None:
+            from ._ti import settings
+            newton = (settings() or {}).get("actual_arch", "x64") in ("x64", "arm64")
+        self.newton = bool(newton)
         self.base_radius = 0.5 * float(base_diameter)
         self.gravity_magnitude = float(gravity)
         dmax = float(max(tables.diameter.max(), base_diameter))
@@ -166,7 +174,7 @@ class Engine:
         return NeighborList(self.n, self.n_base, capacity, self.box_x, self.box_z, self.cut,
                             self._grid_range[0], self._grid_range[1], self.friction,
                             self.base_radius, self.skin, self.record_contact_forces,
-                            self.slot_major)
+                            self.slot_major, self.newton)
 
     def _pad(self, a):
         out = np.zeros((max(self.n, 1), 3), np_real())
@@ -266,7 +274,7 @@ class Engine:
 
     @ti.func
     def _contact(self, i, k, si, Ri, xi_pos, vi, wi, nbr: ti.template(), xi: ti.template(),
-                 lower: ti.template()):
+                 lower: ti.template(), partner: ti.template()):
         """Force and torque on i from its listed partner in slot k (zero if not touching),
         its dissipation rate and elastic energy. ``lower``: the partner has the lower index;
         the pair is then evaluated with the operands in the lower index's order, which makes
@@ -290,6 +298,7 @@ class Engine:
         rsum = Ri + Rj
         fc = ti.Vector([0.0, 0.0, 0.0])
         tc = ti.Vector([0.0, 0.0, 0.0])
+        tcj = ti.Vector([0.0, 0.0, 0.0])
         dr = 0.0
         el = 0.0
         if r2 < rsum * rsum:
@@ -319,10 +328,42 @@ class Engine:
                 if ti.static(lower):
                     # as the partner's row computes it: (R_i / R_j) (-R_j n_ji) x F_t,ji
                     tc = (Ri / Rj) * ((-Rj * (-nrm)).cross(-ft))
+                if ti.static(partner):
+                    # the torque on j, in exactly the operations j's own row would use
+                    tcj = (Rj / Ri) * ((-Ri * nrm).cross(ft))
         else:
             if ti.static(self.friction):
                 xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
-        return fc, tc, dr, el
+        return fc, tc, tcj, dr, el
+
+    @ti.func
+    def _wall(self, i, si, Ri, xi_pos, vi, wi, dt, record: ti.template()):
+        """Frictional flat wall at y = 0 (the rolling test and flat-base chutes): force and
+        torque on i, dissipation rate and elastic energy; the law's column S + 1."""
+        fc = ti.Vector([0.0, 0.0, 0.0])
+        tc = ti.Vector([0.0, 0.0, 0.0])
+        dr = 0.0
+        el = 0.0
+        if xi_pos[1] < Ri:
+            r = ti.max(xi_pos[1], 1e-12 * Ri)
+            d = ti.Vector([0.0, r, 0.0])
+            h = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(self.friction):
+                h = self.wall_xi[i]
+            ft = ti.Vector([0.0, 0.0, 0.0])
+            nrm = ti.Vector([0.0, 0.0, 0.0])
+            h_new = ti.Vector([0.0, 0.0, 0.0])
+            fc, tc, ft, nrm, h_new, dr, el = self.law.force(
+                d, r, Ri, Ri, vi, Ri * wi, si, self.n_species + 1, h, dt,
+                self.friction, self.track_energy)
+            if ti.static(self.friction):
+                self.wall_xi[i] = h_new
+        else:
+            if ti.static(self.friction):
+                self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
+        if ti.static(record):
+            self.wall_force[i] = fc
+        return fc, tc, dr, el, xi_pos[1] < Ri
 
     @ti.kernel
     def _forces(self, nbr: ti.template(), half: ti.template(), count: ti.template(),
@@ -347,7 +388,8 @@ class Engine:
                 diss = 0.0
                 elastic = 0.0
                 for k in range(half[i]):
-                    fc, tc, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, False)
+                    fc, tc, _, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, False,
+                                                       False)
                     force += fc
                     torque += tc
                     if ti.static(self.track_energy):
@@ -357,38 +399,16 @@ class Engine:
                     if ti.static(record):
                         cf[i, k] = fc
                 if ti.static(self.flat_base):
-                    # frictional flat wall at y = 0 (the rolling test and flat-base chutes)
-                    fc = ti.Vector([0.0, 0.0, 0.0])
-                    if xi_pos[1] < Ri:
-                        r = ti.max(xi_pos[1], 1e-12 * Ri)
-                        d = ti.Vector([0.0, r, 0.0])
-                        h = ti.Vector([0.0, 0.0, 0.0])
-                        if ti.static(self.friction):
-                            h = self.wall_xi[i]
-                        tc = ti.Vector([0.0, 0.0, 0.0])
-                        ft = ti.Vector([0.0, 0.0, 0.0])
-                        nrm = ti.Vector([0.0, 0.0, 0.0])
-                        h_new = ti.Vector([0.0, 0.0, 0.0])
-                        dr = 0.0
-                        el = 0.0
-                        # the law's column S + 1: the flat wall
-                        fc, tc, ft, nrm, h_new, dr, el = self.law.force(
-                            d, r, Ri, Ri, vi, Ri * wi, si, self.n_species + 1, h, dt,
-                            self.friction, self.track_energy)
+                    fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record)
+                    if touch:
                         force += fc
                         torque += tc
-                        if ti.static(self.friction):
-                            self.wall_xi[i] = h_new
                         if ti.static(self.track_energy):
                             diss += dr
                             elastic += el
-                    else:
-                        if ti.static(self.friction):
-                            self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
-                    if ti.static(record):
-                        self.wall_force[i] = fc
                 for k in range(half[i], count[i]):
-                    fc, tc, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, True)
+                    fc, tc, _, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, True,
+                                                       False)
                     force += fc
                     torque += tc
                 self.f[i] = force
@@ -402,11 +422,92 @@ class Engine:
             else:
                 self.halted[None] = 1
 
+    @ti.kernel
+    def _pairs(self, nbr: ti.template(), half: ti.template(), xi: ti.template(),
+               cf: ti.template(), pt: ti.template(), record: ti.template()):
+        """Newton's third law, first pass: each pair once, in its lower index's row (the same
+        operations as that row's half of ``_forces``); the force on i goes to cf[i, k] (the
+        stress reads it), the torque on the partner to pt[i, k], and i's own sum (gravity,
+        higher partners, wall) to f and tq. Holds while the list is stale."""
+        dt = self.dt[None]
+        g = self.gravity[None]
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            if self.stale_step[None] < 0:
+                si = self.species[i]
+                Ri = self.radius[si]
+                xi_pos = self.x[i]
+                vi = self.v_half[i]
+                wi = self.w_half[i]
+                force = self.mass[si] * g
+                torque = ti.Vector([0.0, 0.0, 0.0])
+                diss = 0.0
+                elastic = 0.0
+                for k in range(half[i]):
+                    fc, tc, tcj, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi,
+                                                        False, True)
+                    force += fc
+                    torque += tc
+                    if ti.static(self.track_energy):
+                        diss += dr
+                        elastic += el
+                    cf[i, k] = fc
+                    pt[i, k] = tcj
+                if ti.static(self.flat_base):
+                    fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record)
+                    if touch:
+                        force += fc
+                        torque += tc
+                        if ti.static(self.track_energy):
+                            diss += dr
+                            elastic += el
+                self.f[i] = force
+                self.tq[i] = torque
+                if ti.static(self.track_energy):
+                    self.e_dissipated[i] += dt * diss
+                    self.e_elastic[i] = elastic
+            else:
+                self.halted[None] = 1
+
+    @ti.kernel
+    def _gather(self, nbr: ti.template(), half: ti.template(), count: ti.template(),
+                mirror: ti.template(), cf: ti.template(), pt: ti.template(),
+                kick: ti.template()):
+        """Second pass: each particle adds, in slot order as ``_forces`` would, the negated
+        force and the torque its lower partners computed for it, then the second half-kick.
+        (Reading the partner's slot measured faster than the partner scattering the values
+        into this row in the first pass.)"""
+        dt = self.dt[None]
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            if self.stale_step[None] < 0:
+                force = self.f[i]
+                torque = self.tq[i]
+                for k in range(half[i], count[i]):
+                    j = nbr[i, k]
+                    m = mirror[i, k]
+                    force += -cf[j, m]
+                    torque += pt[j, m]
+                self.f[i] = force
+                self.tq[i] = torque
+                if ti.static(kick):
+                    si = self.species[i]
+                    self.v[i] = self.v_half[i] + 0.5 * dt * force * self.inv_mass[si]
+                    self.w[i] = self.w_half[i] + 0.5 * dt * torque * self.inv_inertia[si]
+
     def _launch_forces(self, record: bool, kick: bool = True):
         nl = self.nl
-        record = bool(record and nl.contact_force is not None)
         placeholder = nl.nbr
-        self._forces(nl.nbr, nl.half, nl.count, nl.xi if self.friction else placeholder,
+        xi = nl.xi if self.friction else placeholder
+        if self.newton:
+            # the pair buffer is the recorded contact force; only the wall's is optional
+            self._pairs(nl.nbr, nl.half, xi, nl.contact_force, nl.pair_torque,
+                        bool(record and self.wall_force is not None))
+            self._gather(nl.nbr, nl.half, nl.count, nl.mirror, nl.contact_force,
+                         nl.pair_torque, kick)
+            return
+        record = bool(record and nl.contact_force is not None)
+        self._forces(nl.nbr, nl.half, nl.count, xi,
                      nl.contact_force if record else placeholder, kick, record)
 
     def enable_contact_force_record(self):
@@ -571,6 +672,8 @@ class Engine:
             "species": self.species.to_numpy()[:n],
         }
         if history:
+            if self.newton and self.friction:
+                self.nl.sync_lower_history()
             out["forces"] = self.f.to_numpy()[:n]
             out["torques"] = self.tq.to_numpy()[:n]
             out["x_ref"] = self.x_ref.to_numpy()[:n]

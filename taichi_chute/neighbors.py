@@ -6,13 +6,14 @@
 * Binning uses integer atomics only, then each cell's slice is sorted by index, so the list order
   (and with it the force summation order) is the same on every run.
 * The list is full (each pair appears in both particles' rows, partners with a higher index
-  first: ``half[i]`` of them). The force kernel evaluates each pair from both sides and every
-  particle writes only its own sums, so no float atomics are needed, sums have a fixed order and
-  nothing per pair is stored between passes (the contact law is exactly antisymmetric, see
-  ``contact.py``). Base particles are items ``n + b`` in the same grid; they have no rows.
+  first: ``half[i]`` of them). On GPUs the force kernel evaluates each pair from both sides and
+  every particle writes only its own sums. On the CPU (``newton``) the lower index evaluates the
+  pair into its own slot and the partner reads it back through ``mirror`` (the slot of the pair
+  in the lower row); either way no float atomics are needed and sums have a fixed order. Base particles are items ``n + b`` in the same grid; they have no rows.
 * The tangential spring history lives in the list slots, one copy in each partner's row (the
-  copies are exact negatives of each other), and is carried over each rebuild by looking each
-  new partner up in the particle's previous row.
+  copies are negatives of each other; with ``newton`` the higher row's copy is written from the
+  lower one when rows are exported), and is carried over each rebuild by looking each new
+  partner up in the particle's previous row.
 * Layout: rows are contiguous on the CPU (one thread walks one row); on GPUs slot k of
   consecutive particles is contiguous instead, so a warp's loads of ``nbr[i, k]`` coalesce.
 * Capacity is checked: a row that would overflow is detected, the list grows and is rebuilt.
@@ -29,13 +30,17 @@ from ._ti import np_real, real, serial_cpu, ti
 class NeighborList:
     def __init__(self, n: int, n_base: int, capacity: int, box_x: float, box_z: float,
                  cut: float, y_lo: float, y_hi: float, friction: bool, base_radius: float,
-                 skin: float, record_forces: bool = False, slot_major: bool = False):
+                 skin: float, record_forces: bool = False, slot_major: bool = False,
+                 newton: bool = False):
         self.n, self.n_base, self.capacity = int(n), int(n_base), int(capacity)
         self.friction = bool(friction)
         self.base_radius = float(base_radius)
         self.skin = float(skin)
         self.slot_major = bool(slot_major)
         self.serial = serial_cpu()  # see taichi_chute._ti.serial_cpu
+        # each pair evaluated once (Engine(newton=True)): a pair buffer and, for every lower
+        # partner, the slot where this particle sits in that partner's row
+        self.newton = bool(newton)
         self.box_x, self.box_z = float(box_x), float(box_z)
         self.nx = max(1, int(box_x // cut))
         self.nz = max(1, int(box_z // cut))
@@ -77,9 +82,17 @@ class NeighborList:
         # the force each contact applied at the last recorded step (leading half of the row:
         # each pair once), for the stress; only allocated when a reduction asks for it
         self.contact_force = None
-        if record_forces:
+        self.pair_torque = self.mirror = None
+        if record_forces or self.newton:
             self.contact_force = ti.Vector.field(3, real())
             self._place_slots(fb, self.contact_force)
+        if self.newton:
+            # upper slots: the force on this particle (the stress reads it) and the torque on
+            # the partner, which the partner reads through its mirror slot
+            self.pair_torque = ti.Vector.field(3, real())
+            self.mirror = ti.field(ti.i32)
+            self._place_slots(fb, self.pair_torque)
+            self._place_slots(fb, self.mirror)
         self.max_count = ti.field(ti.i32, shape=())
         self._tree = fb.finalize()
 
@@ -216,6 +229,34 @@ class NeighborList:
             self.count[i] = ti.min(cnt, self.capacity)
             ti.atomic_max(self.max_count[None], cnt)
 
+    @ti.kernel
+    def _mirror(self):
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            for k in range(self.half[i], self.count[i]):
+                j = self.nbr[i, k]
+                for m in range(self.half[j]):
+                    if self.nbr[j, m] == i:
+                        self.mirror[i, k] = m
+
+    @ti.kernel
+    def _sync_lower_history(self):
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            for k in range(self.half[i], self.count[i]):
+                h = self.xi[self.nbr[i, k], self.mirror[i, k]]
+                for c in ti.static(range(3)):
+                    # a pair out of contact has +0 in both rows, as the full list leaves it
+                    if h[c] != 0.0:
+                        h[c] = -h[c]
+                self.xi[i, k] = h
+
+    def sync_lower_history(self):
+        """Newton mode updates only the lower index's copy of each spring; write the other
+        row's copy (its negative) before the rows are exported, so that saved states are the
+        full list's."""
+        self._sync_lower_history()
+
     def bin(self, x, xb):
         self._bin(x, xb)
         self._scan()
@@ -227,7 +268,10 @@ class NeighborList:
             self._save_old()
         self.bin(x, xb)
         self._build(x, xb, species, radius)
-        return self.max_count[None] <= self.capacity
+        ok = self.max_count[None] <= self.capacity
+        if ok and self.newton:
+            self._mirror()
+        return ok
 
     # ------------------------------------------------------- host transfers
     def export(self) -> dict:
@@ -283,3 +327,5 @@ class NeighborList:
                     raise ValueError("neighbour list is not symmetric")
                 xi[i_lo, k_lo] = -xi[j, match.argmax(1)]
             (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
+        if self.newton and not into_old:
+            self._mirror()

@@ -104,14 +104,17 @@ def test_history_copies_are_exact_negatives(batches):
     assert pairs > 3  # contacts really carried history
 
 
-def test_steady_steps_launch_two_kernels_each(taichi_arch):
-    """Steady stepping (no rebuild due) is two launches per step and nothing else."""
+@pytest.mark.parametrize("newton,kernels", [(False, ["_kick_drift", "_forces"]),
+                                            (True, ["_kick_drift", "_pairs", "_gather"])])
+def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, kernels):
+    """Steady stepping (no rebuild due) is two launches per step and nothing else with the
+    full list (GPUs); the CPU's each-pair-once mode adds the gather pass."""
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], 2e5, mu=0.5)
     grid = np.stack(np.meshgrid(np.arange(4) * 1.5 + 0.5, np.arange(3) * 1.5 + 1.0,
                                 np.arange(4) * 1.5 + 0.5, indexing="ij"), -1).reshape(-1, 3)
     e = Engine(grid, np.zeros(len(grid), int), t, 6.0, 6.0, physics.choose_dt(t),
-               gravity=0.0, y_hi=6.0)
+               gravity=0.0, y_hi=6.0, newton=newton)
     e.set_state(velocities=np.full((len(grid), 3), 0.01))
     launches = []
 
@@ -129,7 +132,7 @@ def test_steady_steps_launch_two_kernels_each(taichi_arch):
     rb0 = e.rebuilds
     e.step(100)
     assert e.rebuilds == rb0  # 100 steps at speed 0.017 stay inside skin/2
-    assert launches == ["_kick_drift", "_forces"] * 100
+    assert launches == kernels * 100
     e.destroy()
 
 
@@ -186,3 +189,48 @@ def test_gpu_slot_layout_gives_the_same_trajectory(taichi_arch):
     assert out[0]["nbr_count"].sum() > 0
     for k in out[0]:
         np.testing.assert_array_equal(out[0][k], out[1][k], err_msg=k)
+
+
+@pytest.mark.parametrize("flat_base,track_energy,mu", [(False, False, 0.5), (True, True, 0.5),
+                                                       (False, False, 0.0)])
+def test_each_pair_once_follows_the_full_list(taichi_arch, flat_base, track_energy, mu):
+    """Newton's third law on the CPU (each pair evaluated by its lower index, the partner
+    gathers the negated force) against the full list, where both rows evaluate the pair: the
+    same trajectory up to round-off (the compiler may contract the two rows' arithmetic
+    differently, so the full list's two evaluations are negatives only to round-off), the same
+    spring history in both rows of every saved state, and the same energy books."""
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=mu)
+    grid = np.stack(np.meshgrid(np.arange(4) * 1.2 + 0.5, np.arange(5) * 1.2 + 1.0,
+                                np.arange(4) * 1.2 + 0.5, indexing="ij"), -1).reshape(-1, 3)
+    base = None if flat_base else np.stack(np.meshgrid(
+        np.arange(6) + 0.5, [0.0], np.arange(6) + 0.5, indexing="ij"), -1).reshape(-1, 3)
+    out = []
+    for newton in (False, True):
+        e = Engine(grid, np.arange(len(grid)) % 2, t, 6.0, 6.0, physics.choose_dt(t),
+                   base_positions=base, flat_base=flat_base, y_hi=8.0, theta_deg=20.0,
+                   newton=newton, track_energy=track_energy)
+        assert e.newton == newton
+        e.step(2500)
+        st = e.get_state(history=True)
+        if track_energy:
+            st["energy"] = np.array(list(e.energy_balance().values()))
+        out.append(st)
+        e.destroy()
+    full, once = out
+    assert full["nbr_count"].sum() > 100  # a settled heap: many contacts, many listed pairs
+    assert set(full) == set(once)
+    for k in ("species", "nbr_nbr", "nbr_count", "nbr_half"):
+        np.testing.assert_array_equal(once[k], full[k], err_msg=k)
+    for k in ("positions", "velocities", "omegas", "forces", "torques") + (
+            ("nbr_xi",) if mu > 0 else ()) + (("energy",) if track_energy else ()):
+        scale = max(np.abs(full[k]).max(), 1.0)
+        np.testing.assert_allclose(once[k], full[k], rtol=0, atol=1e-9 * scale, err_msg=k)
+
+
+def test_cpu_evaluates_each_pair_once(taichi_arch, test_arch):
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0], [1.0], 2e5)
+    e = Engine([[1.0, 1.0, 1.0], [2.0, 1.0, 1.0]], [0, 0], t, 6.0, 6.0, 1e-4, y_hi=4.0)
+    assert e.newton == (test_arch == "cpu")
+    e.destroy()
