@@ -7,6 +7,9 @@ import xarray as xr
 from . import _checks
 
 
+LAG_RTOL = 0.01  # lags within 1 % above max_lag are the nominal lag max_lag
+
+
 def diffusivity_from_msd(ds, max_lag=None, species_mean=True):
     r"""D(y) from the y mean-square displacement: least squares through the origin of
     :math:`\langle\Delta y^2\rangle = 2 D\,\Delta t` over lags up to ``max_lag``:
@@ -18,7 +21,10 @@ def diffusivity_from_msd(ds, max_lag=None, species_mean=True):
     ds : xarray.Dataset
         With ``msd_y`` (time, lag, y, species).
     max_lag : float, optional
-        Keep lags short enough that particles stay near their strip.
+        Keep lags short enough that particles stay near their strip. A stored lag is a whole
+        number of steps, a fraction of a percent off its nominal value (1.0002 at dt = t_c/50,
+        0.9982 at t_c/20 with the fast preset), so lags up to ``max_lag * (1 + LAG_RTOL)`` count:
+        the same nominal lags are used whatever the time step.
     species_mean : bool
         Also average over species weighted by ``particle_count`` (or packing fraction).
 
@@ -31,7 +37,7 @@ def diffusivity_from_msd(ds, max_lag=None, species_mean=True):
     msd = ds["msd_y"]
     if max_lag is not None:
         _checks.positive("max_lag", max_lag)
-        msd = msd.sel(lag=slice(None, max_lag))
+        msd = msd.sel(lag=msd["lag"].values[msd["lag"].values <= max_lag * (1.0 + LAG_RTOL)])
     lag = msd["lag"]
     ok = msd.notnull()
     num = (msd * lag).where(ok).sum("lag")

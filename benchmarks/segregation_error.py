@@ -316,6 +316,7 @@ SCALARS = ("segregation_rate", "separation_final", "diffusivity_avg", "segregati
            "depth_averaged_velocity", "mean_velocity_x", "surface_velocity", "stiffness_number")
 # the study's reported quantities: the preset is judged on these
 JUDGED = ("segregation_rate", "diffusivity_avg", "segregation_length_mean")
+TARGET_SPEEDUP = 5.0
 
 
 def _stats(values):
@@ -456,6 +457,42 @@ def _plot(per_setting, path):
     plt.close(fig)
 
 
+def _cost_origin(cost) -> str:
+    origins = {c.get("from_state", "its own run's") for c in cost.values()}
+    if origins == {"its own run's"}:
+        return "from each setting's developed flow"
+    return "every setting from " + "; ".join(sorted(o for o in origins if o != "its own run's"))
+
+
+def _verdict(rows) -> str:
+    """The target: a material-keeping setting >= TARGET_SPEEDUP cheaper than the reference with
+    every judged quantity within the reference's replicate spread; else the cheapest one that
+    is within it."""
+    readable = {"segregation_rate": "segregation rate", "diffusivity_avg": "D_avg",
+                "segregation_length_mean": "S_D"}
+    names = ", ".join(readable.get(k, k) for k in JUDGED)
+    ref = rows.get(REFERENCE)
+    if not ref or ref["replicates"] < 2:
+        return f"Target not judged yet: the reference has {ref['replicates'] if ref else 0} replicate(s)."
+    # a preset must keep the material: the first fast preset is a comparison, not a candidate
+    cands = [(k, r) for k, r in rows.items()
+             if k not in (REFERENCE, "lammps_ref") and SETTINGS[k][3]]
+    ok = [(k, r) for k, r in cands if r.get("within_spread_on_judged") and r.get("speedup")]
+    ok.sort(key=lambda kr: -kr[1]["speedup"])
+    fast = [(k, r) for k, r in ok if r["speedup"] >= TARGET_SPEEDUP]
+    if fast:
+        k, r = fast[0]
+        return (f"**Target met** by {r['label']} ({r['speedup']:.1f}x cheaper; {names} within "
+                f"the reference's replicate spread).")
+    if ok:
+        k, r = ok[0]
+        return (f"**Target not met:** no setting >= {TARGET_SPEEDUP:g}x cheaper has {names} within "
+                f"the reference's replicate spread; the cheapest that has: {r['label']} "
+                f"({r['speedup']:.1f}x).")
+    return (f"**Target not met:** no setting measured so far has {names} within the reference's "
+            "replicate spread.")
+
+
 def cmd_analyse(args) -> int:
     import warnings
     warnings.filterwarnings("ignore", "Mean of empty slice", RuntimeWarning)
@@ -482,7 +519,7 @@ def cmd_analyse(args) -> int:
         + (f" (v_x {ref['velocity_profile_replicate_floor']:.3f}, phi "
            f"{ref['packing_profile_replicate_floor']:.4f})." if ref and
            ref.get("velocity_profile_replicate_floor") is not None else ".")
-        + " CPU s / t.u.: one thread, process time, from each setting's developed flow.")
+        + " CPU s / t.u.: one thread, process time, " + _cost_origin(cost) + ".")
     result = {"scene": "rho 3, f_L 0.5, theta 25, 2500 particles, 10 d x 10 d, H ~ 24 d, "
                        "mixed start, 600 t.u. after the tilt",
               "root": os.path.relpath(root, REPO), "settings": rows,
@@ -491,7 +528,8 @@ def cmd_analyse(args) -> int:
               "definitions": __doc__.split("``python benchmarks/segregation_error.py analyse``")[1]
               .strip()}
     os.makedirs(OUT, exist_ok=True)
-    md = _md(rows, floor_note)
+    result["verdict"] = verdict = _verdict(rows)
+    md = _md(rows, floor_note) + "\n" + verdict + "\n"
     from taichi_chute.io import write_text_atomic
     n_taichi = sum(len(v) for k, v in per.items() if k != "lammps_ref")
     n_planned = REPLICATES * (len(SETTINGS) - 1)

@@ -5,9 +5,9 @@ Flowing particles are integrated with velocity Verlet (translation and rotation,
 are specialised at compile time to the scene: friction on/off (a frictionless scene has no spring
 history at all), bumpy or flat base, precision.
 
-A time step is two kernel launches on GPUs (half-kick and drift, then the forces and the second
-half-kick; each row evaluates all its pairs) and three on the CPU (there each pair is evaluated
-once and a gather pass adds the partners' shares), and no read back to the host: the list's validity (every particle within skin/2 of where the list was
+A time step is two kernel launches (half-kick and drift, then the forces and the second
+half-kick; each row evaluates all its pairs), or three with one CPU thread (each pair evaluated
+once and a gather pass adding the partners' shares), and no read back to the host: the list's validity (every particle within skin/2 of where the list was
 built) is checked on the device at every step, and a stale list makes the force pass hold until
 the host, which looks once per batch of steps, rebuilds it. The rebuild therefore happens at
 exactly the step where a per-step check would have made it.
@@ -67,11 +67,12 @@ class Engine:
         self.slot_major = bool(slot_major)
         self.serial = serial_cpu()  # one CPU thread: serial loops, no thread-pool hand-off
         # Newton's third law: each pair evaluated once, by its lower index, and the partner
-        # gathers the negated force from the pair buffer in a second pass (one more launch per
-        # step, so GPUs keep the full list and its two launches); None picks by backend
+        # gathers the negated force from the pair buffer in a second pass. It pays with one
+        # CPU thread (+23-28 % at 10 000 particles); with two threads the gather's reads of the
+        # other thread's rows and one more pool hand-off made it 19 % slower, and GPUs keep the
+        # full list's two launches. None: on exactly when the loops are serial.
         if newton is None:
-            from ._ti import settings
-            newton = (settings() or {}).get("actual_arch", "x64") in ("x64", "arm64")
+            newton = self.serial
         self.newton = bool(newton)
         self.base_radius = 0.5 * float(base_diameter)
         self.gravity_magnitude = float(gravity)

@@ -1,6 +1,7 @@
 """Fits on synthetic Datasets recover the parameters they were generated with, within the
 uncertainty the fits report (3 standard errors)."""
 import numpy as np
+import xarray as xr
 import pytest
 
 from analysis import (calibration, diffusivity, fits, profiles, rheology, segregation as sg,
@@ -159,3 +160,28 @@ def test_stable_start_removes_dilation_bias():
     assert within(stable.tau_mixture, stable.tau_mixture_stderr, 300.0)
     assert float(stable.t0) >= float(stable.dilation_time)
     assert float(stable.dilation_time) == float(plain.t0)
+
+
+def _msd_dataset(lags, msd_of_lag):
+    """One strip, one species, three windows: msd_y given as a function of the lag."""
+    lags = np.asarray(lags, float)
+    vals = np.broadcast_to(np.asarray([msd_of_lag(t) for t in lags])[None, :, None, None],
+                           (3, len(lags), 1, 1))
+    return xr.Dataset({"msd_y": (("time", "lag", "y", "species"), vals.copy())},
+                      coords={"time": [10.0, 20.0, 30.0], "lag": lags, "y": [5.0],
+                              "species": ["light"]})
+
+
+@pytest.mark.parametrize("lags", [[0.50010065, 1.00020129, 2.00040258],   # stiff, t_c/50
+                                  [0.49911792, 0.99823584, 1.99647169]])  # fast preset
+def test_max_lag_takes_the_same_nominal_lags_whatever_the_time_step(lags):
+    """Stored lags are whole steps, a little off 0.5, 1, 2; max_lag = 1 must take the first two
+    at either time step (it took one at t_c/50 and two at t_c/20, which made a sub-diffusive
+    MSD look 30-40 % more diffusive at the fast settings)."""
+    ds = _msd_dataset(lags, lambda t: 0.03 * t ** 1.4)  # sub-diffusive at these lags
+    D = diffusivity.diffusivity_from_msd(ds, max_lag=1.0, species_mean=False)
+    t = np.asarray(lags[:2])
+    expect = (0.03 * t ** 1.4 * t).sum() / (2 * (t ** 2).sum())
+    np.testing.assert_allclose(D.values.ravel(), expect, rtol=1e-12)
+    D2 = diffusivity.diffusivity_from_msd(ds, max_lag=0.5, species_mean=False)
+    np.testing.assert_allclose(D2.values.ravel(), 0.03 * lags[0] ** 0.4 / 2, rtol=1e-12)

@@ -108,7 +108,7 @@ def test_history_copies_are_exact_negatives(batches):
                                             (True, ["_kick_drift", "_pairs", "_gather"])])
 def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, kernels):
     """Steady stepping (no rebuild due) is two launches per step and nothing else with the
-    full list (GPUs); the CPU's each-pair-once mode adds the gather pass."""
+    full list; the each-pair-once mode (one CPU thread) adds the gather pass."""
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], 2e5, mu=0.5)
     grid = np.stack(np.meshgrid(np.arange(4) * 1.5 + 0.5, np.arange(3) * 1.5 + 1.0,
@@ -194,8 +194,8 @@ def test_gpu_slot_layout_gives_the_same_trajectory(taichi_arch):
 @pytest.mark.parametrize("flat_base,track_energy,mu", [(False, False, 0.5), (True, True, 0.5),
                                                        (False, False, 0.0)])
 def test_each_pair_once_follows_the_full_list(taichi_arch, flat_base, track_energy, mu):
-    """Newton's third law on the CPU (each pair evaluated by its lower index, the partner
-    gathers the negated force) against the full list, where both rows evaluate the pair: the
+    """Newton's third law (each pair evaluated by its lower index, the partner gathers the
+    negated force; the default with one CPU thread) against the full list, where both rows evaluate the pair: the
     same trajectory up to round-off (the compiler may contract the two rows' arithmetic
     differently, so the full list's two evaluations are negatives only to round-off), the same
     spring history in both rows of every saved state, and the same energy books."""
@@ -228,9 +228,12 @@ def test_each_pair_once_follows_the_full_list(taichi_arch, flat_base, track_ener
         np.testing.assert_allclose(once[k], full[k], rtol=0, atol=1e-9 * scale, err_msg=k)
 
 
-def test_cpu_evaluates_each_pair_once(taichi_arch, test_arch):
+def test_each_pair_once_exactly_when_the_loops_are_serial(taichi_arch):
+    """One CPU thread: serial loops and each pair once; otherwise (threads, GPUs) the full
+    list (see tests/test_serial_cpu.py for the one-thread process)."""
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], 2e5)
     e = Engine([[1.0, 1.0, 1.0], [2.0, 1.0, 1.0]], [0, 0], t, 6.0, 6.0, 1e-4, y_hi=4.0)
-    assert e.newton == (test_arch == "cpu")
+    assert e.newton == e.serial == (taichi_arch["actual_arch"] in ("x64", "arm64")
+                                    and taichi_arch["threads_used"] == 1)
     e.destroy()
