@@ -13,8 +13,11 @@ from hypothesis import strategies as st
 
 from taichi_chute.config import toml_value
 
+# no subnormal floats in this process: once Taichi has run a kernel on the main thread it leaves
+# the CPU flushing subnormals to zero (float("2.2e-313") then reads 0.0); they are checked in a
+# clean process below
 scalars = (st.booleans() | st.integers(-2 ** 63, 2 ** 63 - 1)
-           | st.floats(allow_nan=False) | st.text())
+           | st.floats(allow_nan=False, allow_subnormal=False) | st.text())
 values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
                       | st.dictionaries(st.text(max_size=5), inner, max_size=3), max_leaves=12)
 
@@ -45,3 +48,19 @@ def test_unwritable_value_is_a_type_error():
         toml_value(None)
     with pytest.raises(TypeError):
         toml_value(object())
+
+
+def test_subnormal_floats_read_back_in_a_clean_process():
+    import os
+    import subprocess
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    code = ("import sys\n"
+            "try:\n    import tomllib\nexcept ModuleNotFoundError:\n    import tomli as tomllib\n"
+            "from taichi_chute.config import toml_value\n"
+            "for v in (5e-324, 2.2250738585e-313, -1.5e-310):\n"
+            "    assert tomllib.loads('v = ' + toml_value(v))['v'] == v, v\n")
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
