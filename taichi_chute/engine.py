@@ -366,6 +366,40 @@ class Engine:
             self.wall_force[i] = fc
         return fc, tc, dr, el, xi_pos[1] < Ri
 
+    @ti.func
+    def _own_share(self, i, si, Ri, xi_pos, vi, wi, g, dt, nbr: ti.template(),
+                   half: ti.template(), xi: ti.template(), cf: ti.template(),
+                   pt: ti.template(), record_pairs: ti.template(), newton: ti.template(),
+                   record_wall: ti.template()):
+        """Gravity, the pairs with higher partners (each pair's energy is booked once, by its
+        lower index) and the wall: the part of i's force both force passes compute alike.
+        ``record_pairs`` keeps each pair's force in cf; ``newton`` also the partner's torque."""
+        force = self.mass[si] * g
+        torque = ti.Vector([0.0, 0.0, 0.0])
+        diss = 0.0
+        elastic = 0.0
+        for k in range(half[i]):
+            fc, tc, tcj, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, False,
+                                                newton)
+            force += fc
+            torque += tc
+            if ti.static(self.track_energy):
+                diss += dr
+                elastic += el
+            if ti.static(record_pairs):
+                cf[i, k] = fc
+            if ti.static(newton):
+                pt[i, k] = tcj
+        if ti.static(self.flat_base):
+            fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record_wall)
+            if touch:
+                force += fc
+                torque += tc
+                if ti.static(self.track_energy):
+                    diss += dr
+                    elastic += el
+        return force, torque, diss, elastic
+
     @ti.kernel
     def _forces(self, nbr: ti.template(), half: ti.template(), count: ti.template(),
                 xi: ti.template(), cf: ti.template(), kick: ti.template(),
@@ -384,29 +418,8 @@ class Engine:
                 xi_pos = self.x[i]
                 vi = self.v_half[i]
                 wi = self.w_half[i]
-                force = self.mass[si] * g
-                torque = ti.Vector([0.0, 0.0, 0.0])
-                diss = 0.0
-                elastic = 0.0
-                for k in range(half[i]):
-                    fc, tc, _, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, False,
-                                                       False)
-                    force += fc
-                    torque += tc
-                    if ti.static(self.track_energy):
-                        # each pair's energy is booked once, by its lower index
-                        diss += dr
-                        elastic += el
-                    if ti.static(record):
-                        cf[i, k] = fc
-                if ti.static(self.flat_base):
-                    fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record)
-                    if touch:
-                        force += fc
-                        torque += tc
-                        if ti.static(self.track_energy):
-                            diss += dr
-                            elastic += el
+                force, torque, diss, elastic = self._own_share(
+                    i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record, False, record)
                 for k in range(half[i], count[i]):
                     fc, tc, _, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, True,
                                                        False)
@@ -440,28 +453,8 @@ class Engine:
                 xi_pos = self.x[i]
                 vi = self.v_half[i]
                 wi = self.w_half[i]
-                force = self.mass[si] * g
-                torque = ti.Vector([0.0, 0.0, 0.0])
-                diss = 0.0
-                elastic = 0.0
-                for k in range(half[i]):
-                    fc, tc, tcj, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi,
-                                                        False, True)
-                    force += fc
-                    torque += tc
-                    if ti.static(self.track_energy):
-                        diss += dr
-                        elastic += el
-                    cf[i, k] = fc
-                    pt[i, k] = tcj
-                if ti.static(self.flat_base):
-                    fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record)
-                    if touch:
-                        force += fc
-                        torque += tc
-                        if ti.static(self.track_energy):
-                            diss += dr
-                            elastic += el
+                force, torque, diss, elastic = self._own_share(
+                    i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, pt, True, True, record)
                 self.f[i] = force
                 self.tq[i] = torque
                 if ti.static(self.track_energy):
