@@ -19,7 +19,7 @@ import numpy as np
 
 from . import physics
 from ._ti import np_real, real, serial_cpu, ti
-from .contact import law_for
+from .contact import law_for, law_switches
 from .neighbors import NeighborList
 
 
@@ -32,7 +32,8 @@ class Engine:
                  theta_deg: float = 0.0, gravity: float = 1.0, skin: float = 0.3,
                  capacity: int = 0, y_hi=None, base_diameter: float = 1.0,
                  track_energy: bool = False, record_contact_forces: bool = False,
-                 slot_major: bool | None = None, newton: bool | None = None):
+                 slot_major: bool | None = None, newton: bool | None = None,
+                 scatter: bool | None = None):
         positions = np.asarray(positions, float).reshape(-1, 3)
         species = np.asarray(species, np.int32).reshape(-1)
         if base_positions is None:
@@ -74,6 +75,16 @@ class Engine:
         if newton is None:
             newton = self.serial
         self.newton = bool(newton)
+        # Scatter: the lower row adds the pair's share straight into the partner's sums (no
+        # pair buffer, no gather pass: LAMMPS's newton on) and a whole batch of steps is one
+        # kernel launch. Those kernels are always compiled serial (in parallel loops the
+        # partners' sums would race), which is what one CPU thread runs anyway; elsewhere it
+        # is a reference path for tests. None: on exactly when the loops are serial.
+        if scatter is None:
+            scatter = self.serial and self.newton
+        self.scatter = bool(scatter)
+        if self.scatter and not self.newton:
+            raise ValueError("Engine(scatter=True) evaluates each pair once: it needs newton")
         self.base_radius = 0.5 * float(base_diameter)
         self.gravity_magnitude = float(gravity)
         dmax = float(max(tables.diameter.max(), base_diameter))
@@ -114,7 +125,7 @@ class Engine:
         self.inv_inertia = ti.field(R)
         fb.dense(ti.i, S).place(self.mass, self.radius, self.inv_mass, self.inv_inertia)
         # the contact law is compiled in: its parameter fields and its force function
-        self.law = law_for(tables)(S, fb)
+        self.law = law_for(tables)(S, fb, **law_switches(tables))
         self.wall_xi = None
         if self.flat_base and self.friction:
             self.wall_xi = ti.Vector.field(3, R)
@@ -175,7 +186,7 @@ class Engine:
         return NeighborList(self.n, self.n_base, capacity, self.box_x, self.box_z, self.cut,
                             self._grid_range[0], self._grid_range[1], self.friction,
                             self.base_radius, self.skin, self.record_contact_forces,
-                            self.slot_major, self.newton)
+                            self.slot_major, self.newton, self.scatter)
 
     def _pad(self, a):
         out = np.zeros((max(self.n, 1), 3), np_real())
@@ -189,6 +200,9 @@ class Engine:
             raise ValueError("friction on/off is compiled in; build a new engine to change it")
         if law_for(t) is not type(self.law):
             raise ValueError("the contact model is compiled in; build a new engine to change it")
+        if law_switches(t) != law_switches(self.tables):
+            raise ValueError(f"{law_switches(t)} differs from the compiled-in "
+                             f"{law_switches(self.tables)}: build a new engine to change it")
         self.tables = t
         R = np_real()
         self.mass.from_numpy(t.mass.astype(R))
@@ -243,19 +257,23 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             if self.halted[None] == 0:
-                s = self.species[i]
-                v = self.v[i] + 0.5 * dt * self.f[i] * self.inv_mass[s]
-                self.w_half[i] = self.w[i] + 0.5 * dt * self.tq[i] * self.inv_inertia[s]
-                p = self.x[i] + dt * v
-                if ti.static(self.track_energy):
-                    self.e_gravity[i] += self.mass[s] * self.gravity[None].dot(dt * v)
-                p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
-                p[2] -= self.box_z * ti.floor(p[2] / self.box_z)
-                self.v_half[i] = v
-                self.x[i] = p
-                d = self.min_image(p - self.x_ref[i])
-                if d.dot(d) > self.half_skin2:
-                    self.stale_step[None] = k  # every writer writes the same k
+                self._kick_drift_one(i, k, dt)
+
+    @ti.func
+    def _kick_drift_one(self, i, k, dt):
+        s = self.species[i]
+        v = self.v[i] + 0.5 * dt * self.f[i] * self.inv_mass[s]
+        self.w_half[i] = self.w[i] + 0.5 * dt * self.tq[i] * self.inv_inertia[s]
+        p = self.x[i] + dt * v
+        if ti.static(self.track_energy):
+            self.e_gravity[i] += self.mass[s] * self.gravity[None].dot(dt * v)
+        p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
+        p[2] -= self.box_z * ti.floor(p[2] / self.box_z)
+        self.v_half[i] = v
+        self.x[i] = p
+        d = self.min_image(p - self.x_ref[i])
+        if d.dot(d) > self.half_skin2:
+            self.stale_step[None] = k  # every writer writes the same k
 
     @ti.kernel
     def _copy_half_velocities(self):
@@ -369,18 +387,20 @@ class Engine:
     @ti.func
     def _own_share(self, i, si, Ri, xi_pos, vi, wi, g, dt, nbr: ti.template(),
                    half: ti.template(), xi: ti.template(), cf: ti.template(),
-                   pt: ti.template(), record_pairs: ti.template(), newton: ti.template(),
+                   pt: ti.template(), record_pairs: ti.template(), share: ti.template(),
                    record_wall: ti.template()):
         """Gravity, the pairs with higher partners (each pair's energy is booked once, by its
-        lower index) and the wall: the part of i's force both force passes compute alike.
-        ``record_pairs`` keeps each pair's force in cf; ``newton`` also the partner's torque."""
+        lower index) and the wall: the part of i's force every force pass computes alike.
+        ``record_pairs`` keeps each pair's force in cf. The partner's share (``share``):
+        0 none (it evaluates the pair itself), 1 its torque into pt (it gathers later),
+        2 added straight into its force and torque sums (serial loops only)."""
         force = self.mass[si] * g
         torque = ti.Vector([0.0, 0.0, 0.0])
         diss = 0.0
         elastic = 0.0
         for k in range(half[i]):
             fc, tc, tcj, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, False,
-                                                newton)
+                                                share > 0)
             force += fc
             torque += tc
             if ti.static(self.track_energy):
@@ -388,8 +408,14 @@ class Engine:
                 elastic += el
             if ti.static(record_pairs):
                 cf[i, k] = fc
-            if ti.static(newton):
+            if ti.static(share == 1):
                 pt[i, k] = tcj
+            if ti.static(share == 2):
+                j = nbr[i, k]
+                # base particles are not integrated; most listed pairs do not touch
+                if j < self.n and fc.norm_sqr() + tcj.norm_sqr() > 0.0:
+                    self.f[j] = self.f[j] - fc
+                    self.tq[j] = self.tq[j] + tcj
         if ti.static(self.flat_base):
             fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record_wall)
             if touch:
@@ -419,7 +445,7 @@ class Engine:
                 vi = self.v_half[i]
                 wi = self.w_half[i]
                 force, torque, diss, elastic = self._own_share(
-                    i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record, False, record)
+                    i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record, 0, record)
                 for k in range(half[i], count[i]):
                     fc, tc, _, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, True,
                                                        False)
@@ -454,7 +480,7 @@ class Engine:
                 vi = self.v_half[i]
                 wi = self.w_half[i]
                 force, torque, diss, elastic = self._own_share(
-                    i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, pt, True, True, record)
+                    i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, pt, True, 1, record)
                 self.f[i] = force
                 self.tq[i] = torque
                 if ti.static(self.track_energy):
@@ -489,10 +515,106 @@ class Engine:
                     self.v[i] = self.v_half[i] + 0.5 * dt * force * self.inv_mass[si]
                     self.w[i] = self.w_half[i] + 0.5 * dt * torque * self.inv_inertia[si]
 
+    @ti.func
+    def _kick_one(self, i, dt):
+        si = self.species[i]
+        self.v[i] = self.v_half[i] + 0.5 * dt * self.f[i] * self.inv_mass[si]
+        self.w[i] = self.w_half[i] + 0.5 * dt * self.tq[i] * self.inv_inertia[si]
+
+    @ti.func
+    def _scatter_pairs(self, nbr: ti.template(), half: ti.template(), xi: ti.template(),
+                       cf: ti.template(), record_pairs: ti.template(),
+                       record_wall: ti.template()):
+        """Every pair once, in one serial sweep over sums that start at zero: row i adds its
+        own share (gravity, higher partners, wall) to what its lower partners already put into
+        its sums, and puts each pair's share into the higher partner's. Only inside a serial
+        loop (the partners' sums are plain loads and stores)."""
+        dt = self.dt[None]
+        g = self.gravity[None]
+        for i in range(self.n):
+            si = self.species[i]
+            Ri = self.radius[si]
+            xi_pos = self.x[i]
+            vi = self.v_half[i]
+            wi = self.w_half[i]
+            force, torque, diss, elastic = self._own_share(
+                i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record_pairs, 2,
+                record_wall)
+            self.f[i] = self.f[i] + force
+            self.tq[i] = self.tq[i] + torque
+            if ti.static(self.track_energy):
+                self.e_dissipated[i] += dt * diss
+                self.e_elastic[i] = elastic
+
+    @ti.func
+    def _zero_sums(self, i):
+        self.f[i] = ti.Vector([0.0, 0.0, 0.0])
+        self.tq[i] = ti.Vector([0.0, 0.0, 0.0])
+
+    @ti.kernel
+    def _scatter_forces(self, nbr: ti.template(), half: ti.template(), xi: ti.template(),
+                        cf: ti.template(), record_pairs: ti.template(),
+                        record_wall: ti.template(), kick: ti.template()):
+        dt = self.dt[None]
+        ti.loop_config(serialize=True)
+        for _ in range(1):  # everything below is one serial task
+            if self.stale_step[None] < 0:
+                for i in range(self.n):
+                    self._zero_sums(i)
+                self._scatter_pairs(nbr, half, xi, cf, record_pairs, record_wall)
+                if ti.static(kick):
+                    for i in range(self.n):
+                        self._kick_one(i, dt)
+            else:
+                self.halted[None] = 1
+
+    @ti.kernel
+    def _scatter_steps(self, m: ti.i32, nbr: ti.template(), half: ti.template(),
+                       xi: ti.template(), cf: ti.template(), record: ti.template(),
+                       record_wall: ti.template()):
+        """m whole steps in one launch (serial loops only), in the operations of
+        ``_kick_drift`` + ``_scatter_forces`` per step, with one sweep over the particles
+        between two force passes (second half-kick of step s, first half-kick and drift of
+        step s + 1, sums zeroed). From the step whose drift made the list stale on, everything
+        holds, as in ``step``. ``record``: the last step keeps the pair forces."""
+        dt = self.dt[None]
+        ti.loop_config(serialize=True)
+        for _ in range(1):  # everything below is one serial task
+            if self.halted[None] == 0:
+                for i in range(self.n):
+                    self._kick_drift_one(i, 0, dt)
+                    self._zero_sums(i)
+            for s in range(m):
+                if self.halted[None] == 0:
+                    if self.stale_step[None] >= 0:
+                        self.halted[None] = 1
+                    else:
+                        if ti.static(record):
+                            if s == m - 1:
+                                self._scatter_pairs(nbr, half, xi, cf, True, record_wall)
+                            else:
+                                self._scatter_pairs(nbr, half, xi, cf, False, False)
+                        else:
+                            self._scatter_pairs(nbr, half, xi, cf, False, False)
+                        if s + 1 < m:
+                            for i in range(self.n):
+                                self._kick_one(i, dt)
+                                self._kick_drift_one(i, s + 1, dt)
+                                self._zero_sums(i)
+                        else:
+                            for i in range(self.n):
+                                self._kick_one(i, dt)
+
     def _launch_forces(self, record: bool, kick: bool = True):
         nl = self.nl
         placeholder = nl.nbr
         xi = nl.xi if self.friction else placeholder
+        if self.scatter:
+            record = bool(record and nl.contact_force is not None)
+            self._scatter_forces(nl.nbr, nl.half, xi,
+                                 nl.contact_force if record else placeholder, record,
+                                 bool(record and self.wall_force is not None), kick)
+            return
         if self.newton:
             # the pair buffer is the recorded contact force; only the wall's is optional
             self._pairs(nl.nbr, nl.half, xi, nl.contact_force, nl.pair_torque,
@@ -633,9 +755,17 @@ class Engine:
         while done < n:
             m = self._batch(n - done)
             self.launched_steps += m
-            for k in range(m):
-                self._kick_drift(k)
-                self._launch_forces(self.record_contact_forces and done + k == n - 1)
+            if self.scatter:
+                nl = self.nl
+                record = bool(self.record_contact_forces and done + m == n
+                              and nl.contact_force is not None)
+                self._scatter_steps(m, nl.nbr, nl.half, nl.xi if self.friction else nl.nbr,
+                                    nl.contact_force if record else nl.nbr, record,
+                                    bool(record and self.wall_force is not None))
+            else:
+                for k in range(m):
+                    self._kick_drift(k)
+                    self._launch_forces(self.record_contact_forces and done + k == n - 1)
             k = int(self.stale_step[None])
             if k < 0:
                 done += m

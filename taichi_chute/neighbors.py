@@ -31,7 +31,7 @@ class NeighborList:
     def __init__(self, n: int, n_base: int, capacity: int, box_x: float, box_z: float,
                  cut: float, y_lo: float, y_hi: float, friction: bool, base_radius: float,
                  skin: float, record_forces: bool = False, slot_major: bool = False,
-                 newton: bool = False):
+                 newton: bool = False, scatter: bool = False):
         self.n, self.n_base, self.capacity = int(n), int(n_base), int(capacity)
         self.friction = bool(friction)
         self.base_radius = float(base_radius)
@@ -41,6 +41,11 @@ class NeighborList:
         # each pair evaluated once (Engine(newton=True)): a pair buffer and, for every lower
         # partner, the slot where this particle sits in that partner's row
         self.newton = bool(newton)
+        # one serial pass adds each pair's share straight into the partner's sums
+        # (Engine(scatter=True)): no pair buffer, and the mirror index only for exports
+        self.scatter = bool(scatter)
+        if self.scatter and not self.newton:
+            raise ValueError("scatter evaluates each pair once: it needs newton")
         self.box_x, self.box_z = float(box_x), float(box_z)
         self.nx = max(1, int(box_x // cut))
         self.nz = max(1, int(box_z // cut))
@@ -83,16 +88,17 @@ class NeighborList:
         # each pair once), for the stress; only allocated when a reduction asks for it
         self.contact_force = None
         self.pair_torque = self.mirror = None
-        if record_forces or self.newton:
+        if record_forces or (self.newton and not self.scatter):
             self.contact_force = ti.Vector.field(3, real())
             self._place_slots(fb, self.contact_force)
         if self.newton:
             # upper slots: the force on this particle (the stress reads it) and the torque on
             # the partner, which the partner reads through its mirror slot
-            self.pair_torque = ti.Vector.field(3, real())
             self.mirror = ti.field(ti.i32)
-            self._place_slots(fb, self.pair_torque)
             self._place_slots(fb, self.mirror)
+            if not self.scatter:
+                self.pair_torque = ti.Vector.field(3, real())
+                self._place_slots(fb, self.pair_torque)
         self.max_count = ti.field(ti.i32, shape=())
         self._tree = fb.finalize()
 
@@ -255,6 +261,8 @@ class NeighborList:
         """Newton mode updates only the lower index's copy of each spring; write the other
         row's copy (its negative) before the rows are exported, so that saved states are the
         full list's."""
+        if self.scatter:
+            self._mirror()  # not kept up to date between exports: the force pass never reads it
         self._sync_lower_history()
 
     def bin(self, x, xb):
@@ -269,7 +277,7 @@ class NeighborList:
         self.bin(x, xb)
         self._build(x, xb, species, radius)
         ok = self.max_count[None] <= self.capacity
-        if ok and self.newton:
+        if ok and self.newton and not self.scatter:
             self._mirror()
         return ok
 
@@ -327,5 +335,5 @@ class NeighborList:
                     raise ValueError("neighbour list is not symmetric")
                 xi[i_lo, k_lo] = -xi[j, match.argmax(1)]
             (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
-        if self.newton and not into_old:
+        if self.newton and not self.scatter and not into_old:
             self._mirror()

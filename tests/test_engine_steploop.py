@@ -104,17 +104,23 @@ def test_history_copies_are_exact_negatives(batches):
     assert pairs > 3  # contacts really carried history
 
 
-@pytest.mark.parametrize("newton,kernels", [(False, ["_kick_drift", "_forces"]),
-                                            (True, ["_kick_drift", "_pairs", "_gather"])])
-def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, kernels):
+@pytest.mark.parametrize("newton,scatter,kernels", [
+    (False, False, ["_kick_drift", "_forces"] * 100),
+    (True, False, ["_kick_drift", "_pairs", "_gather"] * 100),
+    # one batch of 32 (a new engine's guess at the list's lifetime), then quarter-lifetime
+    # strides of 8 past it: 32 + 8 x 8 + 4 = 100 steps in 10 launches
+    (True, True, ["_scatter_steps"] * 10)])
+def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, scatter, kernels):
     """Steady stepping (no rebuild due) is two launches per step and nothing else with the
-    full list; the each-pair-once mode (one CPU thread) adds the gather pass."""
+    full list; each pair once through a pair buffer adds the gather pass; the scatter mode (one
+    CPU thread) is one launch per batch of steps."""
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], 2e5, mu=0.5)
     grid = np.stack(np.meshgrid(np.arange(4) * 1.5 + 0.5, np.arange(3) * 1.5 + 1.0,
                                 np.arange(4) * 1.5 + 0.5, indexing="ij"), -1).reshape(-1, 3)
     e = Engine(grid, np.zeros(len(grid), int), t, 6.0, 6.0, physics.choose_dt(t),
-               gravity=0.0, y_hi=6.0, newton=newton)
+               gravity=0.0, y_hi=6.0, newton=newton, scatter=scatter)
+    assert e.check_every == 32
     e.set_state(velocities=np.full((len(grid), 3), 0.01))
     launches = []
 
@@ -132,7 +138,7 @@ def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, kernels)
     rb0 = e.rebuilds
     e.step(100)
     assert e.rebuilds == rb0  # 100 steps at speed 0.017 stay inside skin/2
-    assert launches == kernels * 100
+    assert launches == kernels
     e.destroy()
 
 
@@ -194,9 +200,10 @@ def test_gpu_slot_layout_gives_the_same_trajectory(taichi_arch):
 @pytest.mark.parametrize("flat_base,track_energy,mu", [(False, False, 0.5), (True, True, 0.5),
                                                        (False, False, 0.0)])
 def test_each_pair_once_follows_the_full_list(taichi_arch, flat_base, track_energy, mu):
-    """Newton's third law (each pair evaluated by its lower index, the partner gathers the
-    negated force; the default with one CPU thread) against the full list, where both rows evaluate the pair: the
-    same trajectory up to round-off (the compiler may contract the two rows' arithmetic
+    """Newton's third law (each pair evaluated by its lower index; the partner gathers the
+    negated force from a pair buffer, or the lower row adds it straight into the partner's sums
+    in one serial pass, the default with one CPU thread) against the full list, where both
+    rows evaluate the pair: the same trajectory up to round-off (the compiler may contract the two rows' arithmetic
     differently, so the full list's two evaluations are negatives only to round-off), the same
     spring history in both rows of every saved state, and the same energy books."""
     from taichi_chute.engine import Engine
@@ -206,26 +213,28 @@ def test_each_pair_once_follows_the_full_list(taichi_arch, flat_base, track_ener
     base = None if flat_base else np.stack(np.meshgrid(
         np.arange(6) + 0.5, [0.0], np.arange(6) + 0.5, indexing="ij"), -1).reshape(-1, 3)
     out = []
-    for newton in (False, True):
+    for newton, scatter in ((False, False), (True, False), (True, True)):
         e = Engine(grid, np.arange(len(grid)) % 2, t, 6.0, 6.0, physics.choose_dt(t),
                    base_positions=base, flat_base=flat_base, y_hi=8.0, theta_deg=20.0,
-                   newton=newton, track_energy=track_energy)
-        assert e.newton == newton
-        e.step(2500)
+                   newton=newton, scatter=scatter, track_energy=track_energy)
+        assert (e.newton, e.scatter) == (newton, scatter)
+        e.step(1000)
+        e.step(1500)  # a second call: the batch boundaries move
         st = e.get_state(history=True)
         if track_energy:
             st["energy"] = np.array(list(e.energy_balance().values()))
         out.append(st)
         e.destroy()
-    full, once = out
+    full = out[0]
     assert full["nbr_count"].sum() > 100  # a settled heap: many contacts, many listed pairs
-    assert set(full) == set(once)
-    for k in ("species", "nbr_nbr", "nbr_count", "nbr_half"):
-        np.testing.assert_array_equal(once[k], full[k], err_msg=k)
-    for k in ("positions", "velocities", "omegas", "forces", "torques") + (
-            ("nbr_xi",) if mu > 0 else ()) + (("energy",) if track_energy else ()):
-        scale = max(np.abs(full[k]).max(), 1.0)
-        np.testing.assert_allclose(once[k], full[k], rtol=0, atol=1e-9 * scale, err_msg=k)
+    for once in out[1:]:
+        assert set(full) == set(once)
+        for k in ("species", "nbr_nbr", "nbr_count", "nbr_half"):
+            np.testing.assert_array_equal(once[k], full[k], err_msg=k)
+        for k in ("positions", "velocities", "omegas", "forces", "torques") + (
+                ("nbr_xi",) if mu > 0 else ()) + (("energy",) if track_energy else ()):
+            scale = max(np.abs(full[k]).max(), 1.0)
+            np.testing.assert_allclose(once[k], full[k], rtol=0, atol=1e-9 * scale, err_msg=k)
 
 
 def test_each_pair_once_exactly_when_the_loops_are_serial(taichi_arch):
@@ -234,6 +243,54 @@ def test_each_pair_once_exactly_when_the_loops_are_serial(taichi_arch):
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], 2e5)
     e = Engine([[1.0, 1.0, 1.0], [2.0, 1.0, 1.0]], [0, 0], t, 6.0, 6.0, 1e-4, y_hi=4.0)
-    assert e.newton == e.serial == (taichi_arch["actual_arch"] in ("x64", "arm64")
-                                    and taichi_arch["threads_used"] == 1)
+    assert e.newton == e.scatter == e.serial == (taichi_arch["actual_arch"] in ("x64", "arm64")
+                                                 and taichi_arch["threads_used"] == 1)
     e.destroy()
+
+
+def _heap(t, scatter, seed_grid=(5, 6, 5)):
+    from taichi_chute.engine import Engine
+    nx, ny, nz = seed_grid
+    grid = np.stack(np.meshgrid(np.arange(nx) * 1.2 + 0.5, np.arange(ny) * 1.2 + 1.0,
+                                np.arange(nz) * 1.2 + 0.5, indexing="ij"), -1).reshape(-1, 3)
+    base = np.stack(np.meshgrid(np.arange(7) + 0.5, [0.0], np.arange(7) + 0.5,
+                                indexing="ij"), -1).reshape(-1, 3)
+    return Engine(grid, np.arange(len(grid)) % 2, t, 7.0, 7.0, physics.choose_dt(t),
+                  base_positions=base, y_hi=9.0, theta_deg=20.0, newton=True,
+                  scatter=scatter, skin=0.1)
+
+
+@pytest.mark.slow
+def test_scatter_batches_and_resume_are_bit_exact(taichi_arch):
+    """The scatter mode's batch kernel decides rebuilds inside the launch: the trajectory is the
+    same bit for bit however often the host looks (1, 7 or 32 steps per launch), and a state
+    saved mid-way and restored into a new engine continues it bit for bit."""
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
+    default = Engine.check_every
+    out = {}
+    try:
+        for every in (1, 7, 32):
+            Engine.check_every = every
+            e = _heap(t, True)
+            e.step(3000)
+            half = e.get_state(history=True)
+            e.step(3000)  # the heap lands on the bumpy base and slides: many rebuilds
+            out[every] = (e.get_state(history=True), e.rebuilds)
+            e.destroy()
+    finally:
+        Engine.check_every = default
+    ref, rebuilds = out[1]
+    assert rebuilds > 3
+    for every in (7, 32):
+        state, rb = out[every]
+        assert rb == rebuilds, every
+        for k in ref:
+            np.testing.assert_array_equal(state[k], ref[k], err_msg=f"{k}, every {every}")
+    e = _heap(t, True)
+    e.restore(half)
+    e.step(3000)
+    resumed = e.get_state(history=True)
+    e.destroy()
+    for k in ref:
+        np.testing.assert_array_equal(resumed[k], ref[k], err_msg=f"{k}, resumed")

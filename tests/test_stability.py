@@ -20,6 +20,16 @@ ENERGY_RTOL = 0.01
 MAX_OVERLAP = 0.02  # of the contact diameter
 
 
+def overlap_bound(sim):
+    """MAX_OVERLAP, or twice the overlap of the heaviest contact (a heavy particle on the base:
+    m_eff = its mass) hit at unit speed, sqrt(m/k_n) sqrt(g d), where that is larger. The
+    overlap of a real contact grows with its mass at fixed k_n: at a density ratio of 100
+    (impact overlap 0.022) eight seeds of the test below peak at 0.011-0.028, all stable; an
+    unstable integration overlaps by tens of per cent."""
+    t = sim.engine.tables
+    return max(MAX_OVERLAP, 2.0 * float(np.sqrt(t.mass.max() / t.k_n)))
+
+
 def small_config(n=150, box=5.0, densities=(1.0, 3.0), arrangement="mixed", theta=25.0,
                  seed=1):
     cfg = Config()
@@ -39,7 +49,7 @@ def check_run(sim, n, b0, energy_rtol=ENERGY_RTOL):
     assert np.isfinite(s["omegas"]).all()
     h = sim.engine.health()
     assert h["nonfinite"] is None and h["below_base"] is None
-    assert h["max_overlap"] < MAX_OVERLAP
+    assert h["max_overlap"] < overlap_bound(sim)
     b = sim.engine.energy_balance()
     d = {k: b[k] - b0[k] for k in b}
     residual = d["gravity_work"] - (d["kinetic"] + d["dissipated"] + d["elastic"])

@@ -3,7 +3,10 @@
 A law is a ``ti.data_oriented`` class with
 
 - ``name`` and ``history`` (components of per-contact history kept when friction is on),
-- ``__init__(n_species, fields_builder)``: places its parameter fields,
+- ``__init__(n_species, fields_builder, **switches)``: places its parameter fields,
+- ``switches(tables)`` (optional, static): compile-time choices a tables object makes (e.g. the
+  linear law's tangential damping on or off); the engine compiles the law with them and refuses
+  tables that would need others,
 - ``load(tables, base_radius)``: copies a tables object's numbers to the device,
 - ``force(dx, r, rsum, R_i, v_rel, spin_sum, si, pj, xi, dt, friction, track_energy)``
   (``ti.func``): force and torque on i, the tangential force, the normal, the new history, the
@@ -21,10 +24,16 @@ from .linear import LinearLaw, pair_force
 LAWS = {"linear": LinearLaw, "hertz_mindlin": HertzMindlinLaw}
 
 
+def law_switches(tables) -> dict:
+    """The compile-time choices of ``tables``' law (see the module docstring)."""
+    law = law_for(tables)
+    return law.switches(tables) if hasattr(law, "switches") else {}
+
+
 def law_for(tables):
     """The law class for a tables object (``tables.model``; linear when it has none)."""
     return LAWS[getattr(tables, "model", "linear")]
 
 
 __all__ = ["LAWS", "HertzMindlinLaw", "LinearLaw", "hertz_mindlin_force", "law_for",
-           "pair_force"]
+           "law_switches", "pair_force"]

@@ -13,13 +13,15 @@ from ._tables import with_base_and_wall
 
 @ti.func
 def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, mu, xi, dt,
-               friction: ti.template(), track_energy: ti.template()):
+               friction: ti.template(), track_energy: ti.template(),
+               tangential_damping: ti.template() = True):
     """Force and torque on i from a contact with j, the force's tangential part, the unit
     normal (j to i), the updated tangential spring, the dissipation rate
     m_eff gamma_n v_n^2 - F_t . v_t and the stored elastic energy.
 
     dx = x_i - x_j (minimum image), r = |dx| < rsum, v_rel = v_i - v_j,
     spin_sum = R_i w_i + R_j w_j, so the contact-point slip is v_rel - spin_sum x n.
+    ``tangential_damping`` False compiles the gamma_t terms out (gamma_t = 0, the study's set).
     """
     n = dx / r
     delta = rsum - r
@@ -45,20 +47,27 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
         if xp_len2 > 0.0:
             xi_p *= ti.sqrt(xi_len2 / xp_len2)
         xi_new = xi_p + vt * dt
-        ft = -k_t * xi_new - m_eff * gamma_t * vt
+        ft = -k_t * xi_new
+        if ti.static(tangential_damping):
+            ft -= m_eff * gamma_t * vt
         ft_len2 = ft.dot(ft)
         cap = mu * ti.abs(fn)
         if ft_len2 > cap * cap:
             ft *= cap / ti.sqrt(ft_len2)
             # the spring is reset to the length that produces the Coulomb force (sliding)
-            xi_new = -(ft + m_eff * gamma_t * vt) / k_t
+            if ti.static(tangential_damping):
+                xi_new = -(ft + m_eff * gamma_t * vt) / k_t
+            else:
+                xi_new = -ft / k_t
         force += ft
         torque = (-R_i * n).cross(ft)
         if ti.static(track_energy):
             # power of the tangential force on the slip over the step: the midpoint of the
             # spring force before and after the step (the end value alone overcounts
             # 0.5 k_t |v_t dt|^2)
-            ft0 = -k_t * xi_p - m_eff * gamma_t * vt
+            ft0 = -k_t * xi_p
+            if ti.static(tangential_damping):
+                ft0 -= m_eff * gamma_t * vt
             ft0_len2 = ft0.dot(ft0)
             if ft0_len2 > cap * cap:
                 ft0 *= cap / ti.sqrt(ft0_len2)
@@ -71,15 +80,22 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
 class LinearLaw:
     """The linear law's parameters on the device: [S, S + 2] tables of m_eff and gamma_n
     (column S: a fixed base particle, column S + 1: the flat wall; both use the flowing
-    particle's mass) and the scalars k_n, k_t, gamma_t, mu."""
+    particle's mass) and the scalars k_n, k_t, gamma_t, mu. Whether gamma_t > 0 is compiled in
+    (``switches``): the study's set has none, and its terms cost every frictional contact."""
 
     name = "linear"
     #: components of per-contact history (the tangential spring) when friction is on
     history = 3
 
-    def __init__(self, n_species: int, fb):
+    @staticmethod
+    def switches(t) -> dict:
+        """The compile-time choices a tables object makes (a law without any returns {})."""
+        return {"tangential_damping": bool(t.gamma_t != 0.0)}
+
+    def __init__(self, n_species: int, fb, tangential_damping: bool = True):
         S = n_species
         R = real()
+        self.tangential_damping = bool(tangential_damping)
         self.m_eff = ti.field(R)
         self.gamma_n = ti.field(R)
         fb.dense(ti.ij, (S, S + 2)).place(self.m_eff, self.gamma_n)
@@ -103,4 +119,5 @@ class LinearLaw:
         base particle, S + 1 for the flat wall."""
         return pair_force(dx, r, rsum, R_i, v_rel, spin_sum, self.m_eff[si, pj],
                           self.gamma_n[si, pj], self.k_n[None], self.k_t[None],
-                          self.gamma_t[None], self.mu[None], xi, dt, friction, track_energy)
+                          self.gamma_t[None], self.mu[None], xi, dt, friction, track_energy,
+                          self.tangential_damping)
