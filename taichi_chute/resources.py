@@ -15,12 +15,15 @@ import numpy as np
 from . import physics
 from .config import Config, ConfigError, default_dt, pair_tables
 
-#: particle-steps per second per CPU core used for the cost *estimate*. Measured by
-#: benchmarks/throughput.py on the study scene (10 000 particles, developed flow, f64):
-#: 6.37 M particle-steps/s on 2 threads at k_n 2e5 (3.2 M per core) and 4.70 M/s on 2 threads
-#: with contacts ten times softer (2.35 M per core: the list is rebuilt more often); see
-#: benchmarks/results/throughput.json. Another machine, precision or scene size differs.
-PARTICLE_STEPS_PER_CORE_SECOND = 3.0e6
+#: particle-steps per second used for the cost *estimate*, measured by benchmarks/throughput.py
+#: on the study scene (10 000 particles, developed flow, f64, k_n 2e5) on 2-core VMs: one
+#: thread (serial loops, each pair once, a batch of steps per launch) 7.2 M/s (medians of 5;
+#: benchmarks/results/throughput_1thread.json); two threads 3.65 M/s together, 1.8 M per core
+#: (Taichi's thread-pool hand-off per launch; benchmarks/results/throughput.json). Softer
+#: contacts rebuild the list more often (k_n 2e4: 6.0 M/s on one thread). Another machine,
+#: precision or scene size differs.
+PARTICLE_STEPS_PER_SECOND_ONE_THREAD = 7.2e6
+PARTICLE_STEPS_PER_CORE_SECOND = 1.8e6  # with two or more threads
 
 #: resident memory of the runner process before particle arrays count: Python with Taichi,
 #: numpy, xarray, the compiled kernels and matplotlib for summary.png. Measured peak RSS: 197 MB
@@ -150,19 +153,22 @@ def estimate_cost(cfg: Config, threads: Optional[int] = None) -> Dict[str, Any]:
     n = cfg.scene.n_particles
     per_time = n / dt
     total_time = tm.settle_time + tm.tilt_time + tm.duration
-    cores = threads or cfg.engine.threads or os.cpu_count() or 1
-    cpu_per_time = per_time / PARTICLE_STEPS_PER_CORE_SECOND
+    cores = int(threads or cfg.engine.threads or os.cpu_count() or 1)
+    rate = PARTICLE_STEPS_PER_SECOND_ONE_THREAD if cores == 1 else PARTICLE_STEPS_PER_CORE_SECOND
+    cpu_per_time = per_time / rate
     return {
         "steps_per_time_unit": 1.0 / dt,
         "particle_steps_per_time_unit": per_time,
         "cpu_seconds_per_time_unit_estimate": cpu_per_time,
         "simulated_time": total_time,
         "cpu_seconds_estimate": cpu_per_time * total_time,
-        "cores": int(cores),
+        "cores": cores,
         "wall_seconds_estimate": cpu_per_time * total_time / cores,
-        "throughput_assumed_particle_steps_per_core_second": PARTICLE_STEPS_PER_CORE_SECOND,
+        "throughput_assumed_particle_steps_per_core_second": rate,
         "note": "estimate from a throughput measured on the study scene (benchmarks/results/"
-                "throughput.json); this machine, the precision and the scene size change it",
+                "throughput*.json); this machine, the precision and the scene size change it"
+                + ("" if cores == 1 else "; on small machines one thread per run is faster "
+                   "(engine.threads = 1: ~7 M particle-steps/s against ~1.8 M per core)"),
     }
 
 
@@ -285,5 +291,5 @@ def preflight(cfg: Config) -> None:
 
 __all__ = ["resolve", "resolve_pairs", "estimate_memory", "estimate_cost", "machine_memory",
            "device_bytes", "preflight", "check_memory", "check_output_directory",
-           "PARTICLE_STEPS_PER_CORE_SECOND"]
+           "PARTICLE_STEPS_PER_CORE_SECOND", "PARTICLE_STEPS_PER_SECOND_ONE_THREAD"]
 _ = np

@@ -68,8 +68,12 @@ def test_dry_run_prints_the_resolved_contact_set_and_writes_nothing(tmp_path):
     assert rep["damping"] == cfg.contact.damping and rep["friction"] == cfg.contact.friction
     cost = rep["cost"]
     assert cost["particle_steps_per_time_unit"] == pytest.approx(cfg.scene.n_particles / rep["dt"])
+    rate = (resources.PARTICLE_STEPS_PER_SECOND_ONE_THREAD if cost["cores"] == 1
+            else resources.PARTICLE_STEPS_PER_CORE_SECOND)
     assert cost["cpu_seconds_per_time_unit_estimate"] == pytest.approx(
-        cost["particle_steps_per_time_unit"] / resources.PARTICLE_STEPS_PER_CORE_SECOND)
+        cost["particle_steps_per_time_unit"] / rate)
+    assert cost["wall_seconds_estimate"] == pytest.approx(
+        cost["cpu_seconds_estimate"] / cost["cores"])
     assert "estimate" in cost["note"]
     assert rep["memory_bytes_estimate"] == resources.estimate_memory(cfg)["total"]
     assert rep["fits_machine_memory"] is True
