@@ -18,7 +18,9 @@ Finished runs (``status.json`` state "finished") are skipped.
 
 Differences from the Taichi engine that remain by construction: LAMMPS projects the tangential
 spring onto the tangent plane (its length shrinks) where this engine rotates it keeping its
-length; LAMMPS's velocity Verlet applies the dashpot with the half-step velocity as ours does.
+length by default (``contact.tangential_history = "project"`` gives LAMMPS's update: the same
+grazing collision then agrees to round-off); LAMMPS's velocity Verlet applies the dashpot with
+the half-step velocity as ours does.
 """
 from __future__ import annotations
 

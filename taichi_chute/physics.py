@@ -29,6 +29,8 @@ class PairTables:
     gamma_t: float
     mu: float
     model: str = "linear"
+    # "rotate" (keep the spring's length) or "project" (LAMMPS gran/hooke/history)
+    tangential_history: str = "rotate"
 
     @property
     def n_species(self) -> int:
@@ -63,7 +65,8 @@ def restitution(k_n: float, m_eff, gamma_n):
 
 
 def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=50.0,
-                 e=0.88, gamma_t=0.0, mu=0.5, softening=1.0) -> PairTables:
+                 e=0.88, gamma_t=0.0, mu=0.5, softening=1.0,
+                 tangential_history="rotate") -> PairTables:
     """Per-pair tables for the linear spring-dashpot.
 
     ``softening`` s >= 1 makes the contacts s times softer while keeping the material: k_n and
@@ -74,6 +77,9 @@ def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=5
     t_c/N follows). Lowering k_n alone at fixed gamma_n would lower every restitution instead
     (rho = 3: light-light 0.883 -> 0.673 at k_n 2e5 -> 2e4).
     """
+    if tangential_history not in ("rotate", "project"):
+        raise ValueError("contact.tangential_history must be 'rotate' or 'project', got "
+                         f"{tangential_history!r}")
     softening = float(softening)
     if not softening >= 1.0:
         raise ValueError(f"contact.softening must be >= 1, got {softening}")
@@ -100,7 +106,8 @@ def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=5
     return PairTables(mass=mass, diameter=np.asarray(diameters, float), gamma_n=g,
                       gamma_n_base=gb, m_eff=m_eff, k_n=float(k_n),
                       k_t=float(k_t),
-                      gamma_t=float(gamma_t), mu=float(mu))
+                      gamma_t=float(gamma_t), mu=float(mu),
+                      tangential_history=str(tangential_history))
 
 
 def shortest_contact_time(t, with_base: bool = True) -> float:

@@ -222,6 +222,7 @@ def resolve(cfg: Config) -> Dict[str, Any]:
     }
     if ct.model == "linear":
         out["damping"] = ct.damping
+        out["tangential_history"] = ct.tangential_history
     if hasattr(ct, "softening"):
         out["softening"] = float(getattr(ct, "softening", 1.0))
     out.update({

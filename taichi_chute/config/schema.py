@@ -14,6 +14,8 @@ from typing import Any, Dict, List, Optional
 
 ARRANGEMENTS = ("mixed", "heavy_near_base", "light_near_base", "tagged")
 DAMPING_CONVENTIONS = ("gamma", "restitution")
+#: how the linear law carries the tangential spring into the new tangent plane each step
+TANGENTIAL_HISTORIES = ("rotate", "project")
 CONTACT_MODELS = ("linear", "hertz_mindlin")
 BASE_KINDS = ("bumpy", "flat")
 ARCHS = ("cpu", "cuda", "vulkan", "metal", "auto")
@@ -66,6 +68,10 @@ class ContactConfig:
     gamma_n: float = 50.0  # force -m_eff gamma_n v_n
     restitution: float = 0.88  # used when damping = "restitution": same e for every pair
     gamma_t: float = 0.0
+    # linear only: "rotate" the stored spring into the new tangent plane keeping its length,
+    # then add the step's slip (this engine's default), or "project": add the slip, then drop
+    # the normal component (LAMMPS gran/hooke/history; the spring shrinks as the normal turns)
+    tangential_history: str = "rotate"
     friction: float = 0.5  # Coulomb mu; 0 compiles a frictionless scene without history
     # s >= 1: contacts s times softer with the same material (k_n, k_t / s; gamma_n, gamma_t /
     # sqrt(s)): every pair's restitution, the damping ratio and friction are kept, contacts last
@@ -186,7 +192,7 @@ DEFAULT_SCENE: Dict[str, Any] = {
 INACTIVE_CONTACT_KEYS = {"gamma": ("restitution",), "restitution": ("gamma_n",)}
 #: contact keys that only the other contact model reads
 HERTZ_MINDLIN_KEYS = ("youngs_modulus", "poisson_ratio", "tangential_damping", "impact_velocity")
-LINEAR_KEYS = ("k_n", "k_t", "damping", "gamma_n", "gamma_t")
+LINEAR_KEYS = ("k_n", "k_t", "damping", "gamma_n", "gamma_t", "tangential_history")
 
 
 def inactive_contact_keys(model: str = "linear", damping: str = "gamma"):

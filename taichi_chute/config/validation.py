@@ -11,6 +11,7 @@ import math
 # Fewer steps per contact than this resolves a collision badly; shared with the engine.
 from ..physics import MIN_STEPS_PER_CONTACT
 from .schema import (ARCHS, ARRANGEMENTS, BASE_KINDS, CONTACT_MODELS, DAMPING_CONVENTIONS,
+                     TANGENTIAL_HISTORIES,
                      PRECISIONS,
                      SAMPLING_FIELDS, Config, ConfigError)
 
@@ -34,7 +35,8 @@ def pair_tables(cfg: Config):
                                   ct.friction, ct.softening, ct.impact_velocity)
     return physics.build_tables([s.density for s in sc.species], [s.diameter for s in sc.species],
                                 ct.k_n, ct.k_t, ct.damping, ct.gamma_n, ct.restitution,
-                                ct.gamma_t, ct.friction, ct.softening)
+                                ct.gamma_t, ct.friction, ct.softening,
+                                tangential_history=ct.tangential_history)
 
 
 def min_contact_time(cfg: Config) -> float:
@@ -179,6 +181,7 @@ def _check(cfg: Config) -> None:
         _check_range("contact.gamma_n", ct.gamma_n, lo=0.0)
         _check_range("contact.restitution", ct.restitution, lo=0.0, hi=1.0, lo_open=True)
         _check_range("contact.gamma_t", ct.gamma_t, lo=0.0)
+        _check_choice("contact.tangential_history", ct.tangential_history, TANGENTIAL_HISTORIES)
         try:
             pair_tables(cfg)
         except ValueError:

@@ -14,7 +14,7 @@ from ._tables import with_base_and_wall
 @ti.func
 def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamma_t, mu, xi, dt,
                friction: ti.template(), track_energy: ti.template(),
-               tangential_damping: ti.template() = True):
+               tangential_damping: ti.template() = True, project: ti.template() = False):
     """Force and torque on i from a contact with j, the force's tangential part, the unit
     normal (j to i), the updated tangential spring, the dissipation rate
     m_eff gamma_n v_n^2 - F_t . v_t and the stored elastic energy.
@@ -22,6 +22,8 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
     dx = x_i - x_j (minimum image), r = |dx| < rsum, v_rel = v_i - v_j,
     spin_sum = R_i w_i + R_j w_j, so the contact-point slip is v_rel - spin_sum x n.
     ``tangential_damping`` False compiles the gamma_t terms out (gamma_t = 0, the study's set).
+    ``project``: LAMMPS gran/hooke/history's spring update (add the slip, then drop the normal
+    component) instead of rotating the old spring keeping its length and adding the slip.
     """
     n = dx / r
     delta = rsum - r
@@ -40,13 +42,19 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
         elastic = 0.5 * k_n * delta * delta
     if ti.static(friction):
         vt = v_rel - vn * n - spin_sum.cross(n)
-        # rotate the stored spring into the current tangent plane keeping its length
-        xi_len2 = xi.dot(xi)
-        xi_p = xi - xi.dot(n) * n
-        xp_len2 = xi_p.dot(xi_p)
-        if xp_len2 > 0.0:
-            xi_p *= ti.sqrt(xi_len2 / xp_len2)
-        xi_new = xi_p + vt * dt
+        xi_p = ti.Vector([0.0, 0.0, 0.0])
+        if ti.static(project):
+            xi_new = xi + vt * dt
+            xi_new -= xi_new.dot(n) * n
+            xi_p = xi - xi.dot(n) * n  # the old spring in the new plane (energy books only)
+        else:
+            # rotate the stored spring into the current tangent plane keeping its length
+            xi_len2 = xi.dot(xi)
+            xi_p = xi - xi.dot(n) * n
+            xp_len2 = xi_p.dot(xi_p)
+            if xp_len2 > 0.0:
+                xi_p *= ti.sqrt(xi_len2 / xp_len2)
+            xi_new = xi_p + vt * dt
         ft = -k_t * xi_new
         if ti.static(tangential_damping):
             ft -= m_eff * gamma_t * vt
@@ -72,6 +80,9 @@ def pair_force(dx, r, rsum, R_i, v_rel, spin_sum, m_eff, gamma_n, k_n, k_t, gamm
             if ft0_len2 > cap * cap:
                 ft0 *= cap / ti.sqrt(ft0_len2)
             dissipation -= 0.5 * (ft + ft0).dot(vt)
+            if ti.static(project):
+                # the spring energy the projection drops leaves the books as dissipated
+                dissipation += 0.5 * k_t * (xi.dot(xi) - xi_p.dot(xi_p)) / dt
             elastic += 0.5 * k_t * xi_new.dot(xi_new)
     return force, torque, ft, n, xi_new, dissipation, elastic
 
@@ -90,12 +101,15 @@ class LinearLaw:
     @staticmethod
     def switches(t) -> dict:
         """The compile-time choices a tables object makes (a law without any returns {})."""
-        return {"tangential_damping": bool(t.gamma_t != 0.0)}
+        return {"tangential_damping": bool(t.gamma_t != 0.0),
+                "project": getattr(t, "tangential_history", "rotate") == "project"}
 
-    def __init__(self, n_species: int, fb, tangential_damping: bool = True):
+    def __init__(self, n_species: int, fb, tangential_damping: bool = True,
+                 project: bool = False):
         S = n_species
         R = real()
         self.tangential_damping = bool(tangential_damping)
+        self.project = bool(project)
         self.m_eff = ti.field(R)
         self.gamma_n = ti.field(R)
         fb.dense(ti.ij, (S, S + 2)).place(self.m_eff, self.gamma_n)
@@ -120,4 +134,4 @@ class LinearLaw:
         return pair_force(dx, r, rsum, R_i, v_rel, spin_sum, self.m_eff[si, pj],
                           self.gamma_n[si, pj], self.k_n[None], self.k_t[None],
                           self.gamma_t[None], self.mu[None], xi, dt, friction, track_energy,
-                          self.tangential_damping)
+                          self.tangential_damping, self.project)
