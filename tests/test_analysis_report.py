@@ -293,3 +293,36 @@ def test_bad_option_is_one_line_and_exit_2(results, tmp_path, capsys, args, name
     err = capsys.readouterr().err.strip()
     assert err.startswith("analysis.report: " + name) and "\n" not in err
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.slow
+def test_every_published_value_is_marked_and_no_depth_flag_at_the_study_depth(built):
+    _, out, doc, _ = built
+    # the synthetic layers are 24 d deep, the study's depth: no comparison is flagged
+    assert abs(doc["header"]["depth"]["H_mean"] - 24.0) < 0.5
+    assert doc["header"]["depth_flags"] == []
+    n = 0
+    for key, pub_col, mark_col, col in (("timescale", "tau_published", "tau_mark", "tau"),
+                                        ("c_d", "c_d_published", "c_d_mark", "c_d"),
+                                        ("diffusivity", "D_published", "D_mark", "D_avg")):
+        for r in doc["tables"][key]["rows"]:
+            if r[pub_col] is None:
+                assert r[mark_col] is None
+                continue
+            m = r[mark_col]
+            if r[col] is None:
+                assert m["mark"] == "not run", r
+                continue
+            n += 1
+            assert m["mark"] in ("reproduced", "differs") and m["depth_flag"] is None
+            assert m["x_pct"] == pytest.approx(100 * (r[col]["value"] - r[pub_col])
+                                               / r[pub_col])
+            # one run per group: the spread is the quantity's own standard error
+            assert m["spread_source"] == "standard error"
+            assert m["spread"] == pytest.approx(r[col]["stderr"])
+            assert (m["mark"] == "reproduced") == (abs(r[col]["value"] - r[pub_col])
+                                                   <= 2 * r[col]["stderr"])
+    assert n >= 3 + 4 + 3
+    md = (out / "report.md").read_text()
+    assert "study 24 d)" not in md.split("## Runs")[1]
+    assert {c["item"] for c in doc["coverage"]} >= {"Table 1", "Table S1", "Fig. 2", "Fig. S1"}

@@ -7,10 +7,15 @@ walks RESULTS_DIR recursively for run directories (a ``profiles.nc``, normally w
 ``config.toml`` and ``status.json``; sweep roots add ``index.json``), groups the runs by
 (density ratio, composition, inclination, initial arrangement) and writes
 
-* ``REPORT_DIR/report.md``: a header (runs found, their fidelity settings and wall times) and
-  every table, each beside the study's published values where the study has them, with links
-  to the figures;
-* ``REPORT_DIR/tables.json``: the same tables as data (value and standard error separately);
+* ``REPORT_DIR/report.md``: a header (the flowing-layer depth measured on the Datasets against
+  the study's H ~ 24 d, box, particle count, each contact set with the error that
+  ``benchmarks/results/segregation_error.json`` measured for it, runs found, wall times), a
+  coverage section (every table and figure of the study: what it needs, its status) and every
+  table, each beside the study's published values where the study has them, each such
+  comparison marked ``reproduced`` / ``differs by X % (spread Y %)`` / ``not run`` (rule:
+  ``marks.MARK_RULE``), with links to the figures;
+* ``REPORT_DIR/tables.json``: the same tables as data (value and standard error separately),
+  with the header (``header``), the marks and the coverage (``coverage``);
 * ``REPORT_DIR/figures/*.png``.
 
 Tables: segregation time scales (tau per species and mixture, t0); S_D against the observation
@@ -31,11 +36,14 @@ all), and every prediction is labelled in-sample or out-of-sample.
 
 Modules: ``published`` (the study's values), ``discovery`` (run directories and groups),
 ``analyses``, ``tables``, ``figures``, ``rendering`` (report.md, tables.json, the command line),
+``marks`` (depth, contact sets and their error bound, the marking rule, coverage),
 ``effects`` (``python -m analysis.report.effects``: what each analysis choice changes).
 
 Nothing here imports Taichi: the report needs only the Datasets (docs/dataset.md) and the
 analysis package.  Replicate runs of one group (e.g. different seeds) are averaged window by
-window before the analysis (an ensemble mean, which is what the study's single runs estimate).
+window before the analysis (an ensemble mean, which is what the study's single runs estimate);
+each replicate is also analysed on its own, and the spread of those analyses is the spread the
+comparisons with the published values are judged against.
 """
 from .published import (  # noqa: F401
     CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, STEADY_AFTER_TAU, STUDY_B, T_F,

@@ -163,14 +163,22 @@ def analyse_diffusion(group: Group, opts: Optional[Options] = None) -> None:
     else:
         try:
             w = st["window"]
-            D = diffusivity_mod.diffusivity_from_msd(w).mean("time")
+            Dt = diffusivity_mod.diffusivity_from_msd(w)
+            D = Dt.mean("time")
             gd = profiles.shear_rate(w, method=opts.derivative).mean("time")
             phi = profiles.total_packing_fraction(w).mean("time")
             mask = (phi > 0.1) & (w["y"] <= st["height"])
             Dm = D.where(mask)
+            # Standard error of D_avg from its scatter between the steady windows (each a
+            # 20-time-unit average, long against the MSD lags, so taken as independent).
+            per_window = np.asarray(Dt.where(mask).mean("y", skipna=True).values, float)
+            per_window = per_window[np.isfinite(per_window)]
+            D_se = (float(np.std(per_window, ddof=1) / np.sqrt(per_window.size))
+                    if per_window.size >= 2 else float("nan"))
             fb = diffusivity_mod.fit_diffusion_coefficient(D, gd, mask=mask)
             res = {"D": D, "shear_rate": gd, "mask": mask,
-                   "D_avg": float(Dm.mean(skipna=True)), "n": int(np.isfinite(Dm).sum()),
+                   "D_avg": float(Dm.mean(skipna=True)), "D_avg_se": D_se,
+                   "n": int(np.isfinite(Dm).sum()),
                    "b": float(fb["b"]), "b_se": float(fb["b_stderr"])}
         except Exception as e:  # noqa: BLE001
             res = {"reason": _reason(e)}

@@ -13,6 +13,7 @@ from .published import STUDY_B, _pub_sd
 from .discovery import Group, _family_label, _reason, _scope, _slug
 from .analyses import _family_sd
 from .tables import Table
+from .marks import _case_of_group
 
 
 class _Figures:
@@ -26,9 +27,11 @@ class _Figures:
         self.dir = os.path.join(out_dir, "figures")
         os.makedirs(self.dir, exist_ok=True)
         self.failed: List[str] = []
+        self.drawn: List[Tuple[str, List[Tuple]]] = []   # (name, the cases it shows)
 
-    def save(self, name: str, make) -> Optional[str]:
-        """Draw with ``make()`` (returns a Figure) and save; a failure is noted, not raised."""
+    def save(self, name: str, make, groups=()) -> Optional[str]:
+        """Draw with ``make()`` (returns a Figure) and save; a failure is noted, not raised.
+        ``groups``: the groups the figure shows (for the report's coverage section)."""
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -36,6 +39,7 @@ class _Figures:
                 path = os.path.join(self.dir, name + ".png")
                 fig.savefig(path, dpi=110)
             self.plt.close(fig)
+            self.drawn.append((name, [_case_of_group(g) for g in groups]))
             return os.path.join("figures", name + ".png")
         except Exception as e:  # noqa: BLE001
             self.plt.close("all")
@@ -84,11 +88,12 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
     for g in groups:
         if g.tau_fit is not None:
             p = F.save(f"com_{g.slug}", lambda g=g: figs.plot_center_of_mass(
-                g.ds["center_of_mass_y"], g.tau_fit))
+                g.ds["center_of_mass_y"], g.tau_fit), groups=[g])
             if p:
                 tables["timescale"].figures.append(p)
         if g.steady is not None and g.diffusion and "D" in g.diffusion:
-            p = F.save(f"diffusivity_{g.slug}", lambda g=g: _fig_diffusivity(F.plt, g))
+            p = F.save(f"diffusivity_{g.slug}", lambda g=g: _fig_diffusivity(F.plt, g),
+                       groups=[g])
             if p:
                 tables["diffusivity"].figures.append(p)
     for key, e in _family_sd(sd).items():
@@ -97,11 +102,11 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
         name = _slug(f"vseg_linear_{_family_label(fam)}")
         if "fit" in r:
             p = F.save(name, lambda r=r: figs.plot_scaled_segregation_velocity(
-                r["samples"], r["binned"], r["fit"]))
+                r["samples"], r["binned"], r["fit"]), groups=e["groups"])
             if p:
                 tables["segregation_length"].figures.append(p)
         p = F.save(_slug(f"sd_vs_tf_{_family_label(fam)}"),
-                   lambda e=e, fam=fam: _fig_sd_vs_tf(F.plt, e, _pub_sd(fam)))
+                   lambda e=e, fam=fam: _fig_sd_vs_tf(F.plt, e, _pub_sd(fam)), groups=e["groups"])
         if p:
             tables["segregation_length"].figures.append(p)
     for (theta, arr), res in cd.items():
@@ -111,7 +116,10 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
                 fig = figs.plot_segregation_length_vs_log_density(
                     r["rhos"], r["S"], r["se"], r["fit"], label="mean abs S_D, t_f = 2 tau")
                 return fig
-            p = F.save(_slug(f"sd_vs_rho_theta{theta:g}_{arr}"), mk)
+            shown = [g for e in _family_sd(sd).values() for g in e["groups"]
+                     if e["family"][1] == theta and e["family"][2] == arr
+                     and float(e["family"][0]) in r["rhos"]]
+            p = F.save(_slug(f"sd_vs_rho_theta{theta:g}_{arr}"), mk, groups=shown)
             if p:
                 tables["c_d"].figures.append(p)
     pooled = {}
@@ -123,7 +131,7 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
         if "fit" in r:
             p = F.save(_slug(f"vseg_quadratic_{_family_label(fam)}"),
                        lambda r=r: figs.plot_scaled_segregation_velocity(
-                           r["samples"], r["binned"], r["fit"], raw=False))
+                           r["samples"], r["binned"], r["fit"], raw=False), groups=e["groups"])
             if p:
                 tables["quadratic"].figures.append(p)
     by_family: Dict[Tuple, List] = {}
@@ -135,7 +143,7 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
                 fn = lambda dem=dem, r=r: figs.plot_profiles(dem, r["predictions"])
             else:
                 fn = lambda dem=dem, r=r: figs.plot_ternary_profiles(dem, r["predictions"])
-            p = F.save(f"profile_{g.slug}", fn)
+            p = F.save(f"profile_{g.slug}", fn, groups=[g])
             if p:
                 tables["rmsd"].figures.append(p)
         if g.binary:
@@ -149,6 +157,7 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
                 for m in models}
         comp = [r["group"].f_light for r in rs]
         p = F.save(_slug(f"rmsd_{_family_label(fam)}"),
-                   lambda comp=comp, data=data: figs.plot_rmsd_vs_composition(comp, data))
+                   lambda comp=comp, data=data: figs.plot_rmsd_vs_composition(comp, data),
+                   groups=[r["group"] for r in rs])
         if p:
             tables["rmsd"].figures.append(p)

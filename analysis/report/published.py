@@ -88,7 +88,7 @@ PUBLISHED: Dict[str, Any] = {
                  {"theta": 29.0, "f_L": 0.8, "D_avg": 0.0345}],
     },
     "rmsd": {
-        "where": ("text of section 5 (the RMSD curves of Figs. 11 and 14 are not tabulated): "
+        "where": ("text of section 5 (the RMSD curves of Fig. 10 are not tabulated): "
                   "light-species RMSD of the quadratic model, theta = 25 deg, mixed start"),
         "theta": 25.0, "arrangement": "mixed",
         "rows": [{"model": "quadratic", "rho": 1.5, "f_L": 0.2, "rmsd": 0.06,
@@ -176,3 +176,92 @@ def _pub_rmsd(g: Group) -> Optional[float]:
         if r["rho"] == g.ratio_value and abs(r["f_L"] - g.f_light) < 1e-6:
             return r["rmsd"]
     return None
+
+
+
+#: The study's depth: 10 000 particles in a 20 d x 20 d box, H ~ 24 d (the depth
+#: runs/sweeps/study_depth.toml reproduces with 2500 particles in 10 d x 10 d).
+STUDY_DEPTH = {"H": 24.0, "n_particles": 10000, "box_x": 20.0, "box_z": 20.0}
+
+#: Runs whose measured depth differs from the study's by more than this fraction carry a depth
+#: flag on every comparison: S_D ~ delta-rho/(mu P) depends on the depth through the pressure P.
+DEPTH_TOLERANCE = 0.20
+
+
+def _cases(rhos, fls, thetas, arrangement="mixed"):
+    return [(float(r), float(f), float(t), arrangement) for r in rhos for f in fls for t in thetas]
+
+
+_FIVE = (0.2, 0.4, 0.5, 0.6, 0.8)
+_THREE = (0.2, 0.5, 0.8)
+_TERNARY = [("3:2:1", c, 25.0, "mixed") for c in ((1 / 3, 1 / 3, 1 / 3), (0.7, 0.2, 0.1),
+                                                   (0.1, 0.7, 0.2), (0.2, 0.1, 0.7))]
+
+#: Every table and figure of the study, what it needs and where the report compares with it.
+#: A case is (rho_H/rho_L, f_L, theta, start) or, for the ternary mixtures, ("3:2:1", total
+#: fractions (f_L, f_M, f_H) in the runner's species order, theta, start).  The cases
+#: of the tables follow their published rows above; those of the figures follow the study's
+#: captions (figure environments in order: Fig. 1 is the simulation snapshot).
+#: ``marks``: (table key, predicate on a row) of the report's marked comparisons that belong to
+#: the item; ``drawn``: prefixes of the report's own figures that show what the study's figure
+#: shows.
+COVERAGE = [
+    {"item": "Table 1", "what": "segregation time scales tau_L, tau_H (rho = 3, theta = 25, mixed)",
+     "cases": _cases([3], _THREE, [25]), "marks": [("timescale", None)]},
+    {"item": "Table 2", "what": "|S_D| against t_f (rho = 3, theta = 25, mixed, pooled over "
+                                "five compositions)",
+     "cases": _cases([3], _FIVE, [25]), "marks": [("segregation_length", None)]},
+    {"item": "Table 3", "what": "pooled quadratic parameters A, B (rho = 1.5 and 3 at 25 deg, "
+                                "rho = 3 at 29 deg; five compositions each)",
+     "cases": _cases([1.5, 3], _FIVE, [25]) + _cases([3], _FIVE, [29]),
+     "marks": [("quadratic", "pooled")]},
+    {"item": "Table 4", "what": "heavy-species A_HL, B_HL per composition (rho = 1.5, 25 deg)",
+     "cases": _cases([1.5], _FIVE, [25]), "marks": [("quadratic", "single")]},
+    {"item": "Table S1", "what": "mean diffusivity D_avg and b (rho = 3, 25 and 29 deg)",
+     "cases": _cases([3], _FIVE, [25, 29]), "marks": [("diffusivity", None)]},
+    {"item": "Fig. 2", "what": "centre of mass of each species against time with the exponential "
+                               "fits (rho = 3, f_L = 0.2, 0.5, 0.8, 25 deg)",
+     "cases": _cases([3], _THREE, [25]), "drawn": ["com_"]},
+    {"item": "Fig. 3", "what": "shear-rate-scaled segregation velocity against f_j, every "
+                               "composition, binned and fitted by a line (rho = 3, 25 deg)",
+     "cases": _cases([3], _FIVE, [25]), "drawn": ["vseg_linear_"]},
+    {"item": "Fig. 4", "what": "the same in four observation windows 0.5-1, 1.5-2, 2.5-3, 3.5-4 "
+                               "tau (rho = 3, 25 deg; the report tabulates S_D against t_f but "
+                               "draws no per-window scatter)",
+     "cases": _cases([3], _FIVE, [25])},
+    {"item": "Fig. 5", "what": "S_D/d against ln rho (25 deg, mixed); its slope C_D is compared "
+                               "(derived from Table 2)",
+     "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "marks": [("c_d", None)],
+     "drawn": ["sd_vs_rho_"]},
+    {"item": "Fig. 6", "what": "segregation and diffusional velocities against f_j in two windows: "
+                               "(a, b) identical particles tagged by height, (c, d) rho = 3 mixed, "
+                               "(e, f) rho = 3 heavy near the base (f_L = 0.5, 25 deg)",
+     "cases": [(1.0, 0.5, 25.0, "tagged"), (3.0, 0.5, 25.0, "mixed"),
+               (3.0, 0.5, 25.0, "heavy_near_base")]},
+    {"item": "Fig. 7", "what": "shear-rate-scaled segregation velocity against f_j with the "
+                               "quadratic fits: rho = 1.5 and 3 at 25 deg, rho = 3 at 29 deg",
+     "cases": _cases([1.5, 3], _FIVE, [25]) + _cases([3], _FIVE, [29]),
+     "drawn": ["vseg_quadratic_"]},
+    {"item": "Fig. 8", "what": "initial configurations heavy / light near the base (rho = 3, "
+                               "f_L = 0.5, 25 deg)",
+     "cases": [(3.0, 0.5, 25.0, "heavy_near_base"), (3.0, 0.5, 25.0, "light_near_base")]},
+    {"item": "Fig. 9", "what": "steady concentration profiles of DEM against the linear, quadratic "
+                               "and particle force-based predictions (rho = 1.5, 2, 3, 5 at "
+                               "f_L = 0.2, 0.5, 0.8, 25 deg)",
+     "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "drawn": ["profile_"]},
+    {"item": "Fig. 10", "what": "light-species RMSD of the three models against composition "
+                                "(rho = 1.5, 2, 3, 5, 25 deg)",
+     "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "marks": [("rmsd", None)],
+     "drawn": ["rmsd_"]},
+    {"item": "Fig. 11", "what": "ternary 3:2:1 at equal composition: profiles of the three species "
+                                "against the three models (25 deg)", "cases": _TERNARY[:1]},
+    {"item": "Fig. 12", "what": "ternary 3:2:1 at 70/20/10, 10/70/20, 20/10/70: profiles against "
+                                "the three models (25 deg)", "cases": _TERNARY[1:]},
+    {"item": "Fig. 13", "what": "ternary 3:2:1: RMSD of each species and model at the three "
+                                "unequal compositions (25 deg)", "cases": _TERNARY[1:]},
+    {"item": "Fig. 14", "what": "heavy-species segregation velocity per composition (rho = 1.5, "
+                                "25 deg; the data of Table 4)", "cases": _cases([1.5], _FIVE, [25])},
+    {"item": "Fig. S1", "what": "predictions with a constant diffusivity against D = b shear rate "
+                                "d^2 (rho = 3; (a) 25 deg, (b) 29 deg)",
+     "cases": _cases([3], [0.5], [25, 29])},
+]

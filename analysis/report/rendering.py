@@ -9,13 +9,18 @@ import os
 import sys
 from typing import Any, Dict, List
 
+import warnings
+from typing import Optional
+
 import numpy as np
 
 from .. import _checks, timescale
 from .. import segregation as sg
 from .published import NA, PUBLISHED
+from .published import STUDY_DEPTH
 from .discovery import (
-    Run, _ensemble, _get, _reason, _sweep_indexes, find_run_dirs, group_runs, load_run
+    Group, Run, _ensemble, _family_label, _get, _reason, _sweep_indexes, find_run_dirs,
+    group_runs, load_run
 )
 from .analyses import (
     Options, analyse_cd, analyse_diffusion, analyse_predictions, analyse_quadratic,
@@ -26,6 +31,10 @@ from .tables import (
     table_rmsd, table_segregation_length, table_timescale
 )
 from .figures import _Figures, make_figures
+from .marks import (
+    MARK_RULE, apply_marks, contact_set, coverage, depth_flag, describe_bound, describe_contacts,
+    error_bound, replicate_values, same_contacts, surface_height
+)
 
 
 def _run_row(r: Run, group_label: str) -> Dict[str, Any]:
@@ -98,7 +107,7 @@ def make_options(bin_width=0.02, b="measured", derivative="central",
 def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                  b: Any = "measured", derivative: str = "central",
                  min_particles: float = sg.MIN_PARTICLES, dilation: str = "mixture-plateau",
-                 out_of_sample: bool = True) -> Dict[str, Any]:
+                 out_of_sample: bool = True, error_bounds: Optional[str] = None) -> Dict[str, Any]:
     """Analyse every run under ``results_dir`` and write report.md, tables.json and figures.
 
     Parameters
@@ -123,6 +132,9 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     out_of_sample : bool
         Predict each composition with empirical-law parameters fitted without it, where the
         density ratio has other compositions.
+    error_bounds : str, optional
+        The segregation-error benchmark's JSON that bounds the error of each contact set
+        (default ``benchmarks/results/segregation_error.json`` of this repository).
 
     Returns
     -------
@@ -157,35 +169,20 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         raise ReportError(f"nothing to report under {results_dir!r}: {why}")
     os.makedirs(out_dir, exist_ok=True)
     groups, mono = group_runs(runs)
-    general_notes: List[str] = []
-    for g in groups:
-        try:
-            g.ds, n = _ensemble(g.runs)
-            g.notes += n
-        except Exception as e:  # noqa: BLE001
-            g.ds = g.runs[0].ds
-            g.notes.append(f"replicates not averaged ({_reason(e)}): first run used")
-        analyse_timescale(g, opts)
-        try:
-            analyse_steady(g)
-        except Exception as e:  # noqa: BLE001 - e.g. no packing_fraction: tables say why
-            t = g.ds["time"].values
-            g.steady = {"steady": False, "start": float(t[0]), "end": float(t[-1]),
-                        "n_windows": int(t.size), "window": g.ds, "height": float("nan"),
-                        "flags": [f"NOT STEADY: no steady profile ({_reason(e)})"]}
-        analyse_diffusion(g, opts)
-    sd = analyse_segregation_length(groups, bin_width, opts)
-    cd = analyse_cd(sd)
-    quad = analyse_quadratic(groups, bin_width, opts)
-    pred = analyse_predictions(groups, cd, sd, quad, mono, opts, general_notes)
-
-    tables = {t.key: t for t in (table_timescale(groups, opts),
-                                 table_segregation_length(sd, groups, opts),
-                                 table_cd(cd), table_quadratic(quad),
-                                 table_diffusivity(groups, opts), table_rmsd(pred))}
-    tables["rmsd"].notes += general_notes
+    sd, cd, quad, pred, tables = _analyse(groups, mono, opts)
     F = _Figures(out_dir)
     make_figures(F, groups, sd, cd, quad, pred, tables)
+
+    # ---- marks against the published values, with the replicate spread where there is one
+    replicate_docs, replicate_notes = _replicate_tables(groups, mono, opts)
+    depth = {id(r): surface_height(r.ds, **_scene(r)) for r in runs}
+    group_depth = {g.label: float(np.mean([depth[id(r)]["H"] for r in g.runs]))
+                   for g in groups}
+    apply_marks(tables, lambda key, row: _row_depth(key, row, groups, group_depth),
+                replicate_values(replicate_docs))
+    cover = coverage(tables, groups, F.drawn)
+    header = _header(runs, depth, error_bounds)
+    header["replicates"] = replicate_notes
 
     # ---- header: runs, fidelity, wall times
     label_of = {id(r): g.label for g in groups for r in g.runs}
@@ -202,7 +199,8 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     rel = os.path.relpath(where)
     if not rel.startswith(os.pardir):
         where = rel
-    doc = {"generated": now, "results_dir": where,
+    doc = {"generated": now, "results_dir": where, "header": header,
+           "mark_rule": MARK_RULE, "coverage": cover,
            "options": {"bin_width": opts.bin_width, "b": opts.b, "derivative": opts.derivative,
                        "min_particles": opts.min_particles, "dilation": opts.dilation,
                        "out_of_sample": opts.out_of_sample, "description": opts.describe()},
@@ -231,8 +229,9 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         fh.write("\n")
 
     md = ["# Reproduction report: density segregation in periodic chute flows", "",
-          f"Generated {now} by `python -m analysis.report` from `{where}`.",
-          "", f"**{len(runs)} run(s) found** in {len(groups)} mixture group(s)"
+          f"Generated {now} by `python -m analysis.report` from `{where}`.", ""]
+    md += _header_md(header)
+    md += ["", f"**{len(runs)} run(s) found** in {len(groups)} mixture group(s)"
           + (f" and {len(mono)} monodisperse run(s)" if mono else "")
           + (f"; {len(unreadable)} unreadable" if unreadable else "") + ".", ""]
     md.append("Fidelity settings (from each run's config): " + "; ".join(
@@ -248,6 +247,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                   "stand in for the steady profile and are flagged NOT STEADY below.")
     md += ["", "Analysis choices: " + opts.describe() + ".", ""]
     md += ["Published values: " + PUBLISHED["source"], ""]
+    md += _coverage_md(cover)
     md += ["## Runs", ""]
     run_table = Table("runs", "runs", [("run", "run"), ("group", "group"), ("state", "state"),
                                        ("steady_state_time", "steady at t"),
@@ -279,6 +279,187 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     with open(os.path.join(out_dir, "report.md"), "w", encoding="utf-8") as fh:
         fh.write("\n".join(md) + "\n")
     return doc
+
+
+
+def _analyse(groups: List[Group], mono: List[Run], opts: Options):
+    """Every analysis and table of one set of groups (the report's, or one replicate's)."""
+    general_notes: List[str] = []
+    for g in groups:
+        try:
+            g.ds, n = _ensemble(g.runs)
+            g.notes += n
+        except Exception as e:  # noqa: BLE001
+            g.ds = g.runs[0].ds
+            g.notes.append(f"replicates not averaged ({_reason(e)}): first run used")
+        analyse_timescale(g, opts)
+        try:
+            analyse_steady(g)
+        except Exception as e:  # noqa: BLE001 - e.g. no packing_fraction: tables say why
+            t = g.ds["time"].values
+            g.steady = {"steady": False, "start": float(t[0]), "end": float(t[-1]),
+                        "n_windows": int(t.size), "window": g.ds, "height": float("nan"),
+                        "flags": [f"NOT STEADY: no steady profile ({_reason(e)})"]}
+        analyse_diffusion(g, opts)
+    sd = analyse_segregation_length(groups, opts.bin_width, opts)
+    cd = analyse_cd(sd)
+    quad = analyse_quadratic(groups, opts.bin_width, opts)
+    pred = analyse_predictions(groups, cd, sd, quad, mono, opts, general_notes)
+    tables = {t.key: t for t in (table_timescale(groups, opts),
+                                 table_segregation_length(sd, groups, opts),
+                                 table_cd(cd), table_quadratic(quad),
+                                 table_diffusivity(groups, opts), table_rmsd(pred))}
+    tables["rmsd"].notes += general_notes
+    return sd, cd, quad, pred, tables
+
+
+
+def _replicate_tables(groups: List[Group], mono: List[Run], opts: Options):
+    """The tables of each replicate on its own: replicate k holds the k-th run of every group
+    that has one, so that a cell's replicate values are those of the analyses where its row
+    (same groups, same pooling) exists."""
+    n = max((len(g.runs) for g in groups), default=0)
+    if n < 2:
+        return [], ("no group has >= 2 replicate runs: every spread is the quantity's own "
+                    "standard error")
+    out, failed = [], []
+    for k in range(n):
+        sub = [Group(g.ratio, g.composition, g.theta, g.arrangement, [g.runs[k]],
+                     fidelity_tag=g.fidelity_tag) for g in groups if len(g.runs) > k]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                out.append(_analyse(sub, mono, opts)[-1])
+        except Exception as e:  # noqa: BLE001 - that replicate then adds no spread
+            failed.append(f"replicate {k + 1}: {_reason(e)}")
+    reps = [f"{g.label}: {len(g.runs)}" for g in groups if len(g.runs) > 1]
+    note = (f"{len(out)} replicate analyses; groups with replicates: " + "; ".join(reps))
+    if failed:
+        note += "; failed: " + "; ".join(failed)
+    return out, note
+
+
+
+def _row_depth(key: str, row: Dict[str, Any], groups: List[Group],
+               group_depth: Dict[str, float]) -> Optional[float]:
+    """Mean measured depth of the groups behind one table row (None when none is)."""
+    if "group" in row:
+        members = [g for g in groups if g.label == row["group"]]
+    elif "family" in row:
+        scope = str(row.get("scope") or "")
+        fam = [g for g in groups if g.binary and _family_label(g.family) == row["family"]]
+        if scope.startswith("pooled"):
+            comps = {c for c in scope[len("pooled"):].strip().split(",") if c}
+            members = [g for g in fam if f"{g.f_light:g}" in comps]
+        else:
+            members = [g for g in fam if g.comp_label == scope]
+    else:
+        members = [g for g in groups if g.binary and g.theta == row.get("theta")
+                   and g.arrangement == row.get("arrangement")]
+    vals = [group_depth[g.label] for g in members if np.isfinite(group_depth[g.label])]
+    return float(np.mean(vals)) if vals else None
+
+
+
+def _scene(r: Run) -> Dict[str, Any]:
+    """Box and particle count of a run: its config's, else its Dataset's (as the runs table)."""
+    return {k: _get(r.config, "scene", k, default=r.ds.attrs.get(k))
+            for k in ("n_particles", "box_x", "box_z")}
+
+
+
+def _header(runs: List[Run], depth: Dict[int, Dict[str, float]],
+            error_bounds: Optional[str]) -> Dict[str, Any]:
+    """Depth, box, particle count and contact set(s) of the runs, with the measured error
+    bound of each contact set."""
+    per_run = [{"run": r.name, **depth[id(r)]} for r in runs]
+    H = np.array([d["H"] for d in per_run], float)
+    Hn = np.array([d["H_from_count"] for d in per_run], float)
+    ok = np.isfinite(H)
+    H_mean = float(np.mean(H[ok])) if ok.any() else None
+    scenes = [_scene(r) for r in runs]
+    boxes = sorted({"n/a" if sc["box_x"] is None else
+                    f"{float(sc['box_x']):g} x {float(sc['box_z']):g}" for sc in scenes})
+    counts = sorted({str(sc["n_particles"]) for sc in scenes})
+    sets: List[Dict[str, Any]] = []
+    for r in runs:
+        cs = contact_set(r.config, r.ds.attrs)
+        for entry in sets:
+            if same_contacts(entry["contacts"], cs):
+                entry["runs"].append(r.name)
+                if cs["dt"] is not None:
+                    entry["dt"].add(float(f"{cs['dt']:.4g}"))
+                break
+        else:
+            sets.append({"contacts": cs, "runs": [r.name],
+                         "dt": {float(f"{cs['dt']:.4g}")} if cs["dt"] is not None else set()})
+    for entry in sets:
+        entry["dt"] = sorted(entry["dt"])
+        entry["description"] = describe_contacts(entry["contacts"])
+        entry["error_bound"] = error_bound(entry["contacts"], error_bounds)
+        entry["error_bound_text"] = describe_bound(entry["error_bound"])
+    flags = sorted({depth_flag(float(h)) for h in H[ok]} - {""})
+    return {"depth": {"measure": ("height where the last window's total packing fraction "
+                                  "falls to half its bulk value (median of the strips denser "
+                                  "than half the densest), interpolated between strip centres"),
+                      "check": "n_particles pi d^3/6 / (box_x box_z phi_bulk)",
+                      "per_run": per_run, "H_mean": H_mean,
+                      "H_min": float(np.min(H[ok])) if ok.any() else None,
+                      "H_max": float(np.max(H[ok])) if ok.any() else None,
+                      "H_from_count_min": float(np.nanmin(Hn)) if np.isfinite(Hn).any() else None,
+                      "H_from_count_max": float(np.nanmax(Hn)) if np.isfinite(Hn).any() else None},
+            "study_depth": STUDY_DEPTH, "depth_flags": flags, "box": boxes,
+            "n_particles": counts, "contact_sets": sets}
+
+
+
+def _header_md(h: Dict[str, Any]) -> List[str]:
+    d = h["depth"]
+    sd = h["study_depth"]
+    rng = lambda a, b: "n/a" if a is None else (f"{a:.1f}" if abs(a - b) < 0.05
+                                                else f"{a:.1f}-{b:.1f}")
+    md = ["## Header", ""]
+    md.append(f"- **Flowing-layer depth H = {rng(d['H_min'], d['H_max'])} d**, measured on each "
+              f"run's Dataset: the {d['measure']} (check by count, {d['check']}: "
+              f"{rng(d['H_from_count_min'], d['H_from_count_max'])} d; it counts the particles "
+              "between the base's bumps as layer).")
+    ratio = "" if d["H_mean"] is None else f" ours is {d['H_mean'] / sd['H']:.2f} of it"
+    flag = ("; every comparison below carries the flag " + ", ".join(
+        f"\"{f}\"" for f in h["depth_flags"]) + ", since S_D ~ delta-rho/(mu P) depends on "
+            "the depth through the pressure P" if h["depth_flags"]
+            else "; within 20 %: no depth flag")
+    md.append(f"- **Study's depth: H ~ {sd['H']:g} d** ({sd['n_particles']:,} particles in "
+              .replace(",", " ") + f"{sd['box_x']:g} d x {sd['box_z']:g} d):{ratio}{flag}.")
+    md.append(f"- Box {', '.join(h['box'])} d; {', '.join(h['n_particles'])} flowing particles.")
+    for i, cs in enumerate(h["contact_sets"], 1):
+        tag = f" {i}" if len(h["contact_sets"]) > 1 else ""
+        dt = ", ".join(f"{x:.4g}" for x in cs["dt"]) or "n/a"
+        desc = cs["description"]
+        if len(cs["dt"]) > 1:  # dt = t_c/steps_per_contact follows each run's lightest pair
+            desc = desc.replace(", dt ", ", dt (first run) ") + f"; dt over its runs: {dt}"
+        md.append(f"- **Contact set{tag}** ({len(cs['runs'])} run(s)"
+                  + (": " + ", ".join(cs["runs"]) if len(h["contact_sets"]) > 1 else "")
+                  + f"): {desc}.")
+        md.append(f"  - **Measured error bound{tag}**: {cs['error_bound_text']}.")
+    md.append(f"- Replicates: {h['replicates']}.")
+    return md
+
+
+
+def _coverage_md(cover: List[Dict[str, Any]]) -> List[str]:
+    md = ["## Coverage of the study's tables and figures", "", MARK_RULE, ""]
+    n = {k: sum(c["marks"][k] for c in cover)
+         for k in ("reproduced", "differs", "not run", "not measured")}
+    md.append(f"Marked comparisons in the tables below: {n['reproduced']} reproduced, "
+              f"{n['differs']} differ, {n['not run']} not run"
+              + (f", {n['not measured']} not measured" if n["not measured"] else "")
+              + ".")
+    md.append("")
+    for c in cover:
+        md.append(f"- **{c['item']}**: {c['what']}. Needs: {c['needs']}. "
+                  f"**Status: {c['status']}**.")
+    md.append("")
+    return md
 
 
 

@@ -57,6 +57,8 @@ def _fmt_num(v: float) -> str:
 def _fmt(cell) -> str:
     if cell is None:
         return "n/a"
+    if isinstance(cell, dict) and "mark" in cell:
+        return str(cell["text"]).replace("|", "\\|")
     if isinstance(cell, dict) and "value" in cell:
         v, se = cell["value"], cell.get("stderr")
         if v is None:
@@ -96,7 +98,8 @@ def table_timescale(groups: List[Group], opts: Optional[Options] = None) -> Tabl
     opts = opts or Options()
     T = Table("timescale", "Segregation time scales (centre-of-mass fits)",
               [("group", "group"), ("species", "species"), ("tau", "tau [sqrt(d/g)]"),
-               ("tau_published", "tau, study"), ("t0", "t0 (dilation)"),
+               ("tau_published", "tau, study"), ("tau_mark", "tau vs study"),
+               ("t0", "t0 (dilation)"),
                ("y0", "y at fit start [d]"),
                ("y_inf", "y_inf [d]"), ("tau_separation", "tau of y_L - y_H"),
                ("dilation", "bed rise [d], tau_dil"), ("fit_range", "fit range"),
@@ -176,7 +179,8 @@ def table_segregation_length(sd: Dict, groups: List[Group],
                ("S_D_light", "S_D,L [d]"), ("S_D_heavy", "S_D,H [d]"),
                ("S_D_mean", "mean abs S_D [d]"), ("pub_light", "study abs S_D,L"),
                ("pub_heavy", "study abs S_D,H"), ("pub_mean", "study mean"),
-               ("n_samples", "samples"), ("notes", "notes")])
+               ("mark_light", "S_D,L vs study"), ("mark_heavy", "S_D,H vs study"),
+               ("mark_mean", "mean vs study"), ("n_samples", "samples"), ("notes", "notes")])
     T.notes.append("v_seg,i = v_i - v_mix scaled by the local shear rate, pooled over the "
                    "listed compositions, averaged in bins of f_j of width 0.02 and fitted by a "
                    "line through the origin (per species); tau and t0 of each composition from "
@@ -222,6 +226,7 @@ def table_cd(cd: Dict) -> Table:
     T = Table("c_d", "C_D in S_D(i,j)/d = C_D ln(rho_j/rho_i), across density ratios",
               [("theta", "theta"), ("arrangement", "start"), ("t_f", "t_f [tau]"),
                ("c_d", "C_D"), ("c_d_published", "study C_D (derived)"),
+               ("c_d_mark", "C_D vs study"),
                ("density_ratios", "rho used"), ("notes", "notes")])
     T.notes.append("Least squares through the origin of the mean abs S_D of each density ratio "
                    "(each pooled over its compositions) against ln rho; ± from the residual "
@@ -254,6 +259,8 @@ def table_quadratic(quad: Dict) -> Table:
         cols.append((k, k))
     for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
         cols.append((f"pub_{k}", f"study {k}"))
+    for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
+        cols.append((f"mark_{k}", f"{k} vs study"))
     cols += [("b", "b used"), ("dropped", "bins thinned by the floor"), ("notes", "notes")]
     T = Table("quadratic", "Quadratic model parameters, v_seg,i/shear_rate = d f_j (A_ij + "
               "B_ij f_j), steady data 2 tau <= t <= 4 tau", cols)
@@ -306,13 +313,15 @@ def table_diffusivity(groups: List[Group], opts: Optional[Options] = None) -> Ta
     opts = opts or Options()
     T = Table("diffusivity", "Mean diffusivity D_avg (steady state) and b in D = b shear_rate d^2",
               [("group", "group"), ("D_avg", "D_avg [d^2 sqrt(g/d)]"),
-               ("D_published", "study D_avg"), ("b", "b"), ("b_published", "study b"),
+               ("D_published", "study D_avg"), ("D_mark", "D_avg vs study"), ("b", "b"),
+               ("b_published", "study b"), ("b_mark", "b vs study"),
                ("b_used", "b used"), ("window", "windows t"), ("n_strips", "strips"),
                ("notes", "notes")])
     T.notes.append("D(y) = <dy^2>/(2 dt) fitted through the origin over the MSD lags "
                    "(analysis.diffusivity), species-averaged weighted by particle count, "
                    "time-averaged over the steady windows; D_avg = its mean over the strips of "
-                   f"the flowing layer (phi > 0.1, y <= H). b: least squares of D against "
+                   "the flowing layer (phi > 0.1, y <= H), ± its standard error from the "
+                   "scatter of the per-window means. b: least squares of D against "
                    f"shear_rate d^2 over those strips (shear rate by {opts.derivative} "
                    "differences).")
     T.notes.append("Study: " + PUBLISHED["mean_diffusivity"]["where"] + ".")
@@ -336,7 +345,8 @@ def table_diffusivity(groups: List[Group], opts: Optional[Options] = None) -> Ta
         if "reason" in res:
             T.unavailable(res["reason"], **base)
             continue
-        T.rows.append({**base, "D_avg": _val(res["D_avg"]), "b": _val(res["b"], res["b_se"]),
+        T.rows.append({**base, "D_avg": _val(res["D_avg"], res.get("D_avg_se")),
+                       "b": _val(res["b"], res["b_se"]),
                        "n_strips": res["n"], "notes": "; ".join(st["flags"])})
     for (theta, fL), v in pubmap.items():
         if (theta, fL) not in covered:
@@ -351,7 +361,8 @@ def table_rmsd(pred: Dict) -> Table:
     T = Table("rmsd", "RMSD of the continuum predictions against the DEM steady profile",
               [("group", "group"), ("species", "species"), ("linear", "linear"),
                ("quadratic", "quadratic"), ("particle_force", "particle force"),
-               ("quadratic_published", "study quadratic"), ("sample", "fit data"),
+               ("quadratic_published", "study quadratic"),
+               ("quadratic_mark", "quadratic vs study"), ("sample", "fit data"),
                ("b", "b"), ("height", "H [d]"), ("window", "windows t"), ("notes", "notes")])
     T.notes.append("RMSD_j = sqrt(mean over the strips below H of (f_j^th - f_j^DEM)^2); "
                    "binary rows give the light species (the heavy one is identical). Every "
@@ -389,11 +400,17 @@ def table_rmsd(pred: Dict) -> Table:
 
 
 
+def _is_mark(column: str) -> bool:
+    return column.startswith("mark_") or column.endswith("_mark")
+
+
+
 def _markdown_table(T: Table) -> List[str]:
     cols = [c for c in T.columns]
     lines = ["| " + " | ".join(h for _, h in cols) + " |",
              "|" + "|".join("---" for _ in cols) + "|"]
     for row in T.rows:
-        lines.append("| " + " | ".join(_fmt(row.get(k)) if not (k == "notes" and not row.get(k))
-                                       else "" for k, _ in cols) + " |")
+        lines.append("| " + " | ".join(
+            "" if (k == "notes" or _is_mark(k)) and not row.get(k) else _fmt(row.get(k))
+            for k, _ in cols) + " |")
     return lines

@@ -1,0 +1,482 @@
+"""Header facts, comparison marks and coverage of the report.
+
+* :func:`surface_height`: the flowing-layer depth H of a run, measured on its Dataset.
+* :func:`contact_set` and :func:`error_bound`: the contact set of a run (from its config and
+  Dataset attributes) and the accuracy that ``benchmarks/segregation_error.py`` measured for the
+  same contact set against the stiff reference (``benchmarks/results/segregation_error.json``).
+* :func:`mark`: the marking rule of every comparison with a published value (see MARK_RULE).
+* :func:`apply_marks`, :func:`coverage`: the marks of the report's tables and the status of every
+  table and figure of the study.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .published import COVERAGE, DEPTH_TOLERANCE, NA, STUDY_DEPTH
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ERROR_BOUNDS = os.path.join(REPO, "benchmarks", "results", "segregation_error.json")
+
+MARK_RULE = (
+    "Every comparison with a published value is marked. spread = the standard deviation over "
+    "replicates (runs of one group that differ only by seed, each analysed on its own) when the "
+    "group has >= 2 of them, else the quantity's own standard error from the analysis (the ± "
+    "of the table); `reproduced` when |ours - published| <= 2 spread, else `differs by X % "
+    "(spread Y %)` with X = 100 (ours - published)/published and Y = 100 spread/|published| "
+    "(so reproduced means |X| <= 2 Y). A quantity with neither replicates nor a standard error "
+    "(the RMSD) has no spread and is reproduced only if equal. |S_D| is compared (the study "
+    "prints magnitudes). `not run`: the study's case has no run here; `not measured`: it has, "
+    "but the analysis gave no value (the row's notes say why). When the runs' depth differs "
+    "from the study's H ~ 24 d by more than {tol:.0f} %, every mark carries the flag "
+    "(H = ours, study 24 d): S_D ~ delta-rho/(mu P) depends on the depth through the pressure "
+    "P, so a differing value there need not be an error.").format(tol=100 * DEPTH_TOLERANCE)
+
+#: Runner defaults of the keys a config may leave out (docs/physics.md): a config written before
+#: a key existed ran with that default.
+CONTACT_DEFAULTS = {"model": "linear", "k_n": 2.0e5, "damping": "gamma", "gamma_n": 50.0,
+                    "restitution": 0.88, "gamma_t": 0.0, "friction": 0.5, "softening": 1.0}
+TIME_DEFAULTS = {"steps_per_contact": 50.0}
+
+#: The benchmark's quantities that bound a contact set's error, with their report names.
+BOUND_QUANTITIES = (("segregation_rate", "segregation rate d(y_L - y_H)/dt"),
+                    ("diffusivity_avg", "D_avg"), ("segregation_length_mean", "S_D"),
+                    ("mean_velocity_x", "mean v_x"))
+
+
+# ------------------------------------------------------------------------------------ depth
+def surface_height(ds, time_index: int = -1, n_particles=None, box_x=None,
+                   box_z=None) -> Dict[str, float]:
+    """Depth of the flowing layer in one window (the last by default).
+
+    H is where the total packing fraction falls to half its bulk value (the median over the
+    strips denser than half the densest one), interpolated linearly between strip centres; the
+    bulk value is returned too.  ``H_from_count`` checks it by mass: N pi d^3/6 /
+    (box_x box_z phi_bulk), with N the flowing particles (``n_particles``) and d the
+    fraction-weighted diameter (it counts the particles sitting between the base's bumps, below
+    y = 0, as layer, so it reads a little high).  ``n_particles``, ``box_x``, ``box_z`` default
+    to the Dataset's attributes.
+    """
+    phi = ds["packing_fraction"].isel(time=time_index)
+    if "species" in phi.dims:
+        phi = phi.sum("species")
+    p = np.asarray(phi.values, float)
+    y = np.asarray(ds["y"].values, float)
+    out = {"H": float("nan"), "phi_bulk": float("nan"), "H_from_count": float("nan"),
+           "window_t": float(ds["time"].values[time_index])}
+    if not np.isfinite(p).any() or np.nanmax(p) <= 0:
+        return out
+    bulk = float(np.nanmedian(p[p > 0.5 * np.nanmax(p)]))
+    half = 0.5 * bulk
+    k = int(np.flatnonzero(p >= half).max())
+    if k == p.size - 1:
+        H = float(ds["y_bounds"].values[k, 1]) if "y_bounds" in ds else float(y[k])
+    else:
+        H = float(y[k] + (p[k] - half) / (p[k] - p[k + 1]) * (y[k + 1] - y[k]))
+    out.update(H=H, phi_bulk=bulk)
+    n = ds.attrs.get("n_particles") if n_particles is None else n_particles
+    bx = ds.attrs.get("box_x") if box_x is None else box_x
+    bz = ds.attrs.get("box_z") if box_z is None else box_z
+    if n is not None and bx is not None and bz is not None:
+        d3 = 1.0
+        if "diameter" in ds.coords:
+            d3 = float(np.mean(np.asarray(ds["diameter"].values, float) ** 3))
+        out["H_from_count"] = float(n) * math.pi / 6 * d3 / (float(bx) * float(bz) * bulk)
+    return out
+
+
+def depth_flag(H: Optional[float]) -> str:
+    """'(H = 12 d, study 24 d)' when H differs from the study's depth by more than the tolerance."""
+    if H is None or not np.isfinite(H):
+        return ""
+    ref = STUDY_DEPTH["H"]
+    if abs(H - ref) > DEPTH_TOLERANCE * ref:
+        return f"(H = {H:.0f} d, study {ref:.0f} d)"
+    return ""
+
+
+# ------------------------------------------------------------------------------ contact set
+def contact_set(config: Dict[str, Any], attrs: Dict[str, Any]) -> Dict[str, Any]:
+    """The contact set of one run: its config's values, the runner's defaults where it leaves
+    a key out (listed in ``defaulted``), dt from the Dataset, and the preset it names."""
+    c = config.get("contact", {}) if isinstance(config, dict) else {}
+    t = config.get("time", {}) if isinstance(config, dict) else {}
+    out: Dict[str, Any] = {"defaulted": []}
+    for k, v in CONTACT_DEFAULTS.items():
+        if k == "model" and "model" not in c and attrs.get("contact_model"):
+            out[k] = str(attrs["contact_model"])
+        elif k in c:
+            out[k] = c[k]
+        else:
+            out[k] = v
+            out["defaulted"].append(k)
+    if "damping" not in c and attrs.get("damping_convention"):
+        out["damping"] = str(attrs["damping_convention"])
+        out["defaulted"].remove("damping")
+    out["steps_per_contact"] = t.get("steps_per_contact", TIME_DEFAULTS["steps_per_contact"])
+    if "steps_per_contact" not in t:
+        out["defaulted"].append("steps_per_contact")
+    dt = attrs.get("dt", t.get("dt"))
+    out["dt"] = None if dt is None else float(dt)
+    preset = config.get("preset") or (config.get("meta") or {}).get("preset") \
+        or attrs.get("preset")
+    out["preset"] = str(preset) if preset else "custom"
+    for k in ("k_n", "gamma_n", "restitution", "gamma_t", "friction", "softening",
+              "steps_per_contact"):
+        out[k] = float(out[k])
+    return out
+
+
+def effective_contacts(cs: Dict[str, Any]) -> Dict[str, Any]:
+    """What the engine builds from a contact set: softening s divides k_n by s and the damping
+    rates by sqrt(s) (README, the fast preset), so two sets are the same when these are."""
+    s = cs["softening"]
+    eff = {"model": cs["model"], "damping": cs["damping"], "k_n": cs["k_n"] / s,
+           "gamma_t": cs["gamma_t"] / math.sqrt(s), "friction": cs["friction"],
+           "steps_per_contact": cs["steps_per_contact"]}
+    if cs["damping"] == "restitution":
+        eff["restitution"] = cs["restitution"]
+    else:
+        eff["gamma_n"] = cs["gamma_n"] / math.sqrt(s)
+    return eff
+
+
+def same_contacts(a: Dict[str, Any], b: Dict[str, Any], rtol: float = 1e-6) -> bool:
+    ea, eb = effective_contacts(a), effective_contacts(b)
+    if ea.keys() != eb.keys():
+        return False
+    for k, v in ea.items():
+        w = eb[k]
+        if isinstance(v, str) or isinstance(w, str):
+            if str(v) != str(w):
+                return False
+        elif not math.isclose(float(v), float(w), rel_tol=rtol, abs_tol=1e-12):
+            return False
+    return True
+
+
+def describe_contacts(cs: Dict[str, Any]) -> str:
+    damp = (f"restitution {cs['restitution']:g}" if cs["damping"] == "restitution"
+            else f"gamma_n {cs['gamma_n']:g}")
+    dt = "n/a" if cs.get("dt") is None else f"{cs['dt']:.4g}"
+    text = (f"{cs['model']}, k_n {cs['k_n']:g}, {damp}, gamma_t {cs['gamma_t']:g}, "
+            f"mu {cs['friction']:g}, softening {cs['softening']:g}, steps_per_contact "
+            f"{cs['steps_per_contact']:g}, dt {dt}; preset: {cs['preset']}")
+    if cs.get("defaulted"):
+        text += " (runner defaults for " + ", ".join(cs["defaulted"]) + ")"
+    return text
+
+
+def _setting_contacts(doc: Dict[str, Any], setting: Dict[str, Any], base: str):
+    """The contact set of a benchmark setting, read from the config of one of its runs."""
+    root = doc.get("root") or ""
+    root = root if os.path.isabs(root) else os.path.join(base, root)
+    for run in setting.get("runs") or []:
+        for d in (os.path.join(root, run), os.path.join(root, "in_progress", run)):
+            path = os.path.join(d, "config.toml")
+            if os.path.exists(path):
+                try:
+                    with open(path, "rb") as fh:
+                        cfg = tomllib.load(fh)
+                except (OSError, tomllib.TOMLDecodeError):
+                    continue
+                return contact_set(cfg, {}), os.path.relpath(path, base)
+    return None, None
+
+
+def error_bound(cs: Dict[str, Any], path: Optional[str] = None) -> Dict[str, Any]:
+    """The benchmark's measured error of contact set ``cs`` against the stiff reference.
+
+    Each setting of the benchmark's JSON is identified by the contact set in the config of its
+    runs (the JSON's ``root``, relative to the repository holding ``benchmarks/``), compared by
+    numbers (:func:`same_contacts`), never by name.  Returns ``{"matched": False, "reason"}``
+    when nothing matches.
+    """
+    path = ERROR_BOUNDS if path is None else path
+    if not os.path.exists(path):
+        return {"matched": False, "reason": f"{os.path.basename(path)} not found"}
+    try:
+        with open(path, encoding="utf-8") as fh:
+            doc = json.load(fh)
+    except (OSError, ValueError) as e:
+        return {"matched": False, "reason": f"{os.path.basename(path)} unreadable ({e})"}
+    base = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(path))))
+    settings = doc.get("settings") or {}
+    ref_key = next((k for k, v in settings.items()
+                    if "relative_difference" not in (v.get("segregation_rate") or {})), None)
+    unreadable = []
+    for key, st in settings.items():
+        other, where = _setting_contacts(doc, st, base)
+        if other is None:
+            unreadable.append(key)
+            continue
+        if not same_contacts(cs, other):
+            continue
+        ref = settings.get(ref_key, {}) if ref_key else {}
+        qs = {}
+        for q, name in BOUND_QUANTITIES:
+            e, r = st.get(q) or {}, ref.get(q) or {}
+            qs[q] = {"name": name, "n": e.get("n"), "reference_n": r.get("n"),
+                     "relative_difference": 0.0 if key == ref_key else e.get(
+                         "relative_difference"),
+                     "within_reference_spread": True if key == ref_key else e.get(
+                         "within_reference_spread"),
+                     "reference_mean": r.get("mean"), "reference_std": r.get("std")}
+        return {"matched": True, "setting": key, "label": st.get("label"),
+                "is_reference": key == ref_key, "replicates": st.get("replicates"),
+                "reference_replicates": ref.get("replicates"), "scene": doc.get("scene"),
+                "identified_by": where, "quantities": qs,
+                "source": os.path.relpath(path, base)}
+    reason = "no measured error bound for this contact set"
+    if unreadable:
+        reason += (f" (settings {', '.join(unreadable)} of the benchmark have no readable run "
+                   "config to compare with)")
+    return {"matched": False, "reason": reason}
+
+
+def describe_bound(b: Dict[str, Any]) -> str:
+    if not b.get("matched"):
+        return b.get("reason") or "no measured error bound for this contact set"
+    head = (f"measured by benchmarks/segregation_error.py as setting '{b['setting']}' "
+            f"({b['label']}; {b['replicates']} replicate(s) against the stiff reference's "
+            f"{b['reference_replicates']}; scene: {b['scene']})")
+    if b["is_reference"]:
+        return head + ": this is the reference contact set itself"
+    parts = []
+    for q in b["quantities"].values():
+        rd = q["relative_difference"]
+        if rd is None:
+            parts.append(f"{q['name']}: not measured")
+            continue
+        within = q["within_reference_spread"]
+        parts.append(f"{q['name']} {100 * rd:+.1f} % ({q['n']} vs {q['reference_n']} "
+                     f"replicates, {'within' if within else 'outside'} the reference's "
+                     "replicate spread)")
+    return head + ": " + "; ".join(parts)
+
+
+# ------------------------------------------------------------------------------------ marks
+def spread_of(stderr: Optional[float], replicates: Sequence[float] = ()) -> Tuple[
+        Optional[float], str]:
+    """The spread of a value: the replicates' standard deviation when there are >= 2 of them,
+    else its own standard error; (None, 'none') when neither is known."""
+    reps = [float(v) for v in replicates if v is not None and np.isfinite(v)]
+    if len(reps) >= 2:
+        return float(np.std(reps, ddof=1)), f"replicate std (n = {len(reps)})"
+    if stderr is not None and np.isfinite(stderr):
+        return float(stderr), "standard error"
+    return None, "none"
+
+
+def mark(ours: Optional[float], published: Optional[float], spread: Optional[float],
+         spread_source: str = "", flag: str = "", missing: str = "not run") -> Optional[
+        Dict[str, Any]]:
+    """The mark of one comparison (see MARK_RULE); None when there is no published value."""
+    if published is None:
+        return None
+    if ours is None or not np.isfinite(ours):
+        return {"mark": missing, "text": missing}
+    diff = ours - published
+    x = 100.0 * diff / published if published != 0 else None
+    y = None if spread is None or published == 0 else 100.0 * spread / abs(published)
+    # a hair of slack so that a value exactly 2 spreads away is not decided by rounding
+    ok = diff == 0 if spread is None else abs(diff) <= 2.0 * spread * (1 + 1e-9)
+    if ok:
+        text = "reproduced"
+    else:
+        xs = f"{x:+.0f} %" if x is not None else f"{diff:+.3g} (published 0)"
+        ys = "spread unknown" if y is None else f"spread {_pct(y)} %"
+        text = f"differs by {xs} ({ys})"
+    if flag:
+        text += " " + flag
+    return {"mark": "reproduced" if ok else "differs", "text": text, "ours": float(ours),
+            "published": float(published), "x_pct": x, "y_pct": y, "spread": spread,
+            "spread_source": spread_source, "depth_flag": flag or None}
+
+
+def _pct(v: float) -> str:
+    return f"{v:.1f}" if abs(v) < 10 else f"{v:.0f}"
+
+
+#: Per table: (our column, published column, mark column, compare magnitudes).
+MARK_SPECS = {
+    "timescale": [("tau", "tau_published", "tau_mark", False)],
+    "segregation_length": [("S_D_light", "pub_light", "mark_light", True),
+                           ("S_D_heavy", "pub_heavy", "mark_heavy", True),
+                           ("S_D_mean", "pub_mean", "mark_mean", True)],
+    "c_d": [("c_d", "c_d_published", "c_d_mark", False)],
+    "quadratic": [(k, f"pub_{k}", f"mark_{k}", False) for k in ("A_LH", "B_LH", "A_HL", "B_HL")],
+    "diffusivity": [("D_avg", "D_published", "D_mark", False),
+                    ("b", "b_published", "b_mark", False)],
+    "rmsd": [("quadratic", "quadratic_published", "quadratic_mark", False)],
+}
+
+#: The columns that identify a row across replicate analyses.
+ROW_KEYS = {"timescale": ("group", "species"), "segregation_length": ("family", "scope", "t_f"),
+            "c_d": ("theta", "arrangement", "t_f"), "quadratic": ("family", "scope", "mode"),
+            "diffusivity": ("group",), "rmsd": ("group", "species")}
+
+_NOT_RUN = ("no run", "no binary runs", "no pooled binary runs", "C_D needs S_D at >= 2",
+            "no mixture runs")
+
+
+def _num(cell) -> Tuple[Optional[float], Optional[float]]:
+    if cell is None:
+        return None, None
+    if isinstance(cell, dict):
+        return cell.get("value"), cell.get("stderr")
+    try:
+        return float(cell), None
+    except (TypeError, ValueError):
+        return None, None
+
+
+def row_key(table: str, row: Dict[str, Any]) -> Tuple:
+    return tuple(str(row.get(k)) for k in ROW_KEYS[table])
+
+
+def replicate_values(replicate_tables: Iterable[Dict[str, Any]]) -> Dict[Tuple, List[float]]:
+    """(table, row key, column) -> the values of that cell in each replicate analysis."""
+    out: Dict[Tuple, List[float]] = {}
+    for tables in replicate_tables:
+        for key, specs in MARK_SPECS.items():
+            T = tables.get(key)
+            if T is None:
+                continue
+            for row in T.rows:
+                for col, *_ in specs:
+                    v, _ = _num(row.get(col))
+                    if v is not None:
+                        out.setdefault((key, row_key(key, row), col), []).append(float(v))
+    return out
+
+
+def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict] = None) -> None:
+    """Fill the mark columns of every table (rule: MARK_RULE).
+
+    ``depth_of_row(table key, row)`` gives the measured depth H of the runs behind a row;
+    ``replicates`` the output of :func:`replicate_values`.
+    """
+    replicates = replicates or {}
+    for key, specs in MARK_SPECS.items():
+        T = tables.get(key)
+        if T is None:
+            continue
+        for row in T.rows:
+            notes = str(row.get("notes") or "")
+            reason = notes[len(NA) + 2:] if notes.startswith(NA) else ""
+            missing = "not run" if reason.startswith(_NOT_RUN) else "not measured"
+            flag = None
+            for col, pcol, mcol, magnitude in specs:
+                pub = row.get(pcol)
+                if pub is None:
+                    row[mcol] = None
+                    continue
+                v, se = _num(row.get(col))
+                reps = replicates.get((key, row_key(key, row), col), [])
+                if magnitude:
+                    v = None if v is None else abs(v)
+                    reps = [abs(r) for r in reps]
+                spread, src = spread_of(se, reps)
+                if flag is None:
+                    flag = depth_flag(depth_of_row(key, row))
+                row[mcol] = mark(v, float(pub), spread, src, flag, missing=missing)
+
+
+def _case_of_group(g) -> Tuple:
+    if g.binary:
+        return (float(g.ratio), round(g.f_light, 6), float(g.theta), g.arrangement)
+    return (g.ratio, tuple(round(x, 4) for x in g.composition), float(g.theta), g.arrangement)
+
+
+def _norm_case(c) -> Tuple:
+    if isinstance(c[1], tuple):
+        return (c[0], tuple(round(x, 4) for x in c[1]), float(c[2]), c[3])
+    return (float(c[0]), round(float(c[1]), 6), float(c[2]), c[3])
+
+
+def _item_rows(tables: Dict[str, Any], spec) -> List[Dict[str, Any]]:
+    key, which = spec
+    T = tables.get(key)
+    if T is None:
+        return []
+    rows = T.rows
+    if key == "quadratic":
+        pooled = lambda r: str(r.get("scope") or "").startswith("pooled")
+        rows = [r for r in rows if (pooled(r) if which == "pooled" else not pooled(r))]
+    return rows
+
+
+def coverage(tables: Dict[str, Any], groups,
+             drawn: Sequence[Tuple[str, Sequence[Tuple]]]) -> List[Dict[str, Any]]:
+    """One entry per table and figure of the study: what it needs and its status.
+
+    ``drawn``: (file name, cases it was drawn from) of every figure the report made.
+    """
+    have = {_case_of_group(g) for g in groups}
+    out = []
+    for item in COVERAGE:
+        cases = [_norm_case(c) for c in item["cases"]]
+        run = [c for c in cases if c in have]
+        counts = {"reproduced": 0, "differs": 0, "not run": 0, "not measured": 0}
+        for spec in item.get("marks", []):
+            for row in _item_rows(tables, spec):
+                for *_, mcol, _m in MARK_SPECS[spec[0]]:
+                    m = row.get(mcol)
+                    if m:
+                        counts[m["mark"]] += 1
+        judged = counts["reproduced"] + counts["differs"]
+        k, n = len(run), len(cases)
+        wanted = set(cases)
+        drew = [name for name, made in drawn
+                if any(name.startswith(p) for p in item.get("drawn", []))
+                and any(_norm_case(c) in wanted for c in made)]
+        if k == 0:
+            status = "not run"
+        elif "marks" in item:
+            if judged == 0:
+                status = f"partial ({k} of {n} cases run); no value compared"
+            elif k < n:
+                status = (f"partial ({k} of {n} cases run); {counts['reproduced']} of {judged} "
+                          "compared values reproduced")
+            elif counts["differs"] == 0:
+                status = "reproduced"
+            else:
+                status = f"differs ({counts['differs']} of {judged} compared values differ)"
+            if item.get("drawn"):
+                status += "; figure " + ("drawn" if drew else "not drawn")
+        elif item.get("drawn"):
+            status = ("drawn" if drew else "not drawn") + (
+                f" ({k} of {n} cases run)" if k < n else "")
+        else:
+            status = (f"not drawn ({k} of {n} cases run; the report has no figure of this "
+                      "content)")
+        out.append({"item": item["item"], "what": item["what"],
+                    "needs": _describe_cases(cases), "cases_run": k, "cases": n,
+                    "marks": counts, "status": status})
+    return out
+
+
+def _describe_cases(cases: List[Tuple]) -> str:
+    by: Dict[Tuple, List] = {}
+    for c in cases:
+        by.setdefault((c[0], c[2], c[3]), []).append(c[1])
+    parts = []
+    for (rho, theta, start), comps in by.items():
+        if isinstance(comps[0], tuple):
+            cs = "; ".join("(" + ", ".join(f"{x:.2g}" for x in c) + ")" for c in comps)
+            parts.append(f"rho {rho}, f = {cs}, theta {theta:g}, {start}")
+        else:
+            parts.append(f"rho {rho:g}, f_L = {', '.join(f'{x:g}' for x in comps)}, "
+                         f"theta {theta:g}, {start}")
+    return "; ".join(parts)

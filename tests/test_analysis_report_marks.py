@@ -1,0 +1,317 @@
+"""The report's header, comparison marks and coverage (analysis.report.marks).
+
+The marking rule on hand-made numbers, the depth measure on Datasets with a known surface, the
+error-bound lookup on a benchmark JSON and run configs written here, the coverage status of a
+table with cases missing, and one report built from synthetic run directories (as in
+tests/test_analysis_report.py) with two replicates of one group at half the study's depth.
+"""
+import json
+import math
+import shutil
+import types
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import xarray as xr  # noqa: E402
+
+from analysis import report, synthetic  # noqa: E402
+from analysis.report import marks  # noqa: E402
+from analysis.report.tables import Table  # noqa: E402
+
+from test_analysis_report import CONFIG  # noqa: E402
+
+
+# ------------------------------------------------------------------------------ the rule
+def test_value_within_two_spreads_is_reproduced():
+    m = marks.mark(1.05, 1.0, 0.03, "standard error")
+    assert m["mark"] == "reproduced" and m["text"] == "reproduced"
+    assert m["x_pct"] == pytest.approx(5.0) and m["y_pct"] == pytest.approx(3.0)
+    # exactly 2 spreads away still counts as reproduced (rounding does not flip it); beyond not
+    assert marks.mark(0.94, 1.0, 0.03)["mark"] == "reproduced"
+    assert marks.mark(0.9399, 1.0, 0.03)["mark"] == "differs"
+
+
+def test_value_outside_two_spreads_differs_with_x_and_y():
+    m = marks.mark(1.10, 1.0, 0.03, "standard error")
+    assert m["mark"] == "differs"
+    assert m["x_pct"] == pytest.approx(10.0) and m["y_pct"] == pytest.approx(3.0)
+    assert m["text"] == "differs by +10 % (spread 3.0 %)"
+    # X relative to the published value (a negative one too), Y relative to its magnitude
+    m = marks.mark(-0.0176, -0.054, 0.0086)
+    assert m["mark"] == "differs"
+    assert m["x_pct"] == pytest.approx(100 * (-0.0176 + 0.054) / -0.054)
+    assert m["y_pct"] == pytest.approx(100 * 0.0086 / 0.054)
+    assert m["text"] == "differs by -67 % (spread 16 %)"
+    # no spread known: reproduced only if equal
+    assert marks.mark(1.01, 1.0, None)["text"] == "differs by +1 % (spread unknown)"
+    assert marks.mark(1.0, 1.0, None)["mark"] == "reproduced"
+    assert marks.mark(None, 1.0, 0.1)["mark"] == "not run"
+    assert marks.mark(1.0, None, 0.1) is None
+
+
+def test_spread_is_replicate_std_from_two_replicates_else_fit_error():
+    s, src = marks.spread_of(0.5, [1.0, 1.2])
+    assert s == pytest.approx(np.std([1.0, 1.2], ddof=1)) and src == "replicate std (n = 2)"
+    s, src = marks.spread_of(0.5, [1.0, 1.2, 0.8])
+    assert s == pytest.approx(0.2) and src == "replicate std (n = 3)"
+    assert marks.spread_of(0.05, [1.0]) == (0.05, "standard error")
+    assert marks.spread_of(float("nan"), []) == (None, "none")
+    # the same value is reproduced with the wide replicate spread, differs with the fit error
+    s_rep, _ = marks.spread_of(0.001, [1.0, 1.2])
+    s_fit, _ = marks.spread_of(0.001, [1.0])
+    assert marks.mark(1.2, 1.0, s_rep)["mark"] == "reproduced"
+    assert marks.mark(1.2, 1.0, s_fit)["mark"] == "differs"
+
+
+def test_depth_flag_only_beyond_20_percent_of_the_study_depth():
+    assert marks.depth_flag(12.0) == "(H = 12 d, study 24 d)"
+    assert marks.depth_flag(18.9) == "(H = 19 d, study 24 d)"   # 21 % shallower
+    assert marks.depth_flag(19.5) == ""                         # 19 % shallower
+    assert marks.depth_flag(24.3) == ""
+    assert marks.depth_flag(29.5) == "(H = 30 d, study 24 d)"
+    assert marks.depth_flag(None) == "" and marks.depth_flag(float("nan")) == ""
+    m = marks.mark(1.10, 1.0, 0.03, flag=marks.depth_flag(12.0))
+    assert m["text"] == "differs by +10 % (spread 3.0 %) (H = 12 d, study 24 d)"
+    assert marks.mark(1.0, 1.0, 0.03, flag="(H = 12 d, study 24 d)")["text"] == \
+        "reproduced (H = 12 d, study 24 d)"
+
+
+# ----------------------------------------------------------------------------- the depth
+def _layer(H, y_top=30, phi_bulk=0.58, width=0.6, box=10.0):
+    """Two species, tanh surface of half-width ``width`` at y = H (phi = phi_bulk/2 there)."""
+    y = np.arange(y_top) + 0.5
+    phi = phi_bulk * 0.5 * (1 - np.tanh((y - H) / width))
+    pj = np.stack([0.4 * phi, 0.6 * phi], axis=-1)[None].repeat(3, axis=0)
+    n = int(round(H * box * box * phi_bulk / (math.pi / 6)))
+    return xr.Dataset({"packing_fraction": (("time", "y", "species"), pj)},
+                      coords={"time": [10.0, 30.0, 50.0], "y": y,
+                              "species": ["light", "heavy"], "diameter": ("species", [1., 1.])},
+                      attrs={"n_particles": n, "box_x": box, "box_z": box})
+
+
+@pytest.mark.parametrize("H", [12.0, 13.3, 17.75, 24.4])
+def test_surface_height_of_a_known_surface(H):
+    out = marks.surface_height(_layer(H))
+    assert abs(out["H"] - H) < 0.5
+    assert out["phi_bulk"] == pytest.approx(0.58, abs=0.005)
+    # the particle count of a layer of that depth gives the same depth back
+    assert abs(out["H_from_count"] - H) < 0.5
+    assert out["window_t"] == 50.0
+
+
+def test_surface_height_uses_the_last_window_of_a_synthetic_run():
+    ds = synthetic.segregating_run(height=14.0, tau=200.0, t_end=400.0, seed=3)
+    assert abs(marks.surface_height(ds)["H"] - 14.0) < 0.5
+    # a shallower first window does not move the measure of the last one
+    ds["packing_fraction"][0, 10:] = 0.0
+    assert abs(marks.surface_height(ds)["H"] - 14.0) < 0.5
+    assert marks.surface_height(ds, time_index=0)["H"] < 11.0
+
+
+# ---------------------------------------------------------------------- the error bound
+def _contact_toml(k_n, gamma_n, softening, spc):
+    return (f"[contact]\nk_n = {k_n}\ndamping = \"gamma\"\ngamma_n = {gamma_n}\n"
+            f"gamma_t = 0.0\nfriction = 0.5\nsoftening = {softening}\n\n"
+            f"[time]\nsteps_per_contact = {spc}\n")
+
+
+@pytest.fixture
+def bench_json(tmp_path):
+    """A benchmark JSON in the benchmark's layout, with the configs of the runs it names."""
+    settings = {"ref": (2e5, 50.0, 1.0, 50.0), "soft10_tc20": (2e5, 50.0, 10.0, 20.0)}
+    for key, (k_n, g, s, spc) in settings.items():
+        for seed in (101, 102):
+            d = tmp_path / "results" / "segregation_error" / f"{key}_s{seed}"
+            d.mkdir(parents=True)
+            (d / "config.toml").write_text(_contact_toml(k_n, g, s, spc))
+    q = lambda rd, within, n: {"n": n, "mean": 1.0, "std": 0.1, "relative_difference": rd,
+                               "within_reference_spread": within}
+    ref = {k: {"n": 2, "mean": 1.0, "std": 0.1} for k in
+           ("segregation_rate", "diffusivity_avg", "segregation_length_mean", "mean_velocity_x")}
+    doc = {"root": "results/segregation_error", "scene": "test scene",
+           "settings": {
+               "ref": {"label": "reference", "replicates": 2, "runs": ["ref_s101", "ref_s102"],
+                       **ref},
+               "soft10_tc20": {"label": "a label that names nothing", "replicates": 2,
+                               "runs": ["soft10_tc20_s101", "soft10_tc20_s102"],
+                               "segregation_rate": q(0.0936, False, 2),
+                               "diffusivity_avg": q(0.288, False, 2),
+                               "segregation_length_mean": q(-0.0707, True, 2),
+                               "mean_velocity_x": q(0.256, False, 2)}}}
+    path = tmp_path / "benchmarks" / "results" / "segregation_error.json"
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(doc))
+    return str(path)
+
+
+def test_error_bound_matches_the_contact_set_by_numbers(bench_json):
+    # k_n 2e4 at gamma_n 50/sqrt(10), unsoftened: the same contacts as softening 10 of the
+    # stiff set, though written differently
+    cs = marks.contact_set({"contact": {"k_n": 2e4, "damping": "gamma",
+                                        "gamma_n": 50 / math.sqrt(10), "gamma_t": 0.0,
+                                        "friction": 0.5},
+                            "time": {"steps_per_contact": 20.0}}, {"dt": 1e-3})
+    assert cs["softening"] == 1.0 and "softening" in cs["defaulted"]
+    b = marks.error_bound(cs, bench_json)
+    assert b["matched"] and b["setting"] == "soft10_tc20" and not b["is_reference"]
+    assert b["replicates"] == 2 and b["reference_replicates"] == 2
+    q = b["quantities"]
+    assert q["segregation_rate"]["relative_difference"] == pytest.approx(0.0936)
+    assert q["diffusivity_avg"]["within_reference_spread"] is False
+    assert q["segregation_length_mean"]["within_reference_spread"] is True
+    text = marks.describe_bound(b)
+    assert "segregation rate d(y_L - y_H)/dt +9.4 % (2 vs 2 replicates, outside" in text
+    assert "S_D -7.1 % (2 vs 2 replicates, within" in text
+    # the reference itself
+    ref = marks.contact_set({"contact": {"k_n": 2e5}}, {})
+    b = marks.error_bound(ref, bench_json)
+    assert b["matched"] and b["is_reference"] and b["setting"] == "ref"
+
+
+def test_error_bound_absent_for_an_unmeasured_contact_set(bench_json):
+    # k_n 2e4 at the stiff set's gamma_n 50 (a more dissipative material): not measured here
+    cs = marks.contact_set({"contact": {"k_n": 2e4, "gamma_n": 50.0},
+                            "time": {"steps_per_contact": 20.0}}, {})
+    b = marks.error_bound(cs, bench_json)
+    assert not b["matched"]
+    assert marks.describe_bound(b) == "no measured error bound for this contact set"
+    # one step count off is another contact set too
+    cs = marks.contact_set({"contact": {"k_n": 2e5, "softening": 10.0},
+                            "time": {"steps_per_contact": 25.0}}, {})
+    assert not marks.error_bound(cs, bench_json)["matched"]
+    assert not marks.error_bound(cs, bench_json + ".missing")["matched"]
+
+
+# ------------------------------------------------------------------------------ coverage
+def _group(rho, fL, theta=25.0):
+    return types.SimpleNamespace(binary=True, ratio=f"{rho:g}", f_light=fL, theta=theta,
+                                 arrangement="mixed", composition=(fL, 1 - fL))
+
+
+def _tau_table(rows):
+    T = Table("timescale", "t", [("group", "group"), ("species", "species"), ("tau", "tau"),
+                                 ("tau_published", "study"), ("tau_mark", "vs study"),
+                                 ("notes", "notes")])
+    T.rows = rows
+    return T
+
+
+def test_coverage_of_a_table_with_cases_missing():
+    tables = {"timescale": _tau_table([
+        {"tau_mark": marks.mark(1000.0, 1000.0, 10.0)},
+        {"tau_mark": marks.mark(500.0, 1000.0, 10.0)},
+        {"tau_mark": {"mark": "not run", "text": "not run"}}])}
+    groups = [_group(3, 0.2), _group(3, 0.5), _group(1.5, 0.5)]
+    cover = {c["item"]: c for c in marks.coverage(tables, groups, [])}
+    t1 = cover["Table 1"]
+    assert (t1["cases_run"], t1["cases"]) == (2, 3)
+    assert t1["status"] == "partial (2 of 3 cases run); 1 of 2 compared values reproduced"
+    assert t1["marks"] == {"reproduced": 1, "differs": 1, "not run": 1, "not measured": 0}
+    # every case run: the status is the marks' verdict
+    groups.append(_group(3, 0.8))
+    t1 = {c["item"]: c for c in marks.coverage(tables, groups, [])}["Table 1"]
+    assert t1["status"] == "differs (1 of 2 compared values differ)"
+    tables["timescale"].rows = tables["timescale"].rows[:1]
+    t1 = {c["item"]: c for c in marks.coverage(tables, groups, [])}["Table 1"]
+    assert t1["status"] == "reproduced"
+    # no case of Table 4 (rho = 1.5 per composition) but f_L = 0.5; none of Fig. 8
+    cover = {c["item"]: c for c in marks.coverage(tables, groups, [])}
+    assert cover["Table 4"]["status"].startswith("partial (1 of 5 cases run)")
+    assert cover["Fig. 8"]["status"] == "not run"
+    assert len(cover) == 5 + 14  # Tables 1-4, S1; Figs. 2-14, S1
+    # a figure the report drew from one of its cases (Fig. 2: centres of mass, rho = 3 at
+    # f_L = 0.2, 0.5, 0.8, all three run); a drawing of another content does not count
+    drawn = [("com_rho3_fL0.2", [(3.0, 0.2, 25.0, "mixed")])]
+    cover = {c["item"]: c for c in marks.coverage(tables, groups, drawn)}
+    assert cover["Fig. 2"]["status"] == "drawn"
+    assert cover["Fig. 3"]["status"] == "not drawn (3 of 5 cases run)"
+    assert {c["item"]: c for c in marks.coverage(tables, groups, [])}["Fig. 2"]["status"] \
+        == "not drawn"
+    assert cover["Fig. 4"]["status"].startswith("not drawn (3 of 5 cases run; the report has")
+
+
+# ------------------------------------------------------------------ a report end to end
+def _write(root, name, ds, rho, fL, seed):
+    d = root / name
+    d.mkdir(parents=True)
+    text = CONFIG.format(seed=seed, fL=fL, fH=round(1 - fL, 6), rho=rho,
+                         duration=float(ds.time_bounds.values[-1, 1]))
+    ds.attrs["config"] = text
+    ds.to_netcdf(d / "profiles.nc")
+    (d / "config.toml").write_text(text)
+    (d / "status.json").write_text(json.dumps({"state": "finished", "wall_time": 10.0,
+                                               "steady_state_time": 900.0}))
+
+
+@pytest.fixture(scope="module")
+def replicated(tmp_path_factory):
+    """rho = 3: f_L = 0.5 twice (seeds 1, 2), f_L = 0.2 once; H = 12 d (half the study's)."""
+    root = tmp_path_factory.mktemp("replicated")
+    runs = [("rho3_fL0.5_s1", 0.5, 1), ("rho3_fL0.5_s2", 0.5, 2), ("rho3_fL0.2_s1", 0.2, 1)]
+    for name, fL, seed in runs:
+        ds = synthetic.segregating_run(densities=(1.0, 3.0), fractions=(fL, 1 - fL),
+                                       segregation_length=0.021 * np.log(3), tau=270.0,
+                                       t0=40.0, t_end=40.0 + 5 * 270.0, height=12,
+                                       noise_com=0.05, seed=seed)
+        _write(root, name, ds, 3.0, fL, seed)
+    out = tmp_path_factory.mktemp("replicated_report")
+    doc = report.build_report(str(root), str(out))
+    return root, out, doc
+
+
+def _row(doc, group, species="mixture"):
+    return next(r for r in doc["tables"]["timescale"]["rows"]
+                if r["group"] == group and r["species"] == species)
+
+
+@pytest.mark.slow
+def test_report_marks_use_the_replicate_spread_and_the_depth_flag(replicated, tmp_path):
+    root, out, doc = replicated
+    two = _row(doc, "rho=3 f_L=0.5 theta=25 mixed")
+    one = _row(doc, "rho=3 f_L=0.2 theta=25 mixed")
+    assert two["tau_mark"]["spread_source"] == "replicate std (n = 2)"
+    assert one["tau_mark"]["spread_source"] == "standard error"
+    assert one["tau_mark"]["spread"] == pytest.approx(one["tau"]["stderr"])
+    # the replicate spread is the std of each replicate's own report
+    taus = []
+    for seed in (1, 2):
+        sub = tmp_path / f"s{seed}"
+        sub.mkdir()
+        shutil.copytree(root / f"rho3_fL0.5_s{seed}", sub / "run")
+        d = report.build_report(str(sub), str(tmp_path / f"out{seed}"))
+        taus.append(_row(d, "rho=3 f_L=0.5 theta=25 mixed")["tau"]["value"])
+    assert taus[0] != taus[1]
+    assert two["tau_mark"]["spread"] == pytest.approx(np.std(taus, ddof=1), rel=1e-9)
+    # synthetic tau = 270 against the study's 858: differs, X as defined, flagged (H = 12 d)
+    m = two["tau_mark"]
+    assert m["mark"] == "differs" and m["published"] == pytest.approx(857.5)
+    assert m["x_pct"] == pytest.approx(100 * (two["tau"]["value"] - 857.5) / 857.5)
+    assert m["text"].endswith("(H = 12 d, study 24 d)")
+    md = (out / "report.md").read_text()
+    assert "(H = 12 d, study 24 d)" in md and "## Coverage of the study's tables" in md
+
+
+@pytest.mark.slow
+def test_report_header_states_depth_contacts_and_bound(replicated):
+    _, out, doc = replicated
+    h = doc["header"]
+    assert abs(h["depth"]["H_mean"] - 12.0) < 0.5
+    assert [abs(r["H"] - 12.0) < 0.5 for r in h["depth"]["per_run"]] == [True] * 3
+    assert h["depth_flags"] == ["(H = 12 d, study 24 d)"]
+    assert h["study_depth"]["H"] == 24.0 and h["study_depth"]["n_particles"] == 10000
+    assert h["box"] == ["10 x 10"]
+    (cs,) = h["contact_sets"]
+    assert cs["contacts"]["k_n"] == 2e4 and cs["contacts"]["gamma_n"] == 50.0
+    assert cs["contacts"]["preset"] == "custom" and len(cs["runs"]) == 3
+    # the test config leaves steps_per_contact at the runner's 50: no bench_json setting has it
+    assert cs["error_bound"]["matched"] is False
+    md = (out / "report.md").read_text()
+    assert md.index("## Header") < md.index("## Coverage") < md.index("## Runs")
+    assert "no measured error bound for this contact set" in md
+    cover = {c["item"]: c for c in doc["coverage"]}
+    assert cover["Table 1"]["cases_run"] == 2
+    assert cover["Table 1"]["status"].startswith("partial (2 of 3 cases run)")
