@@ -56,6 +56,8 @@ REFERENCE = "ref"
 SETTINGS = {
     "ref": ("stiff reference: k_n 2e5, t_c/50", 2e5, 50, True),
     "stiff_tc20": ("stiff, t_c/20", 2e5, 20, True),
+    # the same in the study's own box (10 000 particles in 20 d x 20 d, the same depth)
+    "stiff_tc20_box20": ("stiff, t_c/20, 20 d x 20 d box", 2e5, 20, True),
     "soft2_tc20": ("softened 2x (k_n 1e5), material kept, t_c/20", 1e5, 20, True),
     "soft4_tc20": ("softened 4x (k_n 5e4), material kept, t_c/20", 5e4, 20, True),
     "soft10_tc20": ("softened 10x (k_n 2e4), material kept, t_c/20", 2e4, 20, True),
