@@ -7,9 +7,11 @@
   (and with it the force summation order) is the same on every run.
 * The list is full (each pair appears in both particles' rows, partners with a higher index
   first: ``half[i]`` of them). On GPUs the force kernel evaluates each pair from both sides and
-  every particle writes only its own sums. On the CPU (``newton``) the lower index evaluates the
-  pair into its own slot and the partner reads it back through ``mirror`` (the slot of the pair
-  in the lower row); either way no float atomics are needed and sums have a fixed order. Base particles are items ``n + b`` in the same grid; they have no rows.
+  every particle writes only its own sums. With one CPU thread (``newton`` and ``scatter``) the
+  lower index evaluates the pair and adds the partner's share to the partner's sums in a serial
+  loop; with ``newton`` alone it evaluates the pair into its own slot and the partner reads it
+  back through ``mirror`` (the slot of the pair in the lower row). No float atomics are needed
+  and sums have a fixed order. Base particles are items ``n + b`` in the same grid; they have no rows.
 * The tangential spring history lives in the list slots, one copy in each partner's row (the
   copies are negatives of each other; with ``newton`` the higher row's copy is written from the
   lower one when rows are exported), and is carried over each rebuild by looking each new
