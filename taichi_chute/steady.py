@@ -1,8 +1,18 @@
-"""Steady-state detection on window averages (numpy only).
+"""Steady-state detection on window averages (numpy and scipy only).
 
 Steady means kinetic energy and every species' centre-of-mass height on a plateau: over the last
 ``n_windows`` windows, the change given by a least-squares line across that span is below
 ``ke_rtol`` of the mean kinetic energy and below ``com_atol`` (in d) for every species.
+
+A plateau over a few windows is not enough while the species still separate slowly: at the
+study's depth the 29 degree run (segregation time tau ~ 610) met it at 2.2 tau, with 11 % of the
+separation still to come. So the detector also fits the separation of the first and last species'
+centres of mass, s(t) = s_inf + (s_0 - s_inf) exp(-t/tau), to the whole record and asks for
+``relaxation_times`` tau of flow before it calls the flow steady; 4 is the study's observation
+span. Fitted from the tilt, the slow start of the separation while the bed dilates makes this tau
+longer than the analysis's (fitted after the dilation): 798 against 606 for that 29 degree run,
+so 4 of them reach 4.3 of the analysis's after its dilation time (550). A mixture that does not
+separate (or one species) is judged on the plateau alone.
 """
 from __future__ import annotations
 
@@ -10,13 +20,16 @@ import numpy as np
 
 
 class SteadyStateDetector:
-    def __init__(self, n_windows: int = 5, ke_rtol: float = 0.03, com_atol: float = 0.05):
+    def __init__(self, n_windows: int = 5, ke_rtol: float = 0.03, com_atol: float = 0.05,
+                 relaxation_times: float = 4.0):
         self.n_windows, self.ke_rtol, self.com_atol = int(n_windows), ke_rtol, com_atol
+        self.relaxation_times = float(relaxation_times)
         self.accelerating_since: float | None = None
         self.t: list[float] = []
         self.ke: list[float] = []
         self.com: list[list[float]] = []
         self.steady_time: float | None = None
+        self.relaxation_time: float | None = None  # the last fitted tau of the separation
 
     @staticmethod
     def _change(t, y):
@@ -39,9 +52,35 @@ class SteadyStateDetector:
             if com_.size:
                 ok = ok and all(self._change(t_, com_[:, s]) <= self.com_atol
                                 for s in range(com_.shape[1]))
-            if ok:
+            if ok and self._relaxed():
                 self.steady_time = float(t)
         return self.steady_time
+
+    def _relaxed(self) -> bool:
+        """Has the flow run ``relaxation_times`` fitted separation times?"""
+        com = np.array(self.com, float)
+        if self.relaxation_times <= 0 or com.ndim != 2 or com.shape[1] < 2 or len(com) < 4:
+            return True
+        from scipy.optimize import curve_fit
+
+        t = np.asarray(self.t, float)
+        s = com[:, 0] - com[:, -1]
+        span = t[-1] - t[0]
+        if abs(s[-1] - s[0]) < self.com_atol:
+            return True  # nothing separates (or mixes) beyond the plateau tolerance
+
+        def model(x, s_inf, amp, tau):
+            return s_inf + amp * np.exp(-(x - t[0]) / tau)
+
+        p0 = (s[-1], s[0] - s[-1], max(span / 3.0, 1e-9))
+        try:
+            (_, _, tau), _ = curve_fit(model, t, s, p0=p0,
+                                       bounds=([-np.inf, -np.inf, 1e-3 * span],
+                                               [np.inf, np.inf, 1e3 * span]), maxfev=2000)
+        except (RuntimeError, ValueError):
+            return False  # no exponential fits yet: keep running (the duration caps the run)
+        self.relaxation_time = float(tau)
+        return t[-1] >= self.relaxation_times * tau
 
     def _check_acceleration(self):
         """Flag an accelerating (unsteady) flow: kinetic energy rising window after window by
@@ -65,13 +104,18 @@ class SteadyStateDetector:
 
     def to_dict(self) -> dict:
         return {"n_windows": self.n_windows, "ke_rtol": self.ke_rtol, "com_atol": self.com_atol,
-                "t": self.t, "ke": self.ke, "com": self.com, "steady_time": self.steady_time,
-                "accelerating_since": self.accelerating_since}
+                "relaxation_times": self.relaxation_times, "t": self.t, "ke": self.ke,
+                "com": self.com, "steady_time": self.steady_time,
+                "accelerating_since": self.accelerating_since,
+                "relaxation_time": self.relaxation_time}
 
     @classmethod
     def from_dict(cls, d: dict) -> "SteadyStateDetector":
-        s = cls(d["n_windows"], d["ke_rtol"], d["com_atol"])
-        s.t, s.ke, s.com, s.steady_time = list(d["t"]), list(d["ke"]), list(d["com"]), d[
-            "steady_time"]
-        s.accelerating_since = d.get("accelerating_since")
+        """The detector of a checkpoint. The record is replayed through this version's rule, so
+        a run stopped by an older, laxer rule (a checkpoint without ``relaxation_times``)
+        continues when resumed instead of stopping again at once."""
+        s = cls(d["n_windows"], d["ke_rtol"], d["com_atol"],
+                d.get("relaxation_times", cls().relaxation_times))
+        for t, ke, com in zip(d["t"], d["ke"], d["com"]):
+            s.update(t, ke, com if len(com) else None)
         return s

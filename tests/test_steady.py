@@ -1,0 +1,85 @@
+"""Steady-state detection: a plateau of kinetic energy and centres of mass, and, while the species
+still separate, enough fitted segregation times of flow."""
+import os
+
+import numpy as np
+import pytest
+
+from taichi_chute.steady import SteadyStateDetector
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+WINDOW = 20.0
+
+
+def _feed(det, tau, t_end=6000.0, amp=3.0, noise=0.0, seed=0):
+    """Binary mixture relaxing with segregation time tau: light rises, heavy sinks by amp/2."""
+    rng = np.random.default_rng(seed)
+    for t in np.arange(WINDOW, t_end + WINDOW / 2, WINDOW):
+        sep = 0.5 * amp * (1.0 - np.exp(-t / tau)) if tau else 0.0
+        com = np.array([12.0 + sep, 12.0 - sep]) + noise * rng.standard_normal(2)
+        ke = 9.0e4 * (1.0 + noise * rng.standard_normal())
+        if det.update(t, ke, com) is not None:
+            return det.steady_time
+    return None
+
+
+@pytest.mark.parametrize("tau", [300.0, 600.0, 900.0])
+def test_a_slowly_separating_mixture_is_steady_only_after_four_segregation_times(tau):
+    lax = _feed(SteadyStateDetector(relaxation_times=0.0), tau)
+    det = SteadyStateDetector()
+    t = _feed(det, tau)
+    # the plateau alone fires while a tenth or more of the separation is still to come
+    assert lax < 3.0 * tau
+    assert 4.0 * tau <= t <= 4.0 * tau + 2 * WINDOW
+    assert det.relaxation_time == pytest.approx(tau, rel=0.02)
+    assert det.regime == "steady"
+
+
+def test_a_fast_one_and_a_non_separating_one_are_judged_on_the_plateau():
+    fast = SteadyStateDetector()
+    t_fast = _feed(fast, 40.0)
+    assert t_fast == _feed(SteadyStateDetector(relaxation_times=0.0), 40.0)
+    assert t_fast >= 4 * 40.0
+    none = SteadyStateDetector()
+    assert _feed(none, 0.0) == 5 * WINDOW  # the first full set of windows
+    assert none.relaxation_time is None
+
+
+def test_noise_does_not_stop_a_separating_run_early():
+    for seed in range(5):
+        t = _feed(SteadyStateDetector(), 600.0, noise=0.01, seed=seed)
+        assert t is not None and t >= 0.95 * 4 * 600.0, (seed, t)
+
+
+def test_a_checkpoint_of_the_older_rule_is_replayed_and_runs_on():
+    old = SteadyStateDetector(relaxation_times=0.0)
+    _feed(old, 600.0)
+    d = old.to_dict()
+    assert d["steady_time"] is not None
+    del d["relaxation_times"]  # as the older version wrote it
+    det = SteadyStateDetector.from_dict(d)
+    assert det.steady_time is None  # 4 tau not reached yet: the resumed run goes on
+    same = SteadyStateDetector.from_dict(SteadyStateDetector().to_dict())
+    assert same.relaxation_times == 4.0 and same.steady_time is None
+
+
+def test_the_29_degree_study_run_was_stopped_too_early_by_the_plateau_alone():
+    """The committed 29 degree run at the study's depth: the plateau rule stopped it at
+    t = 1918; replayed through the full rule it is not steady yet, with a fitted segregation
+    time of 450-800 (the report's fit after the dilation: ~610; this one from the tilt: ~800)."""
+    xr = pytest.importorskip("xarray")
+    path = os.path.join(ROOT, "results", "study_depth", "rho3_fL0.5_theta29", "profiles.nc")
+    if not os.path.exists(path):
+        pytest.skip("the study_depth run is not in this checkout")
+    with xr.open_dataset(path) as ds:
+        t = ds.time_bounds.values[:, 1] if "time_bounds" in ds else ds.time.values
+        ke = (ds.kinetic_energy_translational.sum("species")
+              + ds.kinetic_energy_rotational.sum("species")).values
+        com = ds.center_of_mass_y.values
+    lax, det = SteadyStateDetector(relaxation_times=0.0), SteadyStateDetector()
+    for a, b, c in zip(t, ke, com):
+        lax.update(a, b, c)
+        det.update(a, b, c)
+    assert lax.steady_time == pytest.approx(1918.5, abs=1.0)
+    assert det.steady_time is None
+    assert 450.0 < det.relaxation_time < 800.0
