@@ -63,6 +63,8 @@ SETTINGS = {
     "soft10_tc20": ("softened 10x (k_n 2e4), material kept, t_c/20", 2e4, 20, True),
     "oldfast": ("first fast preset: k_n 2e4 at gamma_n 50 (restitution lowered), t_c/20",
                 2e4, 20, False),
+    # the reference with LAMMPS's tangential spring update (contact.tangential_history)
+    "ref_project": ("stiff reference, LAMMPS's spring projection", 2e5, 50, True),
     # the reference set run by the peer engine (benchmarks/lammps_segregation.py)
     "lammps_ref": ("LAMMPS gran/hooke/history, reference set", 2e5, 50, True),
 }
