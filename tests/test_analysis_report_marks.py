@@ -179,6 +179,10 @@ def test_error_bound_absent_for_an_unmeasured_contact_set(bench_json):
     b = marks.error_bound(cs, bench_json)
     assert not b["matched"]
     assert marks.describe_bound(b) == "no measured error bound for this contact set"
+    # the reference's numbers with LAMMPS's tangential spring update: another contact law
+    proj = marks.contact_set({"contact": {"k_n": 2e5, "tangential_history": "project"}}, {})
+    assert not marks.error_bound(proj, bench_json)["matched"]
+    assert "tangential spring project" in marks.describe_contacts(proj)
     # one step count off is another contact set too
     cs = marks.contact_set({"contact": {"k_n": 2e5, "softening": 10.0},
                             "time": {"steps_per_contact": 25.0}}, {})

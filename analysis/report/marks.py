@@ -123,6 +123,8 @@ def contact_set(config: Dict[str, Any], attrs: Dict[str, Any]) -> Dict[str, Any]
     if "damping" not in c and attrs.get("damping_convention"):
         out["damping"] = str(attrs["damping_convention"])
         out["defaulted"].remove("damping")
+    # configs written before the choice existed used the default, the rotation
+    out["tangential_history"] = str(c.get("tangential_history", "rotate"))
     out["steps_per_contact"] = t.get("steps_per_contact", TIME_DEFAULTS["steps_per_contact"])
     if "steps_per_contact" not in t:
         out["defaulted"].append("steps_per_contact")
@@ -143,7 +145,8 @@ def effective_contacts(cs: Dict[str, Any]) -> Dict[str, Any]:
     s = cs["softening"]
     eff = {"model": cs["model"], "damping": cs["damping"], "k_n": cs["k_n"] / s,
            "gamma_t": cs["gamma_t"] / math.sqrt(s), "friction": cs["friction"],
-           "steps_per_contact": cs["steps_per_contact"]}
+           "steps_per_contact": cs["steps_per_contact"],
+           "tangential_history": cs.get("tangential_history", "rotate")}
     if cs["damping"] == "restitution":
         eff["restitution"] = cs["restitution"]
     else:
@@ -171,7 +174,10 @@ def describe_contacts(cs: Dict[str, Any]) -> str:
     dt = "n/a" if cs.get("dt") is None else f"{cs['dt']:.4g}"
     text = (f"{cs['model']}, k_n {cs['k_n']:g}, {damp}, gamma_t {cs['gamma_t']:g}, "
             f"mu {cs['friction']:g}, softening {cs['softening']:g}, steps_per_contact "
-            f"{cs['steps_per_contact']:g}, dt {dt}; preset: {cs['preset']}")
+            f"{cs['steps_per_contact']:g}, dt {dt}"
+            + ("" if cs.get("tangential_history", "rotate") == "rotate"
+               else f", tangential spring {cs['tangential_history']}")
+            + f"; preset: {cs['preset']}")
     if cs.get("defaulted"):
         text += " (runner defaults for " + ", ".join(cs["defaulted"]) + ")"
     return text
