@@ -64,7 +64,8 @@ SETTINGS = {
     "oldfast": ("first fast preset: k_n 2e4 at gamma_n 50 (restitution lowered), t_c/20",
                 2e4, 20, False),
     # the reference with LAMMPS's tangential spring update (contact.tangential_history)
-    "ref_project": ("stiff reference, LAMMPS's spring projection", 2e5, 50, True),
+    # (a diagnostic of the peer comparison, not a candidate preset)
+    "ref_project": ("stiff reference, LAMMPS's spring projection", 2e5, 50, False),
     # the reference set run by the peer engine (benchmarks/lammps_segregation.py)
     "lammps_ref": ("LAMMPS gran/hooke/history, reference set", 2e5, 50, True),
 }
@@ -497,6 +498,29 @@ def _verdict(rows) -> str:
             "replicate spread.")
 
 
+def _peer_verdict(rows, quantities=("segregation_rate", "mean_velocity_x")) -> str:
+    """Do the two engines agree within their replicate spreads? The difference of the means
+    against its standard error from both engines' replicate spreads, sqrt(s1^2/n1 + s2^2/n2):
+    agreement within 2 of them."""
+    ref, peer = rows.get(REFERENCE) or {}, rows.get("lammps_ref") or {}
+    if (peer.get("replicates") or 0) < 2 or (ref.get("replicates") or 0) < 2:
+        return ("Peer engine not judged yet: LAMMPS has "
+                f"{peer.get('replicates') or 0} replicate(s) (two or more needed for its spread).")
+    parts = []
+    for q in quantities:
+        a, b = ref.get(q) or {}, peer.get(q) or {}
+        if not a or not b:
+            continue
+        se = math.sqrt(a["std"] ** 2 / a["n"] + b["std"] ** 2 / b["n"])
+        d = b["mean"] - a["mean"]
+        z = d / se if se > 0 else float("inf")
+        parts.append(f"{q.replace('_', ' ')} {100 * d / a['mean']:+.1f} % "
+                     f"({abs(z):.1f} standard errors of the difference: "
+                     f"{'agree' if abs(z) <= 2 else 'DIFFER'})")
+    return (f"Peer engine (LAMMPS, {peer['replicates']} seeds, against the reference's "
+            f"{ref['replicates']}): " + "; ".join(parts) + ".")
+
+
 def cmd_analyse(args) -> int:
     import warnings
     warnings.filterwarnings("ignore", "Mean of empty slice", RuntimeWarning)
@@ -533,7 +557,8 @@ def cmd_analyse(args) -> int:
               .strip()}
     os.makedirs(OUT, exist_ok=True)
     result["verdict"] = verdict = _verdict(rows)
-    md = _md(rows, floor_note) + "\n" + verdict + "\n"
+    result["peer_verdict"] = peer = _peer_verdict(rows)
+    md = _md(rows, floor_note) + "\n" + verdict + "\n\n" + peer + "\n"
     from taichi_chute.io import write_text_atomic
     n_taichi = sum(len(v) for k, v in per.items() if k != "lammps_ref")
     n_planned = REPLICATES * (len(SETTINGS) - 1)
