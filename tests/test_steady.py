@@ -64,9 +64,9 @@ def test_a_checkpoint_of_the_older_rule_is_replayed_and_runs_on():
 
 
 def test_the_29_degree_study_run_was_stopped_too_early_by_the_plateau_alone():
-    """The committed 29 degree run at the study's depth: the plateau rule stopped it at
-    t = 1918; replayed through the full rule it is not steady yet, with a fitted segregation
-    time of 450-800 (the report's fit after the dilation: ~610; this one from the tilt: ~800)."""
+    """The committed 29 degree run at the study's depth: the plateau rule alone stopped it at
+    t = 1918; resumed under the full rule it ran on and stopped at 2918, 4 fitted segregation
+    times of 450-800 (the report's fit after the dilation: ~610; this one from the tilt: ~730)."""
     xr = pytest.importorskip("xarray")
     path = os.path.join(ROOT, "results", "study_depth", "rho3_fL0.5_theta29", "profiles.nc")
     if not os.path.exists(path):
@@ -81,5 +81,6 @@ def test_the_29_degree_study_run_was_stopped_too_early_by_the_plateau_alone():
         lax.update(a, b, c)
         det.update(a, b, c)
     assert lax.steady_time == pytest.approx(1918.5, abs=1.0)
-    assert det.steady_time is None
+    assert det.steady_time == pytest.approx(2917.7, abs=1.0)
     assert 450.0 < det.relaxation_time < 800.0
+    assert det.steady_time >= 4.0 * det.relaxation_time
