@@ -387,6 +387,13 @@ class Engine:
         return fc, tc, dr, el, xi_pos[1] < Ri
 
     @ti.func
+    def _row(self, i):
+        """What every force pass reads of particle i: species, radius, position and the
+        half-step velocities."""
+        si = self.species[i]
+        return si, self.radius[si], self.x[i], self.v_half[i], self.w_half[i]
+
+    @ti.func
     def _own_share(self, i, si, Ri, xi_pos, vi, wi, g, dt, nbr: ti.template(),
                    half: ti.template(), xi: ti.template(), cf: ti.template(),
                    pt: ti.template(), record_pairs: ti.template(), share: ti.template(),
@@ -441,11 +448,7 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             if self.stale_step[None] < 0:
-                si = self.species[i]
-                Ri = self.radius[si]
-                xi_pos = self.x[i]
-                vi = self.v_half[i]
-                wi = self.w_half[i]
+                si, Ri, xi_pos, vi, wi = self._row(i)
                 force, torque, diss, elastic = self._own_share(
                     i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record, 0, record)
                 for k in range(half[i], count[i]):
@@ -476,11 +479,7 @@ class Engine:
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             if self.stale_step[None] < 0:
-                si = self.species[i]
-                Ri = self.radius[si]
-                xi_pos = self.x[i]
-                vi = self.v_half[i]
-                wi = self.w_half[i]
+                si, Ri, xi_pos, vi, wi = self._row(i)
                 force, torque, diss, elastic = self._own_share(
                     i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, pt, True, 1, record)
                 self.f[i] = force
@@ -534,11 +533,7 @@ class Engine:
         dt = self.dt[None]
         g = self.gravity[None]
         for i in range(self.n):
-            si = self.species[i]
-            Ri = self.radius[si]
-            xi_pos = self.x[i]
-            vi = self.v_half[i]
-            wi = self.w_half[i]
+            si, Ri, xi_pos, vi, wi = self._row(i)
             force, torque, diss, elastic = self._own_share(
                 i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record_pairs, 2,
                 record_wall)
