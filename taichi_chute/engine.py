@@ -33,7 +33,7 @@ class Engine:
                  capacity: int = 0, y_hi=None, base_diameter: float = 1.0,
                  track_energy: bool = False, record_contact_forces: bool = False,
                  slot_major: bool | None = None, newton: bool | None = None,
-                 scatter: bool | None = None):
+                 scatter: bool | None = None, teams: int | None = None):
         positions = np.asarray(positions, float).reshape(-1, 3)
         species = np.asarray(species, np.int32).reshape(-1)
         if base_positions is None:
@@ -67,26 +67,53 @@ class Engine:
             slot_major = (settings() or {}).get("actual_arch", "x64") not in ("x64", "arm64")
         self.slot_major = bool(slot_major)
         self.serial = serial_cpu()  # one CPU thread: serial loops, no thread-pool hand-off
-        # Newton's third law: each pair evaluated once, by its lower index, and the partner
-        # gathers the negated force from the pair buffer in a second pass. It pays with one
-        # CPU thread (+23-28 % at 10 000 particles); with two threads the gather's reads of the
-        # other thread's rows and one more pool hand-off made it 19 % slower, and GPUs keep the
-        # full list's two launches. None: on exactly when the loops are serial.
+        from ._ti import settings
+        st = settings() or {}
+        cpu = st.get("actual_arch", "x64") in ("x64", "arm64")
+        pool = int(st.get("threads_used") or 1) if cpu else 1
+        # Newton's third law: each pair evaluated once, by its lower index. GPUs keep the full
+        # list (each pair from both sides, every thread writes only its own particle's sums:
+        # two launches per step, no atomics). With ``scatter=False`` the partner gathers the
+        # negated force from a pair buffer in a second pass (the previous CPU path, kept as a
+        # reference). None: on for the CPU backend.
         if newton is None:
-            newton = self.serial
+            newton = self.serial if scatter is False else cpu
         self.newton = bool(newton)
         # Scatter: the lower row adds the pair's share straight into the partner's sums (no
         # pair buffer, no gather pass: LAMMPS's newton on) and a whole batch of steps is one
-        # kernel launch. Those kernels are always compiled serial (in parallel loops the
-        # partners' sums would race), which is what one CPU thread runs anyway; elsewhere it
-        # is a reference path for tests. One core, 10 000 particles: 7.2 M particle-steps/s
-        # against 5.2 M with the pair buffer (LAMMPS one rank: 7.75 M). None: on exactly when
-        # the loops are serial.
+        # kernel launch, run by one thread or by thread teams (below). One core, 10 000
+        # particles: 7.2 M particle-steps/s against 5.2 M with the pair buffer (LAMMPS one
+        # rank: 7.75 M). On a GPU it is a (slow, serial) reference path for tests. None: on for
+        # the CPU backend.
         if scatter is None:
-            scatter = self.serial and self.newton
+            scatter = cpu and self.newton
         self.scatter = bool(scatter)
         if self.scatter and not self.newton:
             raise ValueError("Engine(scatter=True) evaluates each pair once: it needs newton")
+        # Teams: with T > 1 CPU threads, the batch launch runs T threads, each owning a
+        # contiguous range of rows for the whole batch (balanced by pair count at every
+        # rebuild); they meet at a spinning barrier twice per step. Each pair is still
+        # evaluated once, by its lower row; the partner's share goes into the row owner's
+        # private sums, which the partner's owner adds up after the barrier, in team order
+        # (deterministic for a given T, equal to the one-thread sums to round-off). This
+        # replaces a Taichi thread-pool launch per phase, whose workers took 0.7-3 ms to wake
+        # on the VMs measured, longer than a step. A team needs enough rows to outweigh its
+        # barriers and the one wake-up per batch: None gives min(threads, n // rows_per_team)
+        # teams on the CPU backend with scatter, and one thread (no teams) below two.
+        if teams is None:
+            teams = min(pool, self.n // self.rows_per_team) if (cpu and self.scatter) else 1
+        self.teams = max(1, int(teams))
+        if self.teams > 1:
+            if not cpu:
+                raise ValueError("Engine(teams > 1) is for the CPU backend")
+            if self.teams > pool:
+                raise ValueError(f"Engine(teams={self.teams}) needs as many CPU threads; "
+                                 f"Taichi runs {pool}")
+            if not self.scatter:
+                raise ValueError("Engine(teams > 1) evaluates each pair once: it needs scatter")
+        # with scatter on the CPU, the per-rebuild and set-up loops run serial too (a parallel
+        # launch waits for the thread pool's workers to wake)
+        self.serial_loops = self.serial or (cpu and self.scatter)
         self.base_radius = 0.5 * float(base_diameter)
         self.gravity_magnitude = float(gravity)
         dmax = float(max(tables.diameter.max(), base_diameter))
@@ -145,6 +172,16 @@ class Engine:
         self.health_i = ti.field(ti.i32, shape=3)  # first non-finite, first below base, worst
         self.health_f = ti.field(R, shape=())      # largest overlap / min diameter
         self.y_floor = ti.field(R, shape=())
+        if self.teams > 1:
+            T = self.teams
+            # each team's private sums for every particle (its rows' partners' shares)
+            self.team_f = ti.Vector.field(3, R)
+            self.team_tq = ti.Vector.field(3, R)
+            fb.dense(ti.ij, (T, n1)).place(self.team_f, self.team_tq)
+            self.team_lo = ti.field(ti.i32)  # team c owns rows team_lo[c] .. team_lo[c + 1]
+            fb.dense(ti.i, T + 1).place(self.team_lo)
+            self.barrier = ti.field(ti.i32, shape=())
+            self.team_abort = ti.field(ti.i32, shape=())
         self._tree = fb.finalize()
 
         self.set_tables(tables)
@@ -173,6 +210,11 @@ class Engine:
         self._list_age = 0                  # steps taken with the current one
         self.rebuilds = 0
         self.list_grows = 0
+        if self.teams > 1 and self._team_probe():
+            import warnings
+            warnings.warn(f"Engine(teams={self.teams}): the CPU threads did not all start the "
+                          "team loop; stepping on one thread instead", RuntimeWarning)
+            self.teams = 1
         self.rebuild(first=True)
         self.compute_forces()
 
@@ -188,7 +230,8 @@ class Engine:
         return NeighborList(self.n, self.n_base, capacity, self.box_x, self.box_z, self.cut,
                             self._grid_range[0], self._grid_range[1], self.friction,
                             self.base_radius, self.skin, self.record_contact_forces,
-                            self.slot_major, self.newton, self.scatter)
+                            self.slot_major, self.newton, self.scatter,
+                            serial=True if self.serial_loops else None)
 
     def _pad(self, a):
         out = np.zeros((max(self.n, 1), 3), np_real())
@@ -241,7 +284,7 @@ class Engine:
 
     @ti.kernel
     def _wrap(self):
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             p = self.x[i]
             p[0] -= self.box_x * ti.floor(p[0] / self.box_x)
@@ -256,7 +299,7 @@ class Engine:
         the last rebuild marks the list stale at step k (the force pass then holds, see
         ``step``)."""
         dt = self.dt[None]
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             if self.halted[None] == 0:
                 self._kick_drift_one(i, k, dt)
@@ -280,7 +323,7 @@ class Engine:
     @ti.kernel
     def _copy_half_velocities(self):
         # a force pass outside a step (set-up, set_state) sees the state's own velocities
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             self.v_half[i] = self.v[i]
             self.w_half[i] = self.w[i]
@@ -289,7 +332,7 @@ class Engine:
     def _set_reference(self):
         self.stale_step[None] = -1
         self.halted[None] = 0
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             self.x_ref[i] = self.x[i]
 
@@ -397,12 +440,13 @@ class Engine:
     def _own_share(self, i, si, Ri, xi_pos, vi, wi, g, dt, nbr: ti.template(),
                    half: ti.template(), xi: ti.template(), cf: ti.template(),
                    pt: ti.template(), record_pairs: ti.template(), share: ti.template(),
-                   record_wall: ti.template()):
+                   record_wall: ti.template(), c=0):
         """Gravity, the pairs with higher partners (each pair's energy is booked once, by its
         lower index) and the wall: the part of i's force every force pass computes alike.
         ``record_pairs`` keeps each pair's force in cf. The partner's share (``share``):
         0 none (it evaluates the pair itself), 1 its torque into pt (it gathers later),
-        2 added straight into its force and torque sums (serial loops only)."""
+        2 added straight into its force and torque sums (serial loops only), 3 into team c's
+        private sums for it."""
         force = self.mass[si] * g
         torque = ti.Vector([0.0, 0.0, 0.0])
         diss = 0.0
@@ -425,6 +469,11 @@ class Engine:
                 if j < self.n and fc.norm_sqr() + tcj.norm_sqr() > 0.0:
                     self.f[j] = self.f[j] - fc
                     self.tq[j] = self.tq[j] + tcj
+            if ti.static(share == 3):
+                j = nbr[i, k]
+                if j < self.n and fc.norm_sqr() + tcj.norm_sqr() > 0.0:
+                    self.team_f[c, j] = self.team_f[c, j] - fc
+                    self.team_tq[c, j] = self.team_tq[c, j] + tcj
         if ti.static(self.flat_base):
             fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record_wall)
             if touch:
@@ -445,7 +494,7 @@ class Engine:
         Holds while the list is stale."""
         dt = self.dt[None]
         g = self.gravity[None]
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             if self.stale_step[None] < 0:
                 si, Ri, xi_pos, vi, wi = self._row(i)
@@ -476,7 +525,7 @@ class Engine:
         higher partners, wall) to f and tq. Holds while the list is stale."""
         dt = self.dt[None]
         g = self.gravity[None]
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             if self.stale_step[None] < 0:
                 si, Ri, xi_pos, vi, wi = self._row(i)
@@ -499,7 +548,7 @@ class Engine:
         (Reading the partner's slot measured faster than the partner scattering the values
         into this row in the first pass.)"""
         dt = self.dt[None]
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             if self.stale_step[None] < 0:
                 force = self.f[i]
@@ -602,10 +651,179 @@ class Engine:
                             for i in range(self.n):
                                 self._kick_one(i, dt)
 
+
+    # ------------------------------------------------------------ thread teams
+    #: spins of a barrier before the team gives up (several seconds: a partner thread that
+    #: has not arrived by then never started, see ``_team_probe``)
+    team_patience = 1 << 27
+    #: stride of the team loop's range: Taichi runs a short range loop on one thread (seen:
+    #: 128 iterations serial, 1000 parallel), so each team takes one iteration of a long range
+    team_stride = 8192
+    #: fewest rows per team when the engine picks the team count (see ``__init__``)
+    rows_per_team = 2000
+
+    @ti.func
+    def _team_wait(self, target):
+        """Spin until every team has arrived at the barrier numbered target / T; a barrier
+        that waits past ``team_patience`` raises the abort flag, which releases every team."""
+        ti.atomic_add(self.barrier[None], 1)
+        spins = 0
+        while ti.atomic_add(self.barrier[None], 0) < target:
+            if ti.atomic_add(self.team_abort[None], 0) != 0:
+                break
+            spins += 1
+            if spins > self.team_patience:
+                self.team_abort[None] = 1
+                break
+        return ti.atomic_add(self.team_abort[None], 0) == 0
+
+    @ti.kernel
+    def _team_probe(self) -> ti.i32:
+        """Do T threads run the team loop at the same time? (Every team arrives at one
+        barrier.)"""
+        T = ti.static(self.teams)
+        W = ti.static(self.team_stride)
+        for t in range(T * W):
+            if t % W == 0:
+                self._team_wait(T)
+        return self.team_abort[None]
+
+    @ti.kernel
+    def _team_balance(self, half: ti.template()):
+        """Row ranges of equal work: each row evaluates its higher pairs and integrates one
+        particle (weight half[i] + 2)."""
+        T = ti.static(self.teams)
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            total = 0
+            for i in range(self.n):
+                total += half[i] + 2
+            self.team_lo[0] = 0
+            c = 1
+            acc = 0
+            for i in range(self.n):
+                acc += half[i] + 2
+                while c < T and acc * T >= c * total:
+                    self.team_lo[c] = i + 1
+                    c += 1
+            while c <= T:
+                self.team_lo[c] = self.n
+                c += 1
+
+    @ti.func
+    def _team_rows(self, c, lo, hi, nbr: ti.template(), half: ti.template(),
+                   xi: ti.template(), cf: ti.template(), record_pairs: ti.template(),
+                   record_wall: ti.template()):
+        """Team c's force pass: its rows' own shares into its own sums for them, each pair's
+        partner share into its sums for the partner."""
+        dt = self.dt[None]
+        g = self.gravity[None]
+        for i in range(lo, hi):
+            si, Ri, xi_pos, vi, wi = self._row(i)
+            force, torque, diss, elastic = self._own_share(
+                i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record_pairs, 3,
+                record_wall, c)
+            self.team_f[c, i] = self.team_f[c, i] + force
+            self.team_tq[c, i] = self.team_tq[c, i] + torque
+            if ti.static(self.track_energy):
+                self.e_dissipated[i] += dt * diss
+                self.e_elastic[i] = elastic
+
+    @ti.func
+    def _team_sum(self, i):
+        """Particle i's force and torque: every team's sum for it, in team order; the sums
+        start again from zero."""
+        T = ti.static(self.teams)
+        force = ti.Vector([0.0, 0.0, 0.0])
+        torque = ti.Vector([0.0, 0.0, 0.0])
+        for c in ti.static(range(T)):
+            force += self.team_f[c, i]
+            torque += self.team_tq[c, i]
+            self.team_f[c, i] = ti.Vector([0.0, 0.0, 0.0])
+            self.team_tq[c, i] = ti.Vector([0.0, 0.0, 0.0])
+        self.f[i] = force
+        self.tq[i] = torque
+
+    @ti.kernel
+    def _team_steps(self, m: ti.i32, nbr: ti.template(), half: ti.template(),
+                    xi: ti.template(), cf: ti.template(), record: ti.template(),
+                    record_wall: ti.template(), drift_first: ti.template()):
+        """``_scatter_steps`` with T threads: m steps in one launch, each team on its own rows.
+        A step is the first half-kick and drift (own rows), a barrier, the force pass, a
+        barrier, then the sums and the second half-kick (own rows again, so the next step's
+        drift needs no barrier before it). Every team reads the list's stale flag after the
+        same barrier, so all hold from the same step. Each update has one place in the code,
+        in a loop of its own, whatever the batch length: kicking from a sum held in a register
+        let the compiler fold operations differently at batch ends, which changed last bits
+        with the batch length. ``drift_first`` False: the first step's drift is done (the
+        force pass after a rebuild)."""
+        T = ti.static(self.teams)
+        W = ti.static(self.team_stride)
+        dt = self.dt[None]
+        for t in range(T * W):
+            if t % W == 0:
+                c = t // W
+                lo = self.team_lo[c]
+                hi = self.team_lo[c + 1]
+                arrived = 1
+                go = self._team_wait(arrived * T) and self.halted[None] == 0
+                if go:
+                    for i in range(lo, hi):
+                        for cc in ti.static(range(T)):
+                            self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+                            self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+                for s in range(m):
+                    if go:
+                        drift = True
+                        if ti.static(not drift_first):
+                            drift = s > 0
+                        if drift:
+                            for i in range(lo, hi):
+                                self._kick_drift_one(i, s, dt)
+                        arrived += 1
+                        go = self._team_wait(arrived * T)
+                    if go:
+                        if self.stale_step[None] >= 0:
+                            go = False
+                            if c == 0:
+                                self.halted[None] = 1
+                    if go:
+                        if ti.static(record):
+                            if s == m - 1:
+                                self._team_rows(c, lo, hi, nbr, half, xi, cf, True,
+                                                record_wall)
+                            else:
+                                self._team_rows(c, lo, hi, nbr, half, xi, cf, False, False)
+                        else:
+                            self._team_rows(c, lo, hi, nbr, half, xi, cf, False, False)
+                        arrived += 1
+                        go = self._team_wait(arrived * T)
+                    if go:
+                        for i in range(lo, hi):
+                            self._team_sum(i)
+                        for i in range(lo, hi):
+                            self._kick_one(i, dt)
+
+    def _launch_team(self, m: int, record: bool, drift_first: bool):
+        nl = self.nl
+        record = bool(record and nl.contact_force is not None)
+        self.barrier[None] = 0
+        self._team_steps(m, nl.nbr, nl.half, nl.xi if self.friction else nl.nbr,
+                         nl.contact_force if record else nl.nbr, record,
+                         bool(record and self.wall_force is not None), drift_first)
+        if self.team_abort[None]:
+            raise RuntimeError(
+                "a thread team waited past its patience at a barrier (the CPU threads were "
+                "not all running; is the machine oversubscribed?): the state of this batch "
+                "is lost; resume from the last checkpoint, e.g. with engine.threads = 1")
+
     def _launch_forces(self, record: bool, kick: bool = True):
         nl = self.nl
         placeholder = nl.nbr
         xi = nl.xi if self.friction else placeholder
+        if self.teams > 1 and kick:
+            self._launch_team(1, record, False)
+            return
         if self.scatter:
             record = bool(record and nl.contact_force is not None)
             self._scatter_forces(nl.nbr, nl.half, xi,
@@ -642,6 +860,7 @@ class Engine:
         self.nl = self._new_list(cap)
         self.nl.load(old_rows, into_old=True)
         self.nl.load(rows)
+        self._balance_teams()
         self.forces_recorded_at = None
 
     def compute_forces(self):
@@ -677,7 +896,7 @@ class Engine:
         self.health_i[1] = big
         self.health_i[2] = -1
         self.health_f[None] = 0.0
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             p = self.x[i]
             v = self.v[i]
@@ -691,7 +910,7 @@ class Engine:
                 ti.atomic_min(self.health_i[1], i)
             worst = self.worst_overlap(i, nbr, count)
             ti.atomic_max(self.health_f[None], worst)
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_loops)
         for i in range(self.n):
             worst = self.worst_overlap(i, nbr, count)
             if worst == self.health_f[None] and worst > 0.0:
@@ -733,8 +952,13 @@ class Engine:
             self.list_grows += 1
             ok = self.nl.build(self.x, self.xb, self.species, self.radius, save_old=False)
         self._set_reference()
+        self._balance_teams()
         self.forces_recorded_at = None
         self.rebuilds += 1
+
+    def _balance_teams(self):
+        if self.teams > 1:
+            self._team_balance(self.nl.half)
 
     def _batch(self, remaining: int) -> int:
         life = self._list_life
@@ -752,7 +976,9 @@ class Engine:
         while done < n:
             m = self._batch(n - done)
             self.launched_steps += m
-            if self.scatter:
+            if self.teams > 1:
+                self._launch_team(m, self.record_contact_forces and done + m == n, True)
+            elif self.scatter:
                 nl = self.nl
                 record = bool(self.record_contact_forces and done + m == n
                               and nl.contact_force is not None)
@@ -836,6 +1062,7 @@ class Engine:
             self.nl.destroy()
             self.nl = self._new_list(max(need, rows["nbr"].shape[1]))
         self.nl.load(rows)
+        self._balance_teams()
         # the cell grid is only needed at the next rebuild, which re-bins anyway
         if self.wall_xi is not None and "wall_xi" in state:
             self.wall_xi.from_numpy(self._pad(state["wall_xi"]).astype(R))

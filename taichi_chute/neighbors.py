@@ -33,13 +33,15 @@ class NeighborList:
     def __init__(self, n: int, n_base: int, capacity: int, box_x: float, box_z: float,
                  cut: float, y_lo: float, y_hi: float, friction: bool, base_radius: float,
                  skin: float, record_forces: bool = False, slot_major: bool = False,
-                 newton: bool = False, scatter: bool = False):
+                 newton: bool = False, scatter: bool = False, serial: bool | None = None):
         self.n, self.n_base, self.capacity = int(n), int(n_base), int(capacity)
         self.friction = bool(friction)
         self.base_radius = float(base_radius)
         self.skin = float(skin)
         self.slot_major = bool(slot_major)
-        self.serial = serial_cpu()  # see taichi_chute._ti.serial_cpu
+        # see taichi_chute._ti.serial_cpu; an engine stepping with thread teams builds its
+        # list serially too (a parallel launch would wait for the pool's workers to wake)
+        self.serial = serial_cpu() if serial is None else bool(serial)
         # each pair evaluated once (Engine(newton=True)): a pair buffer and, for every lower
         # partner, the slot where this particle sits in that partner's row
         self.newton = bool(newton)

@@ -109,18 +109,23 @@ def test_history_copies_are_exact_negatives(batches):
     (True, False, ["_kick_drift", "_pairs", "_gather"] * 100),
     # one batch of 32 (a new engine's guess at the list's lifetime), then quarter-lifetime
     # strides of 8 past it: 32 + 8 x 8 + 4 = 100 steps in 10 launches
-    (True, True, ["_scatter_steps"] * 10)])
+    (True, True, ["_scatter_steps"] * 10),
+    ("teams", True, ["_team_steps"] * 10)])
 def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, scatter, kernels):
     """Steady stepping (no rebuild due) is two launches per step and nothing else with the
     full list; each pair once through a pair buffer adds the gather pass; the scatter mode (one
-    CPU thread) is one launch per batch of steps."""
+    CPU thread, or thread teams) is one launch per batch of steps."""
     from taichi_chute.engine import Engine
+    teams = None
+    if newton == "teams":
+        _need_two_threads(taichi_arch)
+        newton, teams = True, 2
     t = physics.build_tables([1.0], [1.0], 2e5, mu=0.5)
     grid = np.stack(np.meshgrid(np.arange(4) * 1.5 + 0.5, np.arange(3) * 1.5 + 1.0,
                                 np.arange(4) * 1.5 + 0.5, indexing="ij"), -1).reshape(-1, 3)
     e = Engine(grid, np.zeros(len(grid), int), t, 6.0, 6.0, physics.choose_dt(t),
-               gravity=0.0, y_hi=6.0, newton=newton, scatter=scatter)
-    assert e.check_every == 32
+               gravity=0.0, y_hi=6.0, newton=newton, scatter=scatter, teams=teams)
+    assert e.check_every == 32 and e.teams == (teams or 1)
     e.set_state(velocities=np.full((len(grid), 3), 0.01))
     launches = []
 
@@ -213,11 +218,14 @@ def test_each_pair_once_follows_the_full_list(taichi_arch, flat_base, track_ener
     base = None if flat_base else np.stack(np.meshgrid(
         np.arange(6) + 0.5, [0.0], np.arange(6) + 0.5, indexing="ij"), -1).reshape(-1, 3)
     out = []
-    for newton, scatter in ((False, False), (True, False), (True, True)):
+    modes = [(False, False, 1), (True, False, 1), (True, True, 1)]
+    if _threads(taichi_arch) >= 2:
+        modes.append((True, True, 2))
+    for newton, scatter, teams in modes:
         e = Engine(grid, np.arange(len(grid)) % 2, t, 6.0, 6.0, physics.choose_dt(t),
                    base_positions=base, flat_base=flat_base, y_hi=8.0, theta_deg=20.0,
-                   newton=newton, scatter=scatter, track_energy=track_energy)
-        assert (e.newton, e.scatter) == (newton, scatter)
+                   newton=newton, scatter=scatter, track_energy=track_energy, teams=teams)
+        assert (e.newton, e.scatter, e.teams) == (newton, scatter, teams)
         e.step(1000)
         e.step(1500)  # a second call: the batch boundaries move
         st = e.get_state(history=True)
@@ -237,18 +245,58 @@ def test_each_pair_once_follows_the_full_list(taichi_arch, flat_base, track_ener
             np.testing.assert_allclose(once[k], full[k], rtol=0, atol=1e-9 * scale, err_msg=k)
 
 
-def test_each_pair_once_exactly_when_the_loops_are_serial(taichi_arch):
-    """One CPU thread: serial loops and each pair once; otherwise (threads, GPUs) the full
-    list (see tests/test_serial_cpu.py for the one-thread process)."""
+def test_the_cpu_evaluates_each_pair_once(taichi_arch):
+    """The CPU backend evaluates each pair once, added straight into the partner's sums, at any
+    thread count, with serial loops unless thread teams run the steps (a scene this small gets
+    none); GPUs keep the full list (see tests/test_serial_cpu.py for one- and two-thread
+    processes)."""
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0], [1.0], 2e5)
     e = Engine([[1.0, 1.0, 1.0], [2.0, 1.0, 1.0]], [0, 0], t, 6.0, 6.0, 1e-4, y_hi=4.0)
-    assert e.newton == e.scatter == e.serial == (taichi_arch["actual_arch"] in ("x64", "arm64")
-                                                 and taichi_arch["threads_used"] == 1)
+    cpu = taichi_arch["actual_arch"] in ("x64", "arm64")
+    assert e.newton == e.scatter == e.serial_loops == cpu
+    assert e.teams == 1
     e.destroy()
 
 
-def _heap(t, scatter, seed_grid=(5, 6, 5)):
+def _threads(taichi_arch):
+    cpu = taichi_arch["actual_arch"] in ("x64", "arm64")
+    return int(taichi_arch.get("threads_used") or 1) if cpu else 0
+
+
+def _need_two_threads(taichi_arch):
+    if _threads(taichi_arch) < 2:
+        pytest.skip("thread teams need a CPU backend with >= 2 threads")
+
+
+def test_teams_split_the_rows_by_work(taichi_arch):
+    """Team row ranges cover every row once, in order, with nearly equal work (pairs + 2 per
+    row), at every rebuild; a team that cannot start makes the engine step on one thread."""
+    _need_two_threads(taichi_arch)
+    from taichi_chute.engine import Engine
+    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
+    e = _heap(t, True, teams=2)
+    for _ in range(3):
+        e.step(1500)
+        lo = e.team_lo.to_numpy()
+        half = e.nl.half.to_numpy()[: e.n]
+        assert lo[0] == 0 and lo[-1] == e.n and np.all(np.diff(lo) >= 0)
+        work = [int((half[a:b] + 2).sum()) for a, b in zip(lo[:-1], lo[1:])]
+        assert max(work) - min(work) <= 2 * (int(half.max()) + 2), work
+    e.destroy()
+    probe = Engine._team_probe
+    try:
+        Engine._team_probe = lambda self: 1
+        with pytest.warns(RuntimeWarning, match="one thread"):
+            e = _heap(t, True, teams=2)
+        assert e.teams == 1
+        e.step(100)
+        e.destroy()
+    finally:
+        Engine._team_probe = probe
+
+
+def _heap(t, scatter, seed_grid=(5, 6, 5), teams=1):
     from taichi_chute.engine import Engine
     nx, ny, nz = seed_grid
     grid = np.stack(np.meshgrid(np.arange(nx) * 1.2 + 0.5, np.arange(ny) * 1.2 + 1.0,
@@ -257,22 +305,26 @@ def _heap(t, scatter, seed_grid=(5, 6, 5)):
                                 indexing="ij"), -1).reshape(-1, 3)
     return Engine(grid, np.arange(len(grid)) % 2, t, 7.0, 7.0, physics.choose_dt(t),
                   base_positions=base, y_hi=9.0, theta_deg=20.0, newton=True,
-                  scatter=scatter, skin=0.1)
+                  scatter=scatter, skin=0.1, teams=teams)
 
 
 @pytest.mark.slow
-def test_scatter_batches_and_resume_are_bit_exact(taichi_arch):
+@pytest.mark.parametrize("teams", [1, 2])
+def test_scatter_batches_and_resume_are_bit_exact(taichi_arch, teams):
     """The scatter mode's batch kernel decides rebuilds inside the launch: the trajectory is the
     same bit for bit however often the host looks (1, 7 or 32 steps per launch), and a state
-    saved mid-way and restored into a new engine continues it bit for bit."""
+    saved mid-way and restored into a new engine continues it bit for bit; with one thread and
+    with two thread teams."""
     from taichi_chute.engine import Engine
+    if teams > 1:
+        _need_two_threads(taichi_arch)
     t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
     default = Engine.check_every
     out = {}
     try:
         for every in (1, 7, 32):
             Engine.check_every = every
-            e = _heap(t, True)
+            e = _heap(t, True, teams=teams)
             e.step(3000)
             half = e.get_state(history=True)
             e.step(3000)  # the heap lands on the bumpy base and slides: many rebuilds
@@ -287,7 +339,7 @@ def test_scatter_batches_and_resume_are_bit_exact(taichi_arch):
         assert rb == rebuilds, every
         for k in ref:
             np.testing.assert_array_equal(state[k], ref[k], err_msg=f"{k}, every {every}")
-    e = _heap(t, True)
+    e = _heap(t, True, teams=teams)
     e.restore(half)
     e.step(3000)
     resumed = e.get_state(history=True)
