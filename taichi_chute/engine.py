@@ -21,6 +21,7 @@ from . import physics
 from ._ti import np_real, real, serial_cpu, ti
 from .contact import law_for, law_switches
 from .neighbors import NeighborList
+from .resources import ROWS_PER_TEAM
 
 
 @ti.data_oriented
@@ -182,6 +183,8 @@ class Engine:
             fb.dense(ti.i, T + 1).place(self.team_lo)
             self.barrier = ti.field(ti.i32, shape=())
             self.team_abort = ti.field(ti.i32, shape=())
+            self.team_spins = ti.field(ti.i64)  # spins each team waited at barriers, in all
+            fb.dense(ti.i, T).place(self.team_spins)
         self._tree = fb.finalize()
 
         self.set_tables(tables)
@@ -660,12 +663,13 @@ class Engine:
     #: 128 iterations serial, 1000 parallel), so each team takes one iteration of a long range
     team_stride = 8192
     #: fewest rows per team when the engine picks the team count (see ``__init__``)
-    rows_per_team = 2000
+    rows_per_team = ROWS_PER_TEAM
 
     @ti.func
-    def _team_wait(self, target):
-        """Spin until every team has arrived at the barrier numbered target / T; a barrier
-        that waits past ``team_patience`` raises the abort flag, which releases every team."""
+    def _team_wait(self, c, target):
+        """Team c spins until every team has arrived at the barrier numbered target / T (its
+        spins are counted: who waits for whom shows the imbalance); a barrier that waits past
+        ``team_patience`` raises the abort flag, which releases every team."""
         ti.atomic_add(self.barrier[None], 1)
         spins = 0
         while ti.atomic_add(self.barrier[None], 0) < target:
@@ -675,6 +679,7 @@ class Engine:
             if spins > self.team_patience:
                 self.team_abort[None] = 1
                 break
+        self.team_spins[c] += spins
         return ti.atomic_add(self.team_abort[None], 0) == 0
 
     @ti.kernel
@@ -685,7 +690,7 @@ class Engine:
         W = ti.static(self.team_stride)
         for t in range(T * W):
             if t % W == 0:
-                self._team_wait(T)
+                self._team_wait(t // W, T)
         return self.team_abort[None]
 
     @ti.kernel
@@ -766,7 +771,7 @@ class Engine:
                 lo = self.team_lo[c]
                 hi = self.team_lo[c + 1]
                 arrived = 1
-                go = self._team_wait(arrived * T) and self.halted[None] == 0
+                go = self._team_wait(c, arrived * T) and self.halted[None] == 0
                 if go:
                     for i in range(lo, hi):
                         for cc in ti.static(range(T)):
@@ -781,7 +786,7 @@ class Engine:
                             for i in range(lo, hi):
                                 self._kick_drift_one(i, s, dt)
                         arrived += 1
-                        go = self._team_wait(arrived * T)
+                        go = self._team_wait(c, arrived * T)
                     if go:
                         if self.stale_step[None] >= 0:
                             go = False
@@ -797,12 +802,17 @@ class Engine:
                         else:
                             self._team_rows(c, lo, hi, nbr, half, xi, cf, False, False)
                         arrived += 1
-                        go = self._team_wait(arrived * T)
+                        go = self._team_wait(c, arrived * T)
                     if go:
                         for i in range(lo, hi):
                             self._team_sum(i)
                         for i in range(lo, hi):
                             self._kick_one(i, dt)
+
+    def team_waits(self) -> list:
+        """Spins each thread team has waited at barriers since the engine was built (the
+        team that waits least is the slowest; the first launch's rendezvous included)."""
+        return [int(v) for v in self.team_spins.to_numpy()] if self.teams > 1 else []
 
     def _launch_team(self, m: int, record: bool, drift_first: bool):
         nl = self.nl
@@ -940,6 +950,9 @@ class Engine:
     #: time with fixed batches of 32. Batching never changes the trajectory: the rebuild
     #: happens at the step a per-step check would make it.
     check_every = 32
+    #: the same for thread teams, whose every launch waits for the pool's workers to wake
+    #: (steps 256 at a time measured ~25 % faster than 32 on 10 000 particles, two threads)
+    team_check_every = 256
 
     def rebuild(self, first: bool = False):
         ok = self.nl.build(self.x, self.xb, self.species, self.radius, save_old=not first)
@@ -971,14 +984,14 @@ class Engine:
         """Advance n time steps (with ``record_contact_forces``, the last one keeps each
         contact's force for the stress)."""
         n = int(n)
+        if self.teams > 1:
+            return self._step_teams(n)
         done = 0
         age = self._list_age
         while done < n:
             m = self._batch(n - done)
             self.launched_steps += m
-            if self.teams > 1:
-                self._launch_team(m, self.record_contact_forces and done + m == n, True)
-            elif self.scatter:
+            if self.scatter:
                 nl = self.nl
                 record = bool(self.record_contact_forces and done + m == n
                               and nl.contact_force is not None)
@@ -1006,6 +1019,39 @@ class Engine:
             done += k + 1
             age = 1
             self._list_age = age
+        if n > 0 and self.record_contact_forces:
+            self.forces_recorded_at = self.step_count
+
+    def _step_teams(self, n: int):
+        """``step`` with thread teams. Each launch costs the pool's wake-up (milliseconds), so
+        the step that a stale list interrupted is finished by the next batch's first step
+        (its drift is done) instead of a launch of its own, and batches are longer."""
+        done = 0
+        age = self._list_age
+        pending = False  # the current step has drifted; its force pass is due
+        while done < n:
+            # a stale list ends the launch early at no cost (the rest of the batch is
+            # skipped), so batches need not follow the list's lifetime
+            m = min(self.team_check_every, n - done)
+            self.launched_steps += m
+            self._launch_team(m, self.record_contact_forces and done + m == n, not pending)
+            k = int(self.stale_step[None])
+            if k < 0:
+                done += m
+                self.step_count += m
+                age += m
+                self._list_age = age
+                pending = False
+                continue
+            # steps before k are done; step k drifted with a list that is stale for its new
+            # positions: rebuild there, and let the next launch finish step k
+            self._list_life = age + k + 1
+            self.step_count += k
+            done += k
+            self.rebuild()
+            age = 0
+            self._list_age = 0
+            pending = True
         if n > 0 and self.record_contact_forces:
             self.forces_recorded_at = self.step_count
 

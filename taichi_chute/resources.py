@@ -18,12 +18,15 @@ from .config import Config, ConfigError, default_dt, pair_tables
 #: particle-steps per second used for the cost *estimate*, measured by benchmarks/throughput.py
 #: on the study scene (10 000 particles, developed flow, f64, k_n 2e5) on 2-core VMs: one
 #: thread (serial loops, each pair once, a batch of steps per launch) 7.2 M/s (medians of 5;
-#: benchmarks/results/throughput_1thread.json); two threads 3.65 M/s together, 1.8 M per core
-#: (Taichi's thread-pool hand-off per launch; benchmarks/results/throughput.json). Softer
-#: contacts rebuild the list more often (k_n 2e4: 6.0 M/s on one thread). Another machine,
-#: precision or scene size differs.
+#: benchmarks/results/throughput_1thread.json); two thread teams 9.85 M/s together, 4.9 M per
+#: core (medians of 5; benchmarks/results/throughput.json). Softer contacts rebuild the list
+#: more often (k_n 2e4: 6.0 M/s on one thread). Another machine, precision or scene size
+#: differs.
 PARTICLE_STEPS_PER_SECOND_ONE_THREAD = 7.2e6
-PARTICLE_STEPS_PER_CORE_SECOND = 1.8e6  # with two or more threads
+PARTICLE_STEPS_PER_CORE_SECOND = 4.9e6  # per thread team, with two or more
+#: fewest particles per thread team (below two teams' worth a run steps on one thread, which
+#: is faster there; the engine reads this too)
+ROWS_PER_TEAM = 2000
 
 #: resident memory of the runner process before particle arrays count: Python with Taichi,
 #: numpy, xarray, the compiled kernels and matplotlib for summary.png. Measured peak RSS: 197 MB
@@ -87,7 +90,15 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
     # contact force (3 reals) per slot when the stress is sampled; count, count_old, half per
     # row; two ints per cell item
     slots = n * C * (2 * _I32 + (2 * 3 * R if friction else 0) + (3 * R if stress else 0))
+    cpu = cfg.engine.arch in ("cpu", "auto")
+    if cpu:
+        # each pair once (the CPU's way): the mirror slot of every pair, for exports
+        slots += n * C * _I32
     rows = n * 3 * _I32 + (n + nb) * 2 * _I32
+    # thread teams' private force and torque sums for every particle
+    threads = int(cfg.engine.threads or os.cpu_count() or 1)
+    teams = min(threads, n // ROWS_PER_TEAM) if cpu else 1
+    particles += (teams * n * 6 * R) if teams > 1 else 0
     reducer = msd_origins(cfg) * n * (R + _I32)
     # the strip reductions' per-block partial sums (StripReducer.block_size particles a block):
     # per (block, strip, species) volume, momentum, count; per (block, species) centre-of-mass
@@ -153,7 +164,10 @@ def estimate_cost(cfg: Config, threads: Optional[int] = None) -> Dict[str, Any]:
     n = cfg.scene.n_particles
     per_time = n / dt
     total_time = tm.settle_time + tm.tilt_time + tm.duration
-    cores = int(threads or cfg.engine.threads or os.cpu_count() or 1)
+    threads = int(threads or cfg.engine.threads or os.cpu_count() or 1)
+    # the CPU engine steps with min(threads, n // ROWS_PER_TEAM) thread teams, or one thread
+    cores = min(threads, n // ROWS_PER_TEAM) if cfg.engine.arch in ("cpu", "auto") else threads
+    cores = max(1, cores)
     rate = PARTICLE_STEPS_PER_SECOND_ONE_THREAD if cores == 1 else PARTICLE_STEPS_PER_CORE_SECOND
     cpu_per_time = per_time / rate
     return {
@@ -162,13 +176,15 @@ def estimate_cost(cfg: Config, threads: Optional[int] = None) -> Dict[str, Any]:
         "cpu_seconds_per_time_unit_estimate": cpu_per_time,
         "simulated_time": total_time,
         "cpu_seconds_estimate": cpu_per_time * total_time,
+        "threads": threads,
         "cores": cores,
         "wall_seconds_estimate": cpu_per_time * total_time / cores,
         "throughput_assumed_particle_steps_per_core_second": rate,
         "note": "estimate from a throughput measured on the study scene (benchmarks/results/"
                 "throughput*.json); this machine, the precision and the scene size change it"
-                + ("" if cores == 1 else "; on small machines one thread per run is faster "
-                   "(engine.threads = 1: ~7 M particle-steps/s against ~1.8 M per core)"),
+                + ("" if cores == threads else
+                   f"; {cores} of the {threads} threads step ({ROWS_PER_TEAM} particles per "
+                   "thread at least)"),
     }
 
 
@@ -290,7 +306,8 @@ def preflight(cfg: Config) -> None:
     check_memory(cfg)
 
 
-__all__ = ["resolve", "resolve_pairs", "estimate_memory", "estimate_cost", "machine_memory",
+__all__ = ["ROWS_PER_TEAM", "resolve", "resolve_pairs", "estimate_memory", "estimate_cost",
+           "machine_memory",
            "device_bytes", "preflight", "check_memory", "check_output_directory",
            "PARTICLE_STEPS_PER_CORE_SECOND", "PARTICLE_STEPS_PER_SECOND_ONE_THREAD"]
 _ = np

@@ -74,6 +74,9 @@ def test_dry_run_prints_the_resolved_contact_set_and_writes_nothing(tmp_path):
         cost["particle_steps_per_time_unit"] / rate)
     assert cost["wall_seconds_estimate"] == pytest.approx(
         cost["cpu_seconds_estimate"] / cost["cores"])
+    # the engine's thread teams: at most one per ROWS_PER_TEAM particles, else one thread
+    assert cost["cores"] == max(1, min(cost["threads"],
+                                       cfg.scene.n_particles // resources.ROWS_PER_TEAM))
     assert "estimate" in cost["note"]
     assert rep["memory_bytes_estimate"] == resources.estimate_memory(cfg)["total"]
     assert rep["fits_machine_memory"] is True

@@ -110,7 +110,8 @@ def test_history_copies_are_exact_negatives(batches):
     # one batch of 32 (a new engine's guess at the list's lifetime), then quarter-lifetime
     # strides of 8 past it: 32 + 8 x 8 + 4 = 100 steps in 10 launches
     (True, True, ["_scatter_steps"] * 10),
-    ("teams", True, ["_team_steps"] * 10)])
+    # thread teams: batches of up to 256 steps, whatever the list's lifetime
+    ("teams", True, ["_team_steps"])])
 def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, scatter, kernels):
     """Steady stepping (no rebuild due) is two launches per step and nothing else with the
     full list; each pair once through a pair buffer adds the gather pass; the scatter mode (one
@@ -125,7 +126,7 @@ def test_steady_steps_launch_only_the_step_kernels(taichi_arch, newton, scatter,
                                 np.arange(4) * 1.5 + 0.5, indexing="ij"), -1).reshape(-1, 3)
     e = Engine(grid, np.zeros(len(grid), int), t, 6.0, 6.0, physics.choose_dt(t),
                gravity=0.0, y_hi=6.0, newton=newton, scatter=scatter, teams=teams)
-    assert e.check_every == 32 and e.teams == (teams or 1)
+    assert e.check_every == 32 and e.team_check_every >= 100 and e.teams == (teams or 1)
     e.set_state(velocities=np.full((len(grid), 3), 0.01))
     launches = []
 
@@ -319,11 +320,11 @@ def test_scatter_batches_and_resume_are_bit_exact(taichi_arch, teams):
     if teams > 1:
         _need_two_threads(taichi_arch)
     t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
-    default = Engine.check_every
+    default = Engine.check_every, Engine.team_check_every
     out = {}
     try:
         for every in (1, 7, 32):
-            Engine.check_every = every
+            Engine.check_every = Engine.team_check_every = every
             e = _heap(t, True, teams=teams)
             e.step(3000)
             half = e.get_state(history=True)
@@ -331,7 +332,7 @@ def test_scatter_batches_and_resume_are_bit_exact(taichi_arch, teams):
             out[every] = (e.get_state(history=True), e.rebuilds)
             e.destroy()
     finally:
-        Engine.check_every = default
+        Engine.check_every, Engine.team_check_every = default
     ref, rebuilds = out[1]
     assert rebuilds > 3
     for every in (7, 32):
