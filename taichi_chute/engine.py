@@ -5,12 +5,13 @@ Flowing particles are integrated with velocity Verlet (translation and rotation,
 are specialised at compile time to the scene: friction on/off (a frictionless scene has no spring
 history at all), bumpy or flat base, precision.
 
-A time step is two kernel launches (half-kick and drift, then the forces and the second
-half-kick; each row evaluates all its pairs), or three with one CPU thread (each pair evaluated
-once and a gather pass adding the partners' shares), and no read back to the host: the list's validity (every particle within skin/2 of where the list was
-built) is checked on the device at every step, and a stale list makes the force pass hold until
-the host, which looks once per batch of steps, rebuilds it. The rebuild therefore happens at
-exactly the step where a per-step check would have made it.
+On GPUs a time step is two kernel launches (half-kick and drift, then the forces and the second
+half-kick; each row evaluates all its pairs). On the CPU each pair is evaluated once and a batch
+of steps is one launch, run by one thread or by thread teams (see ``Engine.__init__``). Nowhere
+is there a read back to the host per step: the list's validity (every particle within skin/2 of
+where the list was built) is checked on the device at every step, and a stale list makes the
+force pass hold until the host, which looks once per batch of steps, rebuilds it. The rebuild
+therefore happens at exactly the step where a per-step check would have made it.
 """
 
 import math
