@@ -660,6 +660,8 @@ class Engine:
     #: spins of a barrier before the team gives up (several seconds: a partner thread that
     #: has not arrived by then never started, see ``_team_probe``)
     team_patience = 1 << 27
+    #: launches of a batch whose teams did not all start (state unchanged) before giving up
+    team_retries = 3
     #: stride of the team loop's range: Taichi runs a short range loop on one thread (seen:
     #: 128 iterations serial, 1000 parallel), so each team takes one iteration of a long range
     team_stride = 8192
@@ -678,7 +680,7 @@ class Engine:
                 break
             spins += 1
             if spins > self.team_patience:
-                self.team_abort[None] = 1
+                self.team_abort[None] = target  # where: the host can retry the first two
                 break
         self.team_spins[c] += spins
         return ti.atomic_add(self.team_abort[None], 0) == 0
@@ -778,6 +780,12 @@ class Engine:
                         for cc in ti.static(range(T)):
                             self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
                             self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+                # a second meeting before the state changes: if a team gave up waiting at the
+                # first (a worker that woke too late), every team stops here with the state as
+                # it was, and the host launches again
+                arrived += 1
+                met = self._team_wait(c, arrived * T)
+                go = go and met
                 for s in range(m):
                     if go:
                         drift = True
@@ -818,15 +826,25 @@ class Engine:
     def _launch_team(self, m: int, record: bool, drift_first: bool):
         nl = self.nl
         record = bool(record and nl.contact_force is not None)
-        self.barrier[None] = 0
-        self._team_steps(m, nl.nbr, nl.half, nl.xi if self.friction else nl.nbr,
-                         nl.contact_force if record else nl.nbr, record,
-                         bool(record and self.wall_force is not None), drift_first)
-        if self.team_abort[None]:
-            raise RuntimeError(
-                "a thread team waited past its patience at a barrier (the CPU threads were "
-                "not all running; is the machine oversubscribed?): the state of this batch "
-                "is lost; resume from the last checkpoint, e.g. with engine.threads = 1")
+        for attempt in range(self.team_retries + 1):
+            self.barrier[None] = 0
+            self._team_steps(m, nl.nbr, nl.half, nl.xi if self.friction else nl.nbr,
+                             nl.contact_force if record else nl.nbr, record,
+                             bool(record and self.wall_force is not None), drift_first)
+            where = int(self.team_abort[None])
+            if where == 0:
+                return
+            self.team_abort[None] = 0
+            if where > 2 * self.teams:
+                break
+            import warnings
+            warnings.warn(f"thread teams did not all start a batch within their patience "
+                          f"(attempt {attempt + 1}); the state is unchanged, launching again",
+                          RuntimeWarning)
+        raise RuntimeError(
+            "a thread team waited past its patience at a barrier (the CPU threads were not all "
+            "running; is the machine oversubscribed?): the state of this batch is lost; resume "
+            "from the last checkpoint, e.g. with engine.threads = 1")
 
     def _launch_forces(self, record: bool, kick: bool = True):
         nl = self.nl

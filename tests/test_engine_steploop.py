@@ -297,6 +297,41 @@ def test_teams_split_the_rows_by_work(taichi_arch):
         Engine._team_probe = probe
 
 
+def test_teams_retry_a_batch_that_did_not_start(taichi_arch):
+    """A team that gives up waiting at one of the first two meetings leaves the state as it
+    was: the host warns and launches the batch again (the trajectory is the clean one); a team
+    that gives up later raises, since that batch's state is lost."""
+    _need_two_threads(taichi_arch)
+    t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
+    clean = _heap(t, True, teams=2)
+    clean.step(300)
+    ref = clean.get_state(history=True)
+    clean.destroy()
+    for where, fails in ((1, False), (2, False), (5, True)):
+        e = _heap(t, True, teams=2)
+        real = e._team_steps
+        calls = []
+
+        def flaky(*a, **k):
+            calls.append(1)
+            if len(calls) == 2:  # the second launch: a team gave up at meeting `where`
+                e.team_abort[None] = where * e.teams
+                return None
+            return real(*a, **k)
+
+        e._team_steps = flaky
+        if fails:
+            with pytest.raises(RuntimeError, match="patience"):
+                e.step(300)
+        else:
+            with pytest.warns(RuntimeWarning, match="launching again"):
+                e.step(300)
+            got = e.get_state(history=True)
+            for k in ref:
+                np.testing.assert_array_equal(got[k], ref[k], err_msg=f"{k}, where {where}")
+        e.destroy()
+
+
 def _heap(t, scatter, seed_grid=(5, 6, 5), teams=1):
     from taichi_chute.engine import Engine
     nx, ny, nz = seed_grid
