@@ -366,6 +366,23 @@ def test_pool_fallback_without_dask_in_process(tmp_path, monkeypatch, capsys):
     assert sw.main([path, "--scheduler", "tcp://127.0.0.1:1"]) == 2
 
 
+def test_more_busy_threads_than_cores_is_warned(tmp_path, monkeypatch, capsys):
+    """Thread teams spin at barriers: runs x threads above the core count gets a warning that
+    names the settings that fit."""
+    monkeypatch.setattr(sweep_cli, "have_dask", lambda: False)
+    monkeypatch.setattr(sweep_cli, "available_cores", lambda: 2)
+    path, root = _write_sweep(tmp_path, THREE, plan={"default": {"steps": 1}})
+    assert sw.main([path, "--runner", FAKE_RUNNER, "--threads-per-run", "2", "--workers", "2",
+                    "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "2 runs x 2 threads on 2 cores" in err and "--workers 1" in err
+    (tmp_path / "fits").mkdir()
+    path, root = _write_sweep(tmp_path / "fits", THREE, plan={"default": {"steps": 1}})
+    assert sw.main([path, "--runner", FAKE_RUNNER, "--threads-per-run", "1", "--workers", "2",
+                    "--quiet"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
 def test_existing_scheduler_by_scheduler_file(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     import logging

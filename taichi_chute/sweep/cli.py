@@ -80,6 +80,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     workers = args.workers or max(1, cores // threads)
     # idle workers would only add start-up time
     workers = max(1, min(workers, sum(st != "finished" for st in states.values())))
+    if not args.scheduler and workers * threads > cores:
+        # the engine's thread teams spin at barriers: a descheduled partner stalls its team
+        print(f"sweep: warning: {workers} runs x {threads} threads on {cores} cores; runs "
+              "with several threads wait for each other's cores at every step (use "
+              f"--workers {max(1, cores // threads)} or --threads-per-run "
+              f"{max(1, cores // workers)})", file=sys.stderr)
     use_dask = args.executor == "dask" or (args.executor == "auto" and have_dask())
     if args.scheduler and not use_dask:
         print("sweep: --scheduler needs Dask: pip install 'taichi-chute[cluster]'",
