@@ -123,7 +123,13 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
     yb = np.stack([np.arange(K), np.arange(1, K + 1)], 1) * smp.strip_width
     attrs = tio.global_attrs(cfg, dt=dt, threads=sim.settings["threads_used"],
                              arch=sim.settings["actual_arch"], precision=cfg.engine.precision)
-    attrs.update({"n_particles": sim.n_particles, "n_base_particles": sim.engine.n_base,
+    e = sim.engine
+    # how the steps ran: bit-exact reruns need the same way (and thread count)
+    step_loop = (f"{e.teams} thread teams, each pair once" if e.teams > 1 else
+                 "one thread, each pair once" if e.scatter else
+                 "each pair once, pair buffer" if e.newton else "full list")
+    attrs.update({"step_loop": step_loop,
+                  "n_particles": sim.n_particles, "n_base_particles": sim.engine.n_base,
                   "sample_interval": sample_steps * dt, "window": samples_per_window *
                   sample_steps * dt, "contact_time_min": float(
                       __import__("taichi_chute.physics", fromlist=["x"]).shortest_contact_time(

@@ -277,3 +277,4 @@ def test_arch_auto_falls_back_to_cpu_without_a_gpu(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     with xr.open_dataset(out / "profiles.nc") as ds:
         assert ds.attrs["arch"] == "x64" and ds.sizes["time"] == 2
+        assert ds.attrs["step_loop"] == "one thread, each pair once"  # a small scene
