@@ -64,14 +64,13 @@ class Engine:
         self.forces_recorded_at = None
         # neighbour slots: rows contiguous on the CPU, slot k contiguous across particles on
         # GPUs (coalesced loads); None picks by backend
-        if slot_major is None:
-            from ._ti import settings
-            slot_major = (settings() or {}).get("actual_arch", "x64") not in ("x64", "arm64")
-        self.slot_major = bool(slot_major)
-        self.serial = serial_cpu()  # one CPU thread: serial loops, no thread-pool hand-off
         from ._ti import settings
         st = settings() or {}
         cpu = st.get("actual_arch", "x64") in ("x64", "arm64")
+        if slot_major is None:
+            slot_major = not cpu
+        self.slot_major = bool(slot_major)
+        self.serial = serial_cpu()  # one CPU thread: serial loops, no thread-pool hand-off
         pool = int(st.get("threads_used") or 1) if cpu else 1
         # Newton's third law: each pair evaluated once, by its lower index. GPUs keep the full
         # list (each pair from both sides, every thread writes only its own particle's sums:
@@ -1024,15 +1023,11 @@ class Engine:
             k = int(self.stale_step[None])
             if k < 0:
                 done += m
-                self.step_count += m
-                age += m
-                self._list_age = age
+                age = self._took(m, age)
                 continue
             # step k drifted with a list that is stale for its new positions, and everything
             # after it held: rebuild at those positions and finish step k
-            self._list_life = age + k + 1
-            self.step_count += k
-            self.rebuild()
+            self._rebuild_at(k, age)
             self._launch_forces(self.record_contact_forces and done + k == n - 1)
             self.step_count += 1
             done += k + 1
@@ -1040,6 +1035,19 @@ class Engine:
             self._list_age = age
         if n > 0 and self.record_contact_forces:
             self.forces_recorded_at = self.step_count
+
+    def _took(self, m: int, age: int) -> int:
+        """m steps done with the current list, which is now age + m steps old."""
+        self.step_count += m
+        self._list_age = age + m
+        return age + m
+
+    def _rebuild_at(self, k: int, age: int):
+        """The k steps before the stale one are done: note the old list's lifetime and rebuild
+        at the stale step's drifted positions."""
+        self._list_life = age + k + 1
+        self.step_count += k
+        self.rebuild()
 
     def _step_teams(self, n: int):
         """``step`` with thread teams. Each launch costs the pool's wake-up (milliseconds), so
@@ -1057,17 +1065,13 @@ class Engine:
             k = int(self.stale_step[None])
             if k < 0:
                 done += m
-                self.step_count += m
-                age += m
-                self._list_age = age
+                age = self._took(m, age)
                 pending = False
                 continue
             # steps before k are done; step k drifted with a list that is stale for its new
             # positions: rebuild there, and let the next launch finish step k
-            self._list_life = age + k + 1
-            self.step_count += k
+            self._rebuild_at(k, age)
             done += k
-            self.rebuild()
             age = 0
             self._list_age = 0
             pending = True
