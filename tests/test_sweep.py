@@ -366,6 +366,19 @@ def test_pool_fallback_without_dask_in_process(tmp_path, monkeypatch, capsys):
     assert sw.main([path, "--scheduler", "tcp://127.0.0.1:1"]) == 2
 
 
+def test_auto_executor_is_the_local_pool_on_one_machine(tmp_path, monkeypatch, capsys):
+    """With Dask installed, a sweep without --scheduler still runs on the local pool (an
+    embedded LocalCluster's scheduler and worker processes cost a share of a core)."""
+    monkeypatch.setattr(sweep_cli, "have_dask", lambda: True)
+    path, root = _write_sweep(tmp_path, THREE, plan={"default": {"steps": 1}})
+    assert sw.main([path, "--runner", FAKE_RUNNER, "--threads-per-run", "1",
+                    "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "local pool" in out and "dask" not in out
+    assert all(e["status"] == "finished" for e in _index(root).values())
+    assert sw.main([path, "--scheduler", "tcp://127.0.0.1:1", "--executor", "pool"]) == 2
+
+
 def test_more_busy_threads_than_cores_is_warned(tmp_path, monkeypatch, capsys):
     """Thread teams spin at barriers: runs x threads above the core count gets a warning that
     names the settings that fit."""

@@ -44,7 +44,9 @@ def _parser() -> argparse.ArgumentParser:
                                               "(not one the grid varies)")
     ap.add_argument("--root", help="output root (default: the sweep file's root)")
     ap.add_argument("--executor", choices=("auto", "dask", "pool"), default="auto",
-                    help="auto: Dask when installed, else a local pool")
+                    help="auto: Dask for --scheduler, else the local pool (an embedded Dask "
+                         "cluster costs ~9 %% of a core per sweep in heartbeats; "
+                         "dask: use one anyway)")
     ap.add_argument("--quiet", action="store_true", help="print only failures")
     # the command that runs one config; tests substitute a stand-in
     ap.add_argument("--runner", help=argparse.SUPPRESS)
@@ -86,9 +88,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               "with several threads wait for each other's cores at every step (use "
               f"--workers {max(1, cores // threads)} or --threads-per-run "
               f"{max(1, cores // workers)})", file=sys.stderr)
-    use_dask = args.executor == "dask" or (args.executor == "auto" and have_dask())
-    if args.scheduler and not use_dask:
-        print("sweep: --scheduler needs Dask: pip install 'taichi-chute[cluster]'",
+    # On one machine the pool does what an embedded LocalCluster does (one subprocess per
+    # run) without its scheduler and worker processes, whose heartbeats took ~9 % of a core
+    # per sweep (measured with top beside two study runs on two cores)
+    use_dask = args.executor == "dask" or (args.executor == "auto" and bool(args.scheduler))
+    if args.scheduler and args.executor == "pool":
+        print("sweep: --scheduler needs the Dask executor, not --executor pool", file=sys.stderr)
+        return 2
+    if use_dask and not have_dask():
+        print("sweep: --scheduler and --executor dask need Dask: pip install 'taichi-chute[cluster]'",
               file=sys.stderr)
         return 2
     runner = shlex.split(args.runner) if args.runner else None
