@@ -181,10 +181,17 @@ class Engine:
             fb.dense(ti.ij, (T, n1)).place(self.team_f, self.team_tq)
             self.team_lo = ti.field(ti.i32)  # team c owns rows team_lo[c] .. team_lo[c + 1]
             fb.dense(ti.i, T + 1).place(self.team_lo)
-            self.barrier = ti.field(ti.i32, shape=())
-            self.team_abort = ti.field(ti.i32, shape=())
+            # The barrier's counter and the abort flag are spun on with atomic read-modify-
+            # writes: each sits alone in its cache line (element SYNC of a 192-byte field).
+            # As 0-d fields they shared a line with dt, gravity and the stale flag, which every
+            # contact reads, so a waiting team stole that line from the working one on each
+            # spin (study scene, two cores, interleaved runs: 1004 -> 953 us per step)
+            self.barrier = ti.field(ti.i32)
+            self.team_abort = ti.field(ti.i32)
+            fb.dense(ti.i, 3 * self.SYNC).place(self.barrier)
+            fb.dense(ti.i, 3 * self.SYNC).place(self.team_abort)
             self.team_spins = ti.field(ti.i64)  # spins each team waited at barriers, in all
-            fb.dense(ti.i, T).place(self.team_spins)
+            fb.dense(ti.i, T * self.SYNC).place(self.team_spins)  # one line per team
         self._tree = fb.finalize()
 
         self.set_tables(tables)
@@ -664,6 +671,11 @@ class Engine:
     #: stride of the team loop's range: Taichi runs a short range loop on one thread (seen:
     #: 128 iterations serial, 1000 parallel), so each team takes one iteration of a long range
     team_stride = 8192
+    #: index of the team barrier's counter and abort flag in their fields (16 x 4 bytes: a
+    #: cache line of padding on either side)
+    SYNC = 16
+    #: spins between looks at the abort flag
+    team_poll = 64
     #: fewest rows per team when the engine picks the team count (see ``__init__``)
     rows_per_team = ROWS_PER_TEAM
 
@@ -672,17 +684,21 @@ class Engine:
         """Team c spins until every team has arrived at the barrier numbered target / T (its
         spins are counted: who waits for whom shows the imbalance); a barrier that waits past
         ``team_patience`` raises the abort flag, which releases every team."""
-        ti.atomic_add(self.barrier[None], 1)
+        S = ti.static(self.SYNC)
+        ti.atomic_add(self.barrier[S], 1)
         spins = 0
-        while ti.atomic_add(self.barrier[None], 0) < target:
-            if ti.atomic_add(self.team_abort[None], 0) != 0:
-                break
+        while ti.atomic_add(self.barrier[S], 0) < target:
             spins += 1
-            if spins > self.team_patience:
-                self.team_abort[None] = target  # where: the host can retry the first two
+            # the abort flag is looked at now and then: every look is one more line moving
+            # between the cores
+            if spins % ti.static(self.team_poll) == 0 and ti.atomic_add(
+                    self.team_abort[S], 0) != 0:
                 break
-        self.team_spins[c] += spins
-        return ti.atomic_add(self.team_abort[None], 0) == 0
+            if spins > self.team_patience:
+                self.team_abort[S] = target  # where: the host can retry the first two
+                break
+        self.team_spins[c * S] += spins
+        return ti.atomic_add(self.team_abort[S], 0) == 0
 
     @ti.kernel
     def _team_probe(self) -> ti.i32:
@@ -693,7 +709,7 @@ class Engine:
         for t in range(T * W):
             if t % W == 0:
                 self._team_wait(t // W, T)
-        return self.team_abort[None]
+        return self.team_abort[ti.static(self.SYNC)]
 
     @ti.kernel
     def _team_balance(self, half: ti.template()):
@@ -820,20 +836,22 @@ class Engine:
     def team_waits(self) -> list:
         """Spins each thread team has waited at barriers since the engine was built (the
         team that waits least is the slowest; the first launch's rendezvous included)."""
-        return [int(v) for v in self.team_spins.to_numpy()] if self.teams > 1 else []
+        if self.teams < 2:
+            return []
+        return [int(v) for v in self.team_spins.to_numpy()[::self.SYNC]]
 
     def _launch_team(self, m: int, record: bool, drift_first: bool):
         nl = self.nl
         record = bool(record and nl.contact_force is not None)
         for attempt in range(self.team_retries + 1):
-            self.barrier[None] = 0
+            self.barrier[self.SYNC] = 0
             self._team_steps(m, nl.nbr, nl.half, nl.xi if self.friction else nl.nbr,
                              nl.contact_force if record else nl.nbr, record,
                              bool(record and self.wall_force is not None), drift_first)
-            where = int(self.team_abort[None])
+            where = int(self.team_abort[self.SYNC])
             if where == 0:
                 return
-            self.team_abort[None] = 0
+            self.team_abort[self.SYNC] = 0
             if where > 2 * self.teams:
                 break
             import warnings

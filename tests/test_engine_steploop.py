@@ -315,7 +315,7 @@ def test_teams_retry_a_batch_that_did_not_start(taichi_arch):
         def flaky(*a, **k):
             calls.append(1)
             if len(calls) == 2:  # the second launch: a team gave up at meeting `where`
-                e.team_abort[None] = where * e.teams
+                e.team_abort[e.SYNC] = where * e.teams
                 return None
             return real(*a, **k)
 
