@@ -80,7 +80,8 @@ class NeighborList:
         self.count_old = ti.field(ti.i32)
         fb.dense(ti.i, n1).place(self.count, self.count_old)
         self.half = ti.field(ti.i32)  # leading slots of row i hold j > i, the rest j < i
-        fb.dense(ti.i, n1).place(self.half)
+        self.half_old = ti.field(ti.i32)
+        fb.dense(ti.i, n1).place(self.half, self.half_old)
         if self.friction:
             self.xi = ti.Vector.field(3, real())
             self.xi_old = ti.Vector.field(3, real())
@@ -177,10 +178,28 @@ class NeighborList:
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):
             self.count_old[i] = self.count[i]
+            self.half_old[i] = self.half[i]
             for k in range(self.count[i]):
                 self.nbr_old[i, k] = self.nbr[i, k]
                 if ti.static(self.friction):
                     self.xi_old[i, k] = self.xi[i, k]
+
+    @ti.func
+    def _carried(self, i, j, sweep: ti.template()):
+        """The spring of pair (i, j) in the previous list, looked up in the half of row i
+        where j must be (higher partners lead). With each pair evaluated once (newton) the
+        higher index's copy is never read between exports, which rewrite it from the lower
+        one's, so it is not carried (the row's search was most of a rebuild's cost)."""
+        h = ti.Vector([0.0, 0.0, 0.0])
+        if ti.static(sweep == 0):
+            for k in range(self.half_old[i]):
+                if self.nbr_old[i, k] == j:
+                    h = self.xi_old[i, k]
+        elif ti.static(not self.newton):
+            for k in range(self.half_old[i], self.count_old[i]):
+                if self.nbr_old[i, k] == j:
+                    h = self.xi_old[i, k]
+        return h
 
     @ti.kernel
     def _build(self, x: ti.template(), xb: ti.template(), species: ti.template(),
@@ -191,52 +210,84 @@ class NeighborList:
             pi = x[i]
             Ri = radius[species[i]]
             cx, cy, cz = self.cell_coords(pi)
-            cnt = 0
+            C = self.capacity
+            n_up = 0
+            n_lo = 0
             nox = ti.min(self.nx, 3)
             noy = 3
             noz = ti.min(self.nz, 3)
-            # two sweeps: partners with a higher index first, then lower ones, so the force
-            # kernels loop over contiguous halves instead of branching on j > i per slot
-            for sweep in ti.static(range(2)):
-                if ti.static(sweep == 1):
-                    self.half[i] = ti.min(cnt, self.capacity)
-                for oy in range(noy):
-                    yy = cy + oy - 1
-                    if 0 <= yy < self.ny:
-                        for oz in range(noz):
-                            zz = oz
-                            if ti.static(self.nz >= 3):
-                                zz = (cz + oz - 1 + self.nz) % self.nz
-                            for ox in range(nox):
-                                xx = ox
-                                if ti.static(self.nx >= 3):
-                                    xx = (cx + ox - 1 + self.nx) % self.nx
-                                c = self.cell_index(xx, yy, zz)
-                                for a in range(self.cell_start[c], self.cell_start[c] + self.cell_count[c]):
-                                    j = self.cell_items[a]
-                                    if (sweep == 0 and j > i) or (sweep == 1 and j < i):
-                                        pj = ti.Vector([0.0, 0.0, 0.0])
-                                        Rj = self.base_radius * 1.0
-                                        if j < self.n:
-                                            pj = x[j]
-                                            Rj = radius[species[j]]
-                                        else:
-                                            pj = xb[j - self.n]
-                                        d = pi - pj
-                                        d[0] -= self.box_x * ti.round(d[0] / self.box_x)
-                                        d[2] -= self.box_z * ti.round(d[2] / self.box_z)
-                                        rc = Ri + Rj + self.skin
-                                        if d.dot(d) < rc * rc:
-                                            if cnt < self.capacity:
-                                                self.nbr[i, cnt] = j
+            # one sweep over the 27 cells: partners with a higher index go to the front of the
+            # row, lower ones to its back (in reverse), and are moved behind the higher ones
+            # after, so the force kernels loop over contiguous halves instead of branching on
+            # j > i per slot (two sweeps, one per half, checked every candidate twice)
+            for oy in range(noy):
+                yy = cy + oy - 1
+                if 0 <= yy < self.ny:
+                    for oz in range(noz):
+                        zz = oz
+                        if ti.static(self.nz >= 3):
+                            zz = (cz + oz - 1 + self.nz) % self.nz
+                        for ox in range(nox):
+                            xx = ox
+                            if ti.static(self.nx >= 3):
+                                xx = (cx + ox - 1 + self.nx) % self.nx
+                            c = self.cell_index(xx, yy, zz)
+                            for a in range(self.cell_start[c], self.cell_start[c] + self.cell_count[c]):
+                                j = self.cell_items[a]
+                                if j != i:
+                                    pj = ti.Vector([0.0, 0.0, 0.0])
+                                    Rj = self.base_radius * 1.0
+                                    if j < self.n:
+                                        pj = x[j]
+                                        Rj = radius[species[j]]
+                                    else:
+                                        pj = xb[j - self.n]
+                                    d = pi - pj
+                                    d[0] -= self.box_x * ti.round(d[0] / self.box_x)
+                                    d[2] -= self.box_z * ti.round(d[2] / self.box_z)
+                                    rc = Ri + Rj + self.skin
+                                    if d.dot(d) < rc * rc:
+                                        # an overflowing row (n_up + n_lo > C) is discarded:
+                                        # the list grows and is built again
+                                        if j > i:
+                                            if n_up < C:
+                                                self.nbr[i, n_up] = j
                                                 if ti.static(self.friction):
-                                                    h = ti.Vector([0.0, 0.0, 0.0])
-                                                    for k in range(self.count_old[i]):
-                                                        if self.nbr_old[i, k] == j:
-                                                            h = self.xi_old[i, k]
-                                                    self.xi[i, cnt] = h
-                                            cnt += 1
-            self.count[i] = ti.min(cnt, self.capacity)
+                                                    self.xi[i, n_up] = self._carried(i, j, 0)
+                                            n_up += 1
+                                        else:
+                                            if n_lo < C:
+                                                self.nbr[i, C - 1 - n_lo] = j
+                                                if ti.static(self.friction):
+                                                    self.xi[i, C - 1 - n_lo] = self._carried(
+                                                        i, j, 1)
+                                            n_lo += 1
+            cnt = n_up + n_lo
+            half = ti.min(n_up, C)
+            self.half[i] = half
+            if cnt <= C:
+                # the lower partners, stored reversed in the last n_lo slots: reverse them in
+                # place, then move them down behind the higher ones (the order of a sweep)
+                for m in range(n_lo // 2):
+                    a = C - n_lo + m
+                    b = C - 1 - m
+                    t = self.nbr[i, a]
+                    self.nbr[i, a] = self.nbr[i, b]
+                    self.nbr[i, b] = t
+                    if ti.static(self.friction):
+                        h = self.xi[i, a]
+                        self.xi[i, a] = self.xi[i, b]
+                        self.xi[i, b] = h
+                for m in range(n_lo):
+                    if half + m != C - n_lo + m:
+                        self.nbr[i, half + m] = self.nbr[i, C - n_lo + m]
+                        if ti.static(self.friction):
+                            self.xi[i, half + m] = self.xi[i, C - n_lo + m]
+                if ti.static(self.friction):
+                    # no spring is left behind in the slots past the row's end
+                    for k in range(ti.max(cnt, C - n_lo), C):
+                        self.xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
+            self.count[i] = ti.min(cnt, C)
             ti.atomic_max(self.max_count[None], cnt)
 
     @ti.kernel
@@ -314,11 +365,19 @@ class NeighborList:
         nbr[:n, :k] = data["nbr"][:n, :k]
         cnt = np.zeros(max(n, 1), np.int32)
         cnt[:n] = data["count"][:n]
-        (self.nbr_old if into_old else self.nbr).from_numpy(nbr)
-        (self.count_old if into_old else self.count).from_numpy(cnt)
         slots = np.arange(self.capacity)[None, :] < cnt[:, None]
         rows = np.arange(max(n, 1))[:, None]
         upper = slots & (nbr > rows)
+        order = None
+        if into_old:
+            # the rebuild looks a spring up in the half of the previous row where it must be:
+            # higher partners first (stable: rows that already lead with them stay as they are)
+            order = np.argsort(~upper, axis=1, kind="stable")
+            self.half_old.from_numpy(upper.sum(1).astype(np.int32))
+            self.nbr_old.from_numpy(np.take_along_axis(nbr, order, 1))
+        else:
+            self.nbr.from_numpy(nbr)
+        (self.count_old if into_old else self.count).from_numpy(cnt)
         if not into_old:
             half = upper.sum(1).astype(np.int32)
             if not np.array_equal(upper, np.arange(self.capacity)[None, :] < half[:, None]):
@@ -338,6 +397,8 @@ class NeighborList:
                 if not match.any(1).all():
                     raise ValueError("neighbour list is not symmetric")
                 xi[i_lo, k_lo] = -xi[j, match.argmax(1)]
+            if order is not None:
+                xi = np.take_along_axis(xi, order[:, :, None], 1)
             (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
         if self.newton and not self.scatter and not into_old:
             self._mirror()
