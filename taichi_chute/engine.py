@@ -175,12 +175,17 @@ class Engine:
         self.y_floor = ti.field(R, shape=())
         if self.teams > 1:
             T = self.teams
-            # each team's private sums for every particle (its rows' partners' shares)
+            # each team's private sums for the rows of higher teams (its rows' shares for partners
+            # there; a team's own rows are summed straight into f and tq)
             self.team_f = ti.Vector.field(3, R)
             self.team_tq = ti.Vector.field(3, R)
             fb.dense(ti.ij, (T, n1)).place(self.team_f, self.team_tq)
             self.team_lo = ti.field(ti.i32)  # team c owns rows team_lo[c] .. team_lo[c + 1]
             fb.dense(ti.i, T + 1).place(self.team_lo)
+            # the highest row of team c that a lower team's row has as a partner: only rows
+            # up to it have shares in lower teams' sums (rows ordered in space: a thin layer)
+            self.team_recv_hi = ti.field(ti.i32)
+            fb.dense(ti.i, T).place(self.team_recv_hi)
             # The barrier's counter and the abort flag are spun on with atomic read-modify-
             # writes: each sits alone in its cache line (element SYNC of a 192-byte field).
             # As 0-d fields they shared a line with dt, gravity and the stale flag, which every
@@ -450,13 +455,13 @@ class Engine:
     def _own_share(self, i, si, Ri, xi_pos, vi, wi, g, dt, nbr: ti.template(),
                    half: ti.template(), xi: ti.template(), cf: ti.template(),
                    pt: ti.template(), record_pairs: ti.template(), share: ti.template(),
-                   record_wall: ti.template(), c=0):
+                   record_wall: ti.template(), c=0, hi=0):
         """Gravity, the pairs with higher partners (each pair's energy is booked once, by its
         lower index) and the wall: the part of i's force every force pass computes alike.
         ``record_pairs`` keeps each pair's force in cf. The partner's share (``share``):
         0 none (it evaluates the pair itself), 1 its torque into pt (it gathers later),
-        2 added straight into its force and torque sums (serial loops only), 3 into team c's
-        private sums for it."""
+        2 added straight into its force and torque sums (serial loops only), 3 the same for a
+        partner of team c's own (rows below ``hi``), else into team c's private sums for it."""
         force = self.mass[si] * g
         torque = ti.Vector([0.0, 0.0, 0.0])
         diss = 0.0
@@ -482,8 +487,12 @@ class Engine:
             if ti.static(share == 3):
                 j = nbr[i, k]
                 if j < self.n and fc.norm_sqr() + tcj.norm_sqr() > 0.0:
-                    self.team_f[c, j] = self.team_f[c, j] - fc
-                    self.team_tq[c, j] = self.team_tq[c, j] + tcj
+                    if j < hi:
+                        self.f[j] = self.f[j] - fc
+                        self.tq[j] = self.tq[j] + tcj
+                    else:
+                        self.team_f[c, j] = self.team_f[c, j] - fc
+                        self.team_tq[c, j] = self.team_tq[c, j] + tcj
         if ti.static(self.flat_base):
             fc, tc, dr, el, touch = self._wall(i, si, Ri, xi_pos, vi, wi, dt, record_wall)
             if touch:
@@ -712,9 +721,10 @@ class Engine:
         return self.team_abort[ti.static(self.SYNC)]
 
     @ti.kernel
-    def _team_balance(self, half: ti.template()):
+    def _team_balance(self, nbr: ti.template(), half: ti.template()):
         """Row ranges of equal work: each row evaluates its higher pairs and integrates one
-        particle (weight half[i] + 2)."""
+        particle (weight half[i] + 2); then each team's highest row with a partner in a lower
+        team."""
         T = ti.static(self.teams)
         ti.loop_config(serialize=True)
         for _ in range(1):
@@ -732,38 +742,54 @@ class Engine:
             while c <= T:
                 self.team_lo[c] = self.n
                 c += 1
+            for cc in range(T):
+                self.team_recv_hi[cc] = self.team_lo[cc] - 1
+            ci = 0
+            for i in range(self.n):
+                while i >= self.team_lo[ci + 1]:
+                    ci += 1
+                for k in range(half[i]):
+                    j = nbr[i, k]
+                    if j < self.n and j >= self.team_lo[ci + 1]:
+                        cj = ci + 1
+                        while j >= self.team_lo[cj + 1]:
+                            cj += 1
+                        self.team_recv_hi[cj] = ti.max(self.team_recv_hi[cj], j)
 
     @ti.func
     def _team_rows(self, c, lo, hi, nbr: ti.template(), half: ti.template(),
                    xi: ti.template(), cf: ti.template(), record_pairs: ti.template(),
                    record_wall: ti.template()):
-        """Team c's force pass: its rows' own shares into its own sums for them, each pair's
-        partner share into its sums for the partner."""
+        """Team c's force pass: its rows' own shares straight into their sums, each pair's
+        partner share too when the partner is the team's own, else into the team's private
+        sums for the partner."""
         dt = self.dt[None]
         g = self.gravity[None]
         for i in range(lo, hi):
             si, Ri, xi_pos, vi, wi = self._row(i)
             force, torque, diss, elastic = self._own_share(
                 i, si, Ri, xi_pos, vi, wi, g, dt, nbr, half, xi, cf, cf, record_pairs, 3,
-                record_wall, c)
-            self.team_f[c, i] = self.team_f[c, i] + force
-            self.team_tq[c, i] = self.team_tq[c, i] + torque
+                record_wall, c, hi)
+            self.f[i] = self.f[i] + force
+            self.tq[i] = self.tq[i] + torque
             if ti.static(self.track_energy):
                 self.e_dissipated[i] += dt * diss
                 self.e_elastic[i] = elastic
 
     @ti.func
-    def _team_sum(self, i):
-        """Particle i's force and torque: every team's sum for it, in team order; the sums
-        start again from zero."""
+    def _team_sum(self, i, c):
+        """Particle i (of team c) gets the lower teams' sums for it, in team order (higher
+        teams' rows are never its partners' lower indices); those sums start again from
+        zero."""
         T = ti.static(self.teams)
-        force = ti.Vector([0.0, 0.0, 0.0])
-        torque = ti.Vector([0.0, 0.0, 0.0])
-        for c in ti.static(range(T)):
-            force += self.team_f[c, i]
-            torque += self.team_tq[c, i]
-            self.team_f[c, i] = ti.Vector([0.0, 0.0, 0.0])
-            self.team_tq[c, i] = ti.Vector([0.0, 0.0, 0.0])
+        force = self.f[i]
+        torque = self.tq[i]
+        for cc in ti.static(range(T - 1)):
+            if cc < c:
+                force += self.team_f[cc, i]
+                torque += self.team_tq[cc, i]
+                self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+                self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
         self.f[i] = force
         self.tq[i] = torque
 
@@ -809,6 +835,7 @@ class Engine:
                         if drift:
                             for i in range(lo, hi):
                                 self._kick_drift_one(i, s, dt)
+                                self._zero_sums(i)
                         arrived += 1
                         go = self._team_wait(c, arrived * T)
                     if go:
@@ -828,8 +855,8 @@ class Engine:
                         arrived += 1
                         go = self._team_wait(c, arrived * T)
                     if go:
-                        for i in range(lo, hi):
-                            self._team_sum(i)
+                        for i in range(lo, ti.min(hi, self.team_recv_hi[c] + 1)):
+                            self._team_sum(i, c)
                         for i in range(lo, hi):
                             self._kick_one(i, dt)
 
@@ -1007,7 +1034,7 @@ class Engine:
 
     def _balance_teams(self):
         if self.teams > 1:
-            self._team_balance(self.nl.half)
+            self._team_balance(self.nl.nbr, self.nl.half)
 
     def _batch(self, remaining: int) -> int:
         life = self._list_life
