@@ -13,11 +13,15 @@ steps (f32, LAMMPS).
 Each Taichi row also carries ``"kernels"``: the time per kernel from Taichi's kernel profiler
 (a separate run with the profiler on, so the timed rows carry no profiling overhead).
 
+``--scaling`` adds Taichi on one thread and LAMMPS on one rank to the same rounds, and prints
+each code's per-round speed-up from its extra cores (where a shortfall against LAMMPS comes from:
+the one-thread speed or the scaling).
+
 ``--arch cuda`` (or vulkan) times the Taichi rows on that backend instead, and ``--tile NX NZ``
 repeats the state NX x NZ times in x and z (10x: 2 5, 100x: 10 10) for the large-scene rows.
 
     python benchmarks/throughput.py [--steps 2000] [--repeats 3] [--threads 2] [--skip-lammps]
-        [--arch cpu] [--tile 1 1] [--baseline-root PATH] [--out throughput.json]
+        [--arch cpu] [--tile 1 1] [--baseline-root PATH] [--scaling] [--out throughput.json]
 
 Prints a Markdown table and writes ``benchmarks/results/throughput.json``; rows already there
 for another arch or tiling are kept (the file collects CPU and GPU rows).
@@ -209,6 +213,9 @@ def main():
     ap.add_argument("--no-fast", action="store_true",
                     help="skip the rows at the fast preset (k_n = 2e4, dt = t_c/20)")
     ap.add_argument("--no-profile", action="store_true", help="skip the kernel breakdown")
+    ap.add_argument("--scaling", action="store_true",
+                    help="also time Taichi on one thread and LAMMPS on one rank in the same "
+                         "rounds (f64): each code's speed-up from its extra cores")
     ap.add_argument("--baseline-root", default=None,
                     help="another checkout whose engine is timed in the same rounds (f64)")
     ap.add_argument("--out", default="throughput.json")
@@ -242,6 +249,11 @@ def main():
         specs.append(("baseline f64", [os.path.join(root, "benchmarks", "throughput.py"),
                                        "--child", "taichi", "--precision", "f64"],
                       {"baseline_root": root}))
+    if a.scaling and a.threads > 1 and a.arch == "cpu":
+        specs.append(("f64 1 thread", [me, "--child", "taichi", "--precision", "f64",
+                                        *taichi_extra], {"threads": 1}))
+        if have_lammps:
+            specs.append(("lammps 1 rank", [me, "--child", "lammps"], {"threads": 1}))
     runs = {key: [] for key, _, _ in specs}
     outs = {key: os.path.join(CACHE, f"end_{key.replace(' ', '_')}.npz") for key, _, _ in specs}
     fast_dt = None
@@ -250,7 +262,9 @@ def main():
             argv = list(argv)
             if key == "fast lammps":
                 argv += ["--dt", repr(fast_dt)]
-            res = run_child([*argv, "--out", outs[key], *common])
+            # a later --threads overrides the common one
+            own = ["--threads", str(extra["threads"])] if "threads" in extra else []
+            res = run_child([*argv, "--out", outs[key], *common, *own])
             if key == "fast f64":
                 fast_dt = res["dt"]
             runs[key].append(res)
@@ -260,7 +274,7 @@ def main():
     for key, argv, extra in specs:
         rs = runs[key]
         walls = [r["median_wall_s"] for r in rs]
-        row = dict(rs[0], **extra)
+        row = dict(rs[0], **{k: v for k, v in extra.items() if k != "threads"})
         row.update(wall_s=walls, median_wall_s=median(walls),
                    particle_steps_per_s=row["n"] * a.steps / median(walls), rounds=len(rs),
                    key=key)
@@ -268,8 +282,9 @@ def main():
     if not a.no_profile:
         for row, (key, argv, extra) in zip(rows, specs):
             if row["code"] == "taichi" and "baseline_root" not in extra:
+                own = ["--threads", str(extra["threads"])] if "threads" in extra else []
                 prof = run_child([*argv, "--profile", "--out", outs[key] + ".prof.npz",
-                                  *common])
+                                  *common, *own])
                 row["kernels"] = prof["kernels"]
                 row["profiled_wall_s"] = prof["median_wall_s"]
     box = float(np.load(a.state)["box"])
@@ -277,7 +292,10 @@ def main():
         ref = outs["fast f64" if row.get("preset") == "fast" else "f64"]
         row["rms_position_diff_vs_taichi_f64"], row["rms_velocity_diff_vs_taichi_f64"] = (
             rms_diff(outs[row["key"]], ref, box) if on_study_scene else (None, None))
-    base = next((r for r in rows if r["code"] == "lammps" and r.get("preset") != "fast"), None)
+    base = next((r for r in rows if r["code"] == "lammps" and r.get("preset") != "fast"
+                 and r["threads"] == a.threads), None)
+    base_1 = next((r for r in rows if r["code"] == "lammps" and r["threads"] == 1
+                   and a.threads > 1), None)
     fast_base = next((r for r in rows if r["code"] == "lammps" and r.get("preset") == "fast"),
                      None)
     print(f"\nScene: {rows[0]['n']} flowing particles (tile {a.tile[0]}x{a.tile[1]}), "
@@ -290,10 +308,13 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         b = fast_base if r.get("preset") == "fast" else base
+        if r["threads"] == 1 and a.threads > 1:
+            b = base_1
         ratio = r["particle_steps_per_s"] / b["particle_steps_per_s"] if b else None
         r["ratio_vs_lammps"] = ratio
         preset = "fast (k_n 2e4, t_c/20)" if r.get("preset") == "fast" else "default"
-        code = r["code"] + (" (baseline)" if "baseline_root" in r else "")
+        code = r["code"] + (" (baseline)" if "baseline_root" in r else "") + (
+            " (1 thread)" if r["threads"] == 1 and a.threads > 1 else "")
         dx, dv = r["rms_position_diff_vs_taichi_f64"], r["rms_velocity_diff_vs_taichi_f64"]
         print(f"| {code} | {r.get('arch', 'cpu')} | {r['precision']} | {preset} | "
               f"{r['particle_steps_per_s'] / 1e6:.2f} | "
@@ -306,6 +327,17 @@ def main():
             top = ", ".join(f"{name} {k['ms_per_step'] * 1e3:.0f}"
                             for name, k in list(r["kernels"].items())[:6])
             print(f"\nkernels, {r['key']} (us per step, profiled total {tot * 1e3:.0f}): {top}")
+    one = {r["code"]: r for r in rows if r["threads"] == 1 and a.threads > 1}
+    for r in rows:
+        if r["code"] in one and r["threads"] == a.threads and r.get("preset") != "fast" \
+                and "baseline_root" not in r and r["precision"] == "f64":
+            # per-round speed-up: rounds are interleaved, so the machine's phases cancel
+            per = [w1 / w for w1, w in zip(one[r["code"]]["wall_s"], r["wall_s"])]
+            r["speedup_over_one_thread"] = median(per)
+            r["speedup_over_one_thread_rounds"] = per
+            print(f"\n{r['code']}: {a.threads} threads / 1 thread = {median(per):.2f}x (median "
+                  f"of per-round ratios {min(per):.2f}-{max(per):.2f}; parallel efficiency "
+                  f"{median(per) / a.threads:.0%})")
     if not have_lammps and on_study_scene:
         print("\nLAMMPS not installed (pip install 'lammps[mpi]'): no baseline ratio.")
     # one file for every arch and scene size: replace the rows of this (arch, tile), keep others
