@@ -186,6 +186,11 @@ class Engine:
             # up to it have shares in lower teams' sums (rows ordered in space: a thin layer)
             self.team_recv_hi = ti.field(ti.i32)
             fb.dense(ti.i, T).place(self.team_recv_hi)
+            # the sweeps over particles (kicks, drift, sums) split the rows evenly instead: a
+            # split of equal pair work gives the team with the denser rows fewer particles,
+            # and each barrier would wait for the other team in turn
+            self.team_row_lo = ti.field(ti.i32)
+            fb.dense(ti.i, T + 1).place(self.team_row_lo)
             # The barrier's counter and the abort flag are spun on with atomic read-modify-
             # writes: each sits alone in its cache line (element SYNC of a 192-byte field).
             # As 0-d fields they shared a line with dt, gravity and the stale flag, which every
@@ -685,6 +690,8 @@ class Engine:
     SYNC = 16
     #: spins between looks at the abort flag
     team_poll = 64
+    #: cost of a touching pair beyond a listed one, in listed pairs, for the teams' balance
+    team_contact_weight = 4
     #: fewest rows per team when the engine picks the team count (see ``__init__``)
     rows_per_team = ROWS_PER_TEAM
 
@@ -721,27 +728,32 @@ class Engine:
         return self.team_abort[ti.static(self.SYNC)]
 
     @ti.kernel
-    def _team_balance(self, nbr: ti.template(), half: ti.template()):
-        """Row ranges of equal work: each row evaluates its higher pairs and integrates one
-        particle (weight half[i] + 2); then each team's highest row with a partner in a lower
-        team."""
+    def _team_balance(self, nbr: ti.template(), half: ti.template(),
+                      touching: ti.template()):
+        """Row ranges of equal force-pass work: each row evaluates its higher pairs, those in
+        contact several times over (weight half[i] + w touching[i] + 1, w =
+        ``team_contact_weight``); then each team's highest row with a partner in a lower team;
+        and equal row ranges for the sweeps over particles."""
+        w = ti.static(self.team_contact_weight)
         T = ti.static(self.teams)
         ti.loop_config(serialize=True)
         for _ in range(1):
             total = 0
             for i in range(self.n):
-                total += half[i] + 2
+                total += half[i] + w * touching[i] + 1
             self.team_lo[0] = 0
             c = 1
             acc = 0
             for i in range(self.n):
-                acc += half[i] + 2
+                acc += half[i] + w * touching[i] + 1
                 while c < T and acc * T >= c * total:
                     self.team_lo[c] = i + 1
                     c += 1
             while c <= T:
                 self.team_lo[c] = self.n
                 c += 1
+            for cc in range(T + 1):
+                self.team_row_lo[cc] = (cc * self.n) // T
             for cc in range(T):
                 self.team_recv_hi[cc] = self.team_lo[cc] - 1
             ci = 0
@@ -777,21 +789,23 @@ class Engine:
                 self.e_elastic[i] = elastic
 
     @ti.func
-    def _team_sum(self, i, c):
-        """Particle i (of team c) gets the lower teams' sums for it, in team order (higher
-        teams' rows are never its partners' lower indices); those sums start again from
-        zero."""
+    def _team_sums(self, rlo, rhi):
+        """Rows rlo..rhi get the lower teams' sums for them, in team order (a row of
+        force-pass team c has shares only in teams below c, and only up to the highest row a
+        lower team reaches); those sums start again from zero."""
         T = ti.static(self.teams)
-        force = self.f[i]
-        torque = self.tq[i]
-        for cc in ti.static(range(T - 1)):
-            if cc < c:
-                force += self.team_f[cc, i]
-                torque += self.team_tq[cc, i]
-                self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
-                self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
-        self.f[i] = force
-        self.tq[i] = torque
+        for c in ti.static(range(1, T)):
+            for i in range(ti.max(rlo, self.team_lo[c]),
+                           ti.min(rhi, self.team_recv_hi[c] + 1)):
+                force = self.f[i]
+                torque = self.tq[i]
+                for cc in ti.static(range(c)):
+                    force += self.team_f[cc, i]
+                    torque += self.team_tq[cc, i]
+                    self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+                    self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+                self.f[i] = force
+                self.tq[i] = torque
 
     @ti.kernel
     def _team_steps(self, m: ti.i32, nbr: ti.template(), half: ti.template(),
@@ -814,10 +828,12 @@ class Engine:
                 c = t // W
                 lo = self.team_lo[c]
                 hi = self.team_lo[c + 1]
+                rlo = self.team_row_lo[c]
+                rhi = self.team_row_lo[c + 1]
                 arrived = 1
                 go = self._team_wait(c, arrived * T) and self.halted[None] == 0
                 if go:
-                    for i in range(lo, hi):
+                    for i in range(rlo, rhi):
                         for cc in ti.static(range(T)):
                             self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
                             self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
@@ -833,7 +849,7 @@ class Engine:
                         if ti.static(not drift_first):
                             drift = s > 0
                         if drift:
-                            for i in range(lo, hi):
+                            for i in range(rlo, rhi):
                                 self._kick_drift_one(i, s, dt)
                                 self._zero_sums(i)
                         arrived += 1
@@ -855,9 +871,8 @@ class Engine:
                         arrived += 1
                         go = self._team_wait(c, arrived * T)
                     if go:
-                        for i in range(lo, ti.min(hi, self.team_recv_hi[c] + 1)):
-                            self._team_sum(i, c)
-                        for i in range(lo, hi):
+                        self._team_sums(rlo, rhi)
+                        for i in range(rlo, rhi):
                             self._kick_one(i, dt)
 
     def team_waits(self) -> list:
@@ -1034,7 +1049,7 @@ class Engine:
 
     def _balance_teams(self):
         if self.teams > 1:
-            self._team_balance(self.nl.nbr, self.nl.half)
+            self._team_balance(self.nl.nbr, self.nl.half, self.nl.touching)
 
     def _batch(self, remaining: int) -> int:
         life = self._list_life

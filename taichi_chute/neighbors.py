@@ -81,7 +81,10 @@ class NeighborList:
         fb.dense(ti.i, n1).place(self.count, self.count_old)
         self.half = ti.field(ti.i32)  # leading slots of row i hold j > i, the rest j < i
         self.half_old = ti.field(ti.i32)
-        fb.dense(ti.i, n1).place(self.half, self.half_old)
+        # of row i's higher partners, those touching at the build (thread teams balance their
+        # rows by it: a touching pair costs several times a listed one)
+        self.touching = ti.field(ti.i32)
+        fb.dense(ti.i, n1).place(self.half, self.half_old, self.touching)
         if self.friction:
             self.xi = ti.Vector.field(3, real())
             self.xi_old = ti.Vector.field(3, real())
@@ -213,6 +216,7 @@ class NeighborList:
             C = self.capacity
             n_up = 0
             n_lo = 0
+            n_touch = 0
             nox = ti.min(self.nx, 3)
             noy = 3
             noz = ti.min(self.nz, 3)
@@ -250,6 +254,8 @@ class NeighborList:
                                         # an overflowing row (n_up + n_lo > C) is discarded:
                                         # the list grows and is built again
                                         if j > i:
+                                            if d.dot(d) < (Ri + Rj) * (Ri + Rj):
+                                                n_touch += 1
                                             if n_up < C:
                                                 self.nbr[i, n_up] = j
                                                 if ti.static(self.friction):
@@ -265,6 +271,7 @@ class NeighborList:
             cnt = n_up + n_lo
             half = ti.min(n_up, C)
             self.half[i] = half
+            self.touching[i] = n_touch
             if cnt <= C:
                 # the lower partners, stored reversed in the last n_lo slots: reverse them in
                 # place, then move them down behind the higher ones (the order of a sweep)
@@ -339,7 +346,8 @@ class NeighborList:
     # ------------------------------------------------------- host transfers
     def export(self) -> dict:
         out = {"nbr": self.nbr.to_numpy(), "count": self.count.to_numpy(),
-               "half": self.half.to_numpy(), "both_copies": np.array(True)}
+               "half": self.half.to_numpy(), "touching": self.touching.to_numpy(),
+               "both_copies": np.array(True)}
         if self.friction:
             out["xi"] = self.xi.to_numpy()
         return out
@@ -383,6 +391,12 @@ class NeighborList:
             if not np.array_equal(upper, np.arange(self.capacity)[None, :] < half[:, None]):
                 raise ValueError("neighbour rows must list higher partners first")
             self.half.from_numpy(half)
+            # the build's contact counts (thread teams balance by them, so a resumed run splits
+            # its rows as the uninterrupted one did); rows saved without them count none
+            touching = np.zeros(max(n, 1), np.int32)
+            if "touching" in data:
+                touching[:n] = data["touching"][:n]
+            self.touching.from_numpy(touching)
         if self.friction:
             xi = np.zeros((max(n, 1), self.capacity, 3))
             if "xi" in data:

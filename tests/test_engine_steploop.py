@@ -271,19 +271,37 @@ def _need_two_threads(taichi_arch):
 
 
 def test_teams_split_the_rows_by_work(taichi_arch):
-    """Team row ranges cover every row once, in order, with nearly equal work (pairs + 2 per
-    row), at every rebuild; a team that cannot start makes the engine step on one thread."""
+    """Team row ranges cover every row once, in order, with nearly equal force-pass work
+    (listed pairs, touching ones weighted, + 1 per row) at every rebuild; the sweeps over
+    particles split the rows evenly; every row that a lower team's row has as a partner lies
+    at or below its team's recv_hi (the rows whose private sums are added up); a team that
+    cannot start makes the engine step on one thread."""
     _need_two_threads(taichi_arch)
     from taichi_chute.engine import Engine
     t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
     e = _heap(t, True, teams=2)
+    w = e.team_contact_weight
+    contacts = []
     for _ in range(3):
-        e.step(1500)
+        e.step(6000)  # the heap falls onto the base: contacts by the last rebuilds
         lo = e.team_lo.to_numpy()
         half = e.nl.half.to_numpy()[: e.n]
+        touching = e.nl.touching.to_numpy()[: e.n]
         assert lo[0] == 0 and lo[-1] == e.n and np.all(np.diff(lo) >= 0)
-        work = [int((half[a:b] + 2).sum()) for a, b in zip(lo[:-1], lo[1:])]
-        assert max(work) - min(work) <= 2 * (int(half.max()) + 2), work
+        assert touching.sum() <= half.sum()
+        contacts.append(int(touching.sum()))
+        row = half + w * touching + 1
+        work = [int(row[a:b].sum()) for a, b in zip(lo[:-1], lo[1:])]
+        assert max(work) - min(work) <= 2 * int(row.max()), work
+        assert list(e.team_row_lo.to_numpy()) == [c * e.n // e.teams for c in range(e.teams + 1)]
+        nbr = e.nl.nbr.to_numpy()[: e.n]
+        team = np.searchsorted(lo, np.arange(e.n), side="right") - 1
+        recv_hi = e.team_recv_hi.to_numpy()
+        for i in range(e.n):
+            for j in nbr[i, : half[i]]:
+                if j < e.n and team[j] > team[i]:
+                    assert j <= recv_hi[team[j]], (i, j)
+    assert contacts[-1] > max(contacts[0], 5), contacts  # landing: the weights count contacts
     e.destroy()
     probe = Engine._team_probe
     try:
