@@ -813,13 +813,15 @@ class Engine:
                     record_wall: ti.template(), drift_first: ti.template()):
         """``_scatter_steps`` with T threads: m steps in one launch, each team on its own rows.
         A step is the first half-kick and drift (own rows), a barrier, the force pass, a
-        barrier, then the sums and the second half-kick (own rows again, so the next step's
-        drift needs no barrier before it). Every team reads the list's stale flag after the
-        same barrier, so all hold from the same step. Each update has one place in the code,
-        in a loop of its own, whatever the batch length: kicking from a sum held in a register
-        let the compiler fold operations differently at batch ends, which changed last bits
-        with the batch length. ``drift_first`` False: the first step's drift is done (the
-        force pass after a rebuild)."""
+        barrier, then the sums and the second half-kick, in one sweep with the next step's
+        first half-kick and drift (own rows again, so that drift needs no barrier before it;
+        as on one thread, one pass over the particles between force passes, ~10 % faster than
+        two). Every team reads the list's stale flag after the same barrier, so all hold from
+        the same step. The sums and kicks read the forces from memory, never from a register
+        holding a sum: that had let the compiler fold operations differently at batch ends,
+        which changed last bits with the batch length (tests check batch splits and resume
+        bit for bit). ``drift_first`` False: the first step's drift is done (the force pass
+        after a rebuild)."""
         T = ti.static(self.teams)
         W = ti.static(self.team_stride)
         dt = self.dt[None]
@@ -845,9 +847,10 @@ class Engine:
                 go = go and met
                 for s in range(m):
                     if go:
-                        drift = True
+                        # the first step's drift; the later ones follow their step's kick
+                        drift = s == 0
                         if ti.static(not drift_first):
-                            drift = s > 0
+                            drift = False
                         if drift:
                             for i in range(rlo, rhi):
                                 self._kick_drift_one(i, s, dt)
@@ -872,8 +875,16 @@ class Engine:
                         go = self._team_wait(c, arrived * T)
                     if go:
                         self._team_sums(rlo, rhi)
-                        for i in range(rlo, rhi):
-                            self._kick_one(i, dt)
+                        # the second half-kick and, in the same sweep, the next step's first
+                        # half-kick and drift (one pass over the particles, as on one thread)
+                        if s + 1 < m:
+                            for i in range(rlo, rhi):
+                                self._kick_one(i, dt)
+                                self._kick_drift_one(i, s + 1, dt)
+                                self._zero_sums(i)
+                        else:
+                            for i in range(rlo, rhi):
+                                self._kick_one(i, dt)
 
     def team_waits(self) -> list:
         """Spins each thread team has waited at barriers since the engine was built (the
