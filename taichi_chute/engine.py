@@ -92,11 +92,12 @@ class Engine:
         if self.scatter and not self.newton:
             raise ValueError("Engine(scatter=True) evaluates each pair once: it needs newton")
         # Teams: with T > 1 CPU threads, the batch launch runs T threads, each owning a
-        # contiguous range of rows for the whole batch (balanced by pair count at every
-        # rebuild); they meet at a spinning barrier twice per step. Each pair is still
-        # evaluated once, by its lower row; the partner's share goes into the row owner's
-        # private sums, which the partner's owner adds up after the barrier, in team order
-        # (deterministic for a given T, equal to the one-thread sums to round-off). This
+        # contiguous range of rows for the whole batch (for the force pass balanced by pair
+        # work at every rebuild, for the sweeps over particles even); they meet at a spinning
+        # barrier twice per step. Each pair is still evaluated once, by its lower row; a
+        # share for a partner of another team goes into the row owner's private sums, which
+        # the partner's owner adds after the barrier, in team order (deterministic for a
+        # given T, equal to the one-thread sums to round-off). This
         # replaces a Taichi thread-pool launch per phase, whose workers took 0.7-3 ms to wake
         # on the VMs measured, longer than a step. A team needs enough rows to outweigh its
         # barriers and the one wake-up per batch: None gives min(threads, n // rows_per_team)
