@@ -89,13 +89,13 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
                  + (n * 3 * R if flat and stress else 0) + nb * 3 * R)
     # nbr, nbr_old (int32) per slot; xi, xi_old (3 reals) per slot with friction; the applied
     # contact force (3 reals) per slot when the stress is sampled; count, count_old, half,
-    # half_old per row; two ints per cell item
+    # half_old, touching per row; two ints per cell item
     slots = n * C * (2 * _I32 + (2 * 3 * R if friction else 0) + (3 * R if stress else 0))
     cpu = cfg.engine.arch in ("cpu", "auto")
     if cpu:
         # each pair once (the CPU's way): the mirror slot of every pair, for exports
         slots += n * C * _I32
-    rows = n * 4 * _I32 + (n + nb) * 2 * _I32
+    rows = n * 5 * _I32 + (n + nb) * 2 * _I32
     # thread teams' private force and torque sums for every particle
     threads = int(cfg.engine.threads or os.cpu_count() or 1)
     teams = min(threads, n // ROWS_PER_TEAM) if cpu else 1
