@@ -199,6 +199,11 @@ def child_main(argv):
     print(json.dumps(res, default=float))
 
 
+def own_threads(extra):
+    """A row's own thread count, after the common arguments (a later --threads wins)."""
+    return ["--threads", str(extra["threads"])] if "threads" in extra else []
+
+
 def main():
     if "--child" in sys.argv:
         return child_main(sys.argv[1:])
@@ -262,9 +267,7 @@ def main():
             argv = list(argv)
             if key == "fast lammps":
                 argv += ["--dt", repr(fast_dt)]
-            # a later --threads overrides the common one
-            own = ["--threads", str(extra["threads"])] if "threads" in extra else []
-            res = run_child([*argv, "--out", outs[key], *common, *own])
+            res = run_child([*argv, "--out", outs[key], *common, *own_threads(extra)])
             if key == "fast f64":
                 fast_dt = res["dt"]
             runs[key].append(res)
@@ -282,9 +285,8 @@ def main():
     if not a.no_profile:
         for row, (key, argv, extra) in zip(rows, specs):
             if row["code"] == "taichi" and "baseline_root" not in extra:
-                own = ["--threads", str(extra["threads"])] if "threads" in extra else []
                 prof = run_child([*argv, "--profile", "--out", outs[key] + ".prof.npz",
-                                  *common, *own])
+                                  *common, *own_threads(extra)])
                 row["kernels"] = prof["kernels"]
                 row["profiled_wall_s"] = prof["median_wall_s"]
     box = float(np.load(a.state)["box"])

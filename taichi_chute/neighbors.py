@@ -194,14 +194,14 @@ class NeighborList:
         higher index's copy is never read between exports, which rewrite it from the lower
         one's, so it is not carried (the row's search was most of a rebuild's cost)."""
         h = ti.Vector([0.0, 0.0, 0.0])
-        if ti.static(sweep == 0):
-            for k in range(self.half_old[i]):
-                if self.nbr_old[i, k] == j:
-                    h = self.xi_old[i, k]
-        elif ti.static(not self.newton):
-            for k in range(self.half_old[i], self.count_old[i]):
-                if self.nbr_old[i, k] == j:
-                    h = self.xi_old[i, k]
+        k0, k1 = 0, self.half_old[i]
+        if ti.static(sweep == 1):
+            k0, k1 = self.half_old[i], self.count_old[i]
+            if ti.static(self.newton):
+                k1 = k0
+        for k in range(k0, k1):
+            if self.nbr_old[i, k] == j:
+                h = self.xi_old[i, k]
         return h
 
     @ti.kernel
@@ -250,11 +250,12 @@ class NeighborList:
                                     d[0] -= self.box_x * ti.round(d[0] / self.box_x)
                                     d[2] -= self.box_z * ti.round(d[2] / self.box_z)
                                     rc = Ri + Rj + self.skin
-                                    if d.dot(d) < rc * rc:
+                                    r2 = d.dot(d)
+                                    if r2 < rc * rc:
                                         # an overflowing row (n_up + n_lo > C) is discarded:
                                         # the list grows and is built again
                                         if j > i:
-                                            if d.dot(d) < (Ri + Rj) * (Ri + Rj):
+                                            if r2 < (Ri + Rj) * (Ri + Rj):
                                                 n_touch += 1
                                             if n_up < C:
                                                 self.nbr[i, n_up] = j
