@@ -56,7 +56,8 @@ def tile_state(st, nx, nz):
 
 def measure_taichi(state_path, precision, steps, repeats, threads, out_path, skin=0.15,
                    friction=0.5, track_energy=False, reductions=None, k_n=2e5,
-                   steps_per_contact=50.0, arch="cpu", tile=(1, 1), profile=False):
+                   steps_per_contact=50.0, arch="cpu", tile=(1, 1), profile=False,
+                   sort_interval=None):
     """Child process: load the flowing state, time ``repeats`` x ``steps`` steps."""
     from taichi_chute import Simulation, _ti
     from taichi_chute.scene import SceneArrays
@@ -71,6 +72,8 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
     cfg.contact.friction = friction
     cfg.contact.k_n = k_n
     cfg.time.steps_per_contact = steps_per_contact
+    if sort_interval is not None:
+        cfg.engine.sort_interval = sort_interval
     arrays = SceneArrays(st["positions"], st["velocities"], st["species"], st["base_positions"],
                          float(st["positions"][:, 1].max()))
     with Timer() as t_build:
@@ -131,7 +134,8 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
             "particle_steps_per_s": n * steps / median(times),
             "steps_per_rebuild": steps / max(median(rebuilds), 1), "compile_s": t_compile.elapsed,
             "build_s": t_build.elapsed, "peak_rss_mb": peak_rss_mb(), "rss_before_compile_mb": rss0,
-            "dt": sim.dt, "n": n, "skin": skin, "k_n": k_n}
+            "dt": sim.dt, "n": n, "skin": skin, "k_n": k_n,
+            "sort_interval": sim.engine.sort_interval, "sorts": sim.engine.sorts}
 
 
 def measure_lammps(state_path, steps, repeats, cores, out_path, k_n=2e5, dt=None):
@@ -160,8 +164,30 @@ def measure_lammps(state_path, steps, repeats, cores, out_path, k_n=2e5, dt=None
             "foreign_cpu_cores": [r.get("foreign_cpu_cores") for r in runs]}
 
 
-def rms_diff(a_path, b_path, box):
-    a, b = np.load(a_path), np.load(b_path)
+def scramble_state(state_path, seed=1):
+    """The flowing state with its particles numbered at random; ``numbering[k]`` is the
+    original index of particle k."""
+    out = state_path.replace(".npz", f"_scrambled{seed}.npz")
+    if not os.path.exists(out):
+        st = np.load(state_path)
+        d = {k: st[k] for k in st.files}
+        perm = np.random.default_rng(seed).permutation(len(d["positions"]))
+        for k in ("positions", "velocities", "omegas", "species"):
+            d[k] = d[k][perm]
+        np.savez(out + ".tmp.npz", numbering=perm, **d)
+        os.replace(out + ".tmp.npz", out)
+    return out
+
+
+def own_state(argv):
+    """A row's own state file, after the common arguments (a later --state wins)."""
+    return argv[argv.index("--state"):argv.index("--state") + 2] if "--state" in argv else []
+
+
+def rms_diff(a_path, b_path, box, numbering=None):
+    a, b = dict(np.load(a_path)), dict(np.load(b_path))
+    if numbering is not None:  # a's particle k is b's particle numbering[k]
+        b = {k: v[numbering] for k, v in b.items()}
     d = a["positions"] - b["positions"]
     for c, L in ((0, box), (2, box)):
         d[:, c] -= L * np.round(d[:, c] / L)
@@ -188,12 +214,14 @@ def child_main(argv):
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--tile", type=int, nargs=2, default=(1, 1))
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--sort-interval", type=int, default=None)
     a = ap.parse_args(argv)
     if a.child == "taichi":
         red = a.reductions.split(",") if a.reductions else None
         res = measure_taichi(a.state, a.precision, a.steps, a.repeats, a.threads, a.out,
                              a.skin, a.friction, a.track_energy, red, a.k_n,
-                             a.steps_per_contact, a.arch, tuple(a.tile), a.profile)
+                             a.steps_per_contact, a.arch, tuple(a.tile), a.profile,
+                             a.sort_interval)
     else:
         res = measure_lammps(a.state, a.steps, a.repeats, a.threads, a.out, a.k_n, a.dt)
     print(json.dumps(res, default=float))
@@ -223,6 +251,11 @@ def main():
                          "rounds (f64): each code's speed-up from its extra cores")
     ap.add_argument("--baseline-root", default=None,
                     help="another checkout whose engine is timed in the same rounds (f64)")
+    ap.add_argument("--scramble", action="store_true",
+                    help="also time the same state with the particles numbered at random (what "
+                         "hundreds of time units of flow do to their memory order), f64: Taichi "
+                         "with its re-sorting (engine.sort_interval) and without, and LAMMPS "
+                         "(which sorts its atoms itself)")
     ap.add_argument("--out", default="throughput.json")
     a = ap.parse_args()
     if not os.path.exists(a.state):
@@ -259,6 +292,18 @@ def main():
                                         *taichi_extra], {"threads": 1}))
         if have_lammps:
             specs.append(("lammps 1 rank", [me, "--child", "lammps"], {"threads": 1}))
+    scrambled = None
+    if a.scramble and on_study_scene:
+        scrambled = scramble_state(a.state)
+        sstate = ["--state", scrambled]
+        specs += [("f64 scrambled", [me, "--child", "taichi", "--precision", "f64",
+                                     *taichi_extra, *sstate], {"scrambled": True}),
+                  ("f64 scrambled unsorted", [me, "--child", "taichi", "--precision", "f64",
+                                              *taichi_extra, *sstate, "--sort-interval", "0"],
+                   {"scrambled": True})]
+        if have_lammps:
+            specs.append(("lammps scrambled", [me, "--child", "lammps", *sstate],
+                          {"scrambled": True}))
     runs = {key: [] for key, _, _ in specs}
     outs = {key: os.path.join(CACHE, f"end_{key.replace(' ', '_')}.npz") for key, _, _ in specs}
     fast_dt = None
@@ -267,7 +312,8 @@ def main():
             argv = list(argv)
             if key == "fast lammps":
                 argv += ["--dt", repr(fast_dt)]
-            res = run_child([*argv, "--out", outs[key], *common, *own_threads(extra)])
+            res = run_child([*argv, "--out", outs[key], *common, *own_threads(extra),
+                             *own_state(argv)])
             if key == "fast f64":
                 fast_dt = res["dt"]
             runs[key].append(res)
@@ -286,14 +332,16 @@ def main():
         for row, (key, argv, extra) in zip(rows, specs):
             if row["code"] == "taichi" and "baseline_root" not in extra:
                 prof = run_child([*argv, "--profile", "--out", outs[key] + ".prof.npz",
-                                  *common, *own_threads(extra)])
+                                  *common, *own_threads(extra), *own_state(argv)])
                 row["kernels"] = prof["kernels"]
                 row["profiled_wall_s"] = prof["median_wall_s"]
     box = float(np.load(a.state)["box"])
+    perm = np.load(scrambled)["numbering"] if scrambled else None
     for row in rows:
         ref = outs["fast f64" if row.get("preset") == "fast" else "f64"]
         row["rms_position_diff_vs_taichi_f64"], row["rms_velocity_diff_vs_taichi_f64"] = (
-            rms_diff(outs[row["key"]], ref, box) if on_study_scene else (None, None))
+            rms_diff(outs[row["key"]], ref, box, perm if row.get("scrambled") else None)
+            if on_study_scene else (None, None))
     base = next((r for r in rows if r["code"] == "lammps" and r.get("preset") != "fast"
                  and r["threads"] == a.threads), None)
     base_1 = next((r for r in rows if r["code"] == "lammps" and r["threads"] == 1

@@ -35,7 +35,8 @@ class Engine:
                  capacity: int = 0, y_hi=None, base_diameter: float = 1.0,
                  track_energy: bool = False, record_contact_forces: bool = False,
                  slot_major: bool | None = None, newton: bool | None = None,
-                 scatter: bool | None = None, teams: int | None = None):
+                 scatter: bool | None = None, teams: int | None = None,
+                 sort_interval: int = 1000):
         positions = np.asarray(positions, float).reshape(-1, 3)
         species = np.asarray(species, np.int32).reshape(-1)
         if base_positions is None:
@@ -226,6 +227,15 @@ class Engine:
             capacity = self.default_capacity()
         self.nl = self._new_list(capacity)
         self.step_count = 0
+        self._since_sort = 0  # steps since the particles were last re-sorted in space
+        if int(sort_interval) < 0:
+            raise ValueError("engine.sort_interval must be >= 0 (steps; 0: never re-sort)")
+        self.sort_interval = int(sort_interval)
+        self.sorts = 0
+        # slot -> particle: the engine re-sorts its slots in space (see ``_reorder``); every
+        # host array in and out is in the particles' own (input) order
+        self.order = np.arange(self.n)
+        self._reorder_hooks = []  # callables(perm) of per-particle device state kept elsewhere
         self.launched_steps = 0  # step launches, the held ones after a stale list included
         self._list_life = self.check_every  # steps the last neighbour list lasted
         self._list_age = 0                  # steps taken with the current one
@@ -1027,10 +1037,11 @@ class Engine:
         self._health(self.nl.nbr, self.nl.count)
         big = 2147483647
         hi = self.health_i.to_numpy()
-        return {"nonfinite": None if hi[0] == big else int(hi[0]),
-                "below_base": None if hi[1] == big else int(hi[1]),
+        # slots are lowest first, reported as particles
+        return {"nonfinite": None if hi[0] == big else int(self.order[hi[0]]),
+                "below_base": None if hi[1] == big else int(self.order[hi[1]]),
                 "max_overlap": float(self.health_f[None]),
-                "max_overlap_particle": int(hi[2]) if hi[2] >= 0 else None}
+                "max_overlap_particle": int(self.order[hi[2]]) if hi[2] >= 0 else None}
 
     # ------------------------------------------------------------- stepping
     #: most steps launched between two looks at the device's stale-list flag (one host read
@@ -1044,8 +1055,17 @@ class Engine:
     #: (steps 256 at a time measured ~25 % faster than 32 on 10 000 particles, two threads)
     team_check_every = 256
 
+    def _advance(self, m: int):
+        self.step_count += m
+        self._since_sort += m
+
     def rebuild(self, first: bool = False):
-        ok = self.nl.build(self.x, self.xb, self.species, self.radius, save_old=not first)
+        # a re-sort loads the current list, renumbered, as the previous one itself
+        # (and at the first build: scenes are set up layer by layer or lattice-wise)
+        resort = (self.sort_interval > 0 and (first or self._since_sort >= self.sort_interval)
+                  and self._reorder())
+        ok = self.nl.build(self.x, self.xb, self.species, self.radius,
+                           save_old=not (first or resort))
         while not ok:
             need = int(self.nl.max_count[None])
             old = self.nl.export_old()
@@ -1058,6 +1078,119 @@ class Engine:
         self._balance_teams()
         self.forces_recorded_at = None
         self.rebuilds += 1
+
+    def _per_particle_fields(self) -> list:
+        out = [self.x, self.v, self.w, self.f, self.tq, self.x_ref, self.v_half, self.w_half,
+               self.species]
+        if self.track_energy:
+            out += [self.e_gravity, self.e_dissipated, self.e_elastic]
+        # not the recorded contact forces (per pair and the flat base's): a rebuild voids them
+        return out + ([self.wall_xi] if self.wall_xi is not None else [])
+
+    def sort_keys(self, positions) -> np.ndarray:
+        """The cell of the neighbour grid holding each position (the grid's own order: y,
+        then z, then x), as the list's binning computes it."""
+        nl = self.nl
+        p = np.asarray(positions, float)
+        cx = np.clip(np.floor(p[:, 0] / nl.csx), 0, nl.nx - 1).astype(np.int64)
+        cy = np.clip(np.floor((p[:, 1] - nl.y_lo) / nl.csy), 0, nl.ny - 1).astype(np.int64)
+        cz = np.clip(np.floor(p[:, 2] / nl.csz), 0, nl.nz - 1).astype(np.int64)
+        return (cy * nl.nz + cz) * nl.nx + cx
+
+    def _reorder(self) -> bool:
+        """Renumber the slots in the order of the neighbour grid's cells (ties by particle).
+
+        A flow mixes the particles: after a few hundred time units neighbours in space sit far
+        apart in memory, and with thread teams (contiguous ranges of rows) most pairs cross
+        teams. LAMMPS sorts its atoms by bin every 1000 steps by default; ``sort_interval``
+        does the same here, at the first rebuild after that many steps (docs/physics.md has
+        the measurements). The keys are sorted on the host (positions down, the permutation
+        up); the particles' state and the list move on the device. The trajectory is the
+        unsorted one up to the order of the sums (round-off) and does not depend on how the
+        steps are batched or on a resume. True if the slots moved (the current list, renumbered,
+        is then the rebuild's previous one)."""
+        n = self.n
+        self._since_sort = 0
+        x = self.x.to_numpy()[:n]
+        perm = np.lexsort((self.order, self.sort_keys(x)))  # new slot -> old slot
+        if np.array_equal(perm, np.arange(n)):
+            return False
+        new_of_old = np.empty(n, np.int64)
+        new_of_old[perm] = np.arange(n)
+        self._sort_buffers()
+        pad = np.zeros(max(n, 1), np.int32)
+        pad[:n] = perm
+        self._perm.from_numpy(pad)
+        pad[:n] = new_of_old
+        self._new_of_old.from_numpy(pad)
+        nl = self.nl
+        if self.newton and self.friction:
+            nl.sync_lower_history()  # both copies of each spring: which index is lower changes
+        nl._load_renumbered(self._perm, self._new_of_old)
+        self._permute_particles()
+        self.order = self.order[perm]
+        self.sorts += 1
+        for hook in self._reorder_hooks:
+            hook(perm)
+        return True
+
+    def _sort_buffers(self):
+        """Scratch for the re-sort (allocated at the first one)."""
+        if getattr(self, "_sort_tree", None) is None:
+            fb = ti.FieldsBuilder()
+            R = real()
+            self._perm, self._new_of_old, self._tmp_i = (ti.field(ti.i32) for _ in range(3))
+            self._tmp_s = ti.field(R)
+            self._tmp_v = ti.Vector.field(3, R)
+            fb.dense(ti.i, max(self.n, 1)).place(self._perm, self._new_of_old, self._tmp_i,
+                                                 self._tmp_s, self._tmp_v)
+            self._sort_tree = fb.finalize()
+            fields = self._per_particle_fields()
+            self._sort_fields = (tuple(f for f in fields if hasattr(f, "m")),
+                                 tuple(f for f in fields if not hasattr(f, "m")
+                                       and f.dtype == ti.i32),
+                                 tuple(f for f in fields if not hasattr(f, "m")
+                                       and f.dtype != ti.i32))
+        return self._sort_tree
+
+    @ti.kernel
+    def _permute_particles(self):
+        vec, ints, reals = ti.static(self._sort_fields)
+        for f in ti.static(vec):
+            ti.loop_config(serialize=self.serial_loops)
+            for i in range(self.n):
+                self._tmp_v[i] = f[self._perm[i]]
+            ti.loop_config(serialize=self.serial_loops)
+            for i in range(self.n):
+                f[i] = self._tmp_v[i]
+        for f in ti.static(ints):
+            ti.loop_config(serialize=self.serial_loops)
+            for i in range(self.n):
+                self._tmp_i[i] = f[self._perm[i]]
+            ti.loop_config(serialize=self.serial_loops)
+            for i in range(self.n):
+                f[i] = self._tmp_i[i]
+        for f in ti.static(reals):
+            ti.loop_config(serialize=self.serial_loops)
+            for i in range(self.n):
+                self._tmp_s[i] = f[self._perm[i]]
+            ti.loop_config(serialize=self.serial_loops)
+            for i in range(self.n):
+                f[i] = self._tmp_s[i]
+
+    def _renumber_rows(self, nbr, count, new_index):
+        """Rows with each flowing partner j renumbered to ``new_index[j]`` (base items,
+        ``>= n``, and the slots past each row's end are left as they are)."""
+        live = (np.arange(nbr.shape[1])[None, :] < count[:, None]) & (nbr < self.n)
+        out = nbr.copy()
+        out[live] = new_index[nbr[live]]
+        return out.astype(np.int32)
+
+    def _to_particles(self, a):
+        """A per-slot host array in the particles' own order."""
+        out = np.empty_like(a)
+        out[self.order] = a
+        return out
 
     def _balance_teams(self):
         if self.teams > 1:
@@ -1101,7 +1234,7 @@ class Engine:
             # after it held: rebuild at those positions and finish step k
             self._rebuild_at(k, age)
             self._launch_forces(self.record_contact_forces and done + k == n - 1)
-            self.step_count += 1
+            self._advance(1)
             done += k + 1
             age = 1
             self._list_age = age
@@ -1110,7 +1243,7 @@ class Engine:
 
     def _took(self, m: int, age: int) -> int:
         """m steps done with the current list, which is now age + m steps old."""
-        self.step_count += m
+        self._advance(m)
         self._list_age = age + m
         return age + m
 
@@ -1118,7 +1251,7 @@ class Engine:
         """The k steps before the stale one are done: note the old list's lifetime and rebuild
         at the stale step's drifted positions."""
         self._list_life = age + k + 1
-        self.step_count += k
+        self._advance(k)
         self.rebuild()
 
     def _step_teams(self, n: int):
@@ -1152,52 +1285,84 @@ class Engine:
 
     # -------------------------------------------------------------- host I/O
     def get_state(self, history: bool = False) -> dict:
+        """Host arrays in the particles' own order; with ``history``, everything ``restore``
+        needs to continue bit for bit (the slot order and the neighbour rows included, rows
+        indexed and listed by particle)."""
         n = self.n
+        P = self._to_particles
         out = {
-            "positions": self.x.to_numpy()[:n].astype(np.float64),
-            "velocities": self.v.to_numpy()[:n].astype(np.float64),
-            "omegas": self.w.to_numpy()[:n].astype(np.float64),
-            "species": self.species.to_numpy()[:n],
+            "positions": P(self.x.to_numpy()[:n].astype(np.float64)),
+            "velocities": P(self.v.to_numpy()[:n].astype(np.float64)),
+            "omegas": P(self.w.to_numpy()[:n].astype(np.float64)),
+            "species": P(self.species.to_numpy()[:n]),
         }
         if history:
             if self.newton and self.friction:
                 self.nl.sync_lower_history()
-            out["forces"] = self.f.to_numpy()[:n]
-            out["torques"] = self.tq.to_numpy()[:n]
-            out["x_ref"] = self.x_ref.to_numpy()[:n]
-            for k, a in self.nl.export().items():
-                out["nbr_" + k] = a[:n] if a.ndim else a
+            out["forces"] = P(self.f.to_numpy()[:n])
+            out["torques"] = P(self.tq.to_numpy()[:n])
+            out["x_ref"] = P(self.x_ref.to_numpy()[:n])
+            rows = {k: (a[:n] if a.ndim else a) for k, a in self.nl.export().items()}
+            # partners by particle: slot s is particle order[s]
+            rows["nbr"] = self._renumber_rows(rows["nbr"], rows["count"], self.order)
+            for k, a in rows.items():
+                out["nbr_" + k] = P(a) if a.ndim else a
             if self.wall_xi is not None:
-                out["wall_xi"] = self.wall_xi.to_numpy()[:n]
+                out["wall_xi"] = P(self.wall_xi.to_numpy()[:n])
+            out["slot_order"] = self.order.copy()
+            out["steps_since_sort"] = np.array(self._since_sort)
         return out
 
+    def _to_slots(self, a):
+        """A host array in the particles' own order, in slot order."""
+        return np.asarray(a)[self.order]
+
     def set_state(self, positions=None, velocities=None, omegas=None, recompute=True):
-        """Overwrite state (host arrays); by default rebuild the list and recompute forces."""
+        """Overwrite state (host arrays, in the particles' order); by default rebuild the list
+        and recompute forces."""
         if positions is not None:
-            self.x.from_numpy(self._pad(np.asarray(positions, float)))
+            self.x.from_numpy(self._pad(self._to_slots(np.asarray(positions, float))))
             self._wrap()
         if velocities is not None:
-            self.v.from_numpy(self._pad(np.asarray(velocities, float)))
+            self.v.from_numpy(self._pad(self._to_slots(np.asarray(velocities, float))))
         if omegas is not None:
-            self.w.from_numpy(self._pad(np.asarray(omegas, float)))
+            self.w.from_numpy(self._pad(self._to_slots(np.asarray(omegas, float))))
         if recompute:
             self.rebuild()
             self.compute_forces()
 
     def restore(self, state: dict):
-        """Restore an exact state saved with ``get_state(history=True)`` (bit-exact resume)."""
+        """Restore an exact state saved with ``get_state(history=True)`` (bit-exact resume).
+        States saved before the engine re-sorted its slots are in slot order = particle order."""
         R = np_real()
-        self.x.from_numpy(self._pad(state["positions"]).astype(R))
-        self.v.from_numpy(self._pad(state["velocities"]).astype(R))
-        self.w.from_numpy(self._pad(state["omegas"]).astype(R))
-        self.f.from_numpy(self._pad(state["forces"]).astype(R))
-        self.tq.from_numpy(self._pad(state["torques"]).astype(R))
-        self.x_ref.from_numpy(self._pad(state["x_ref"]).astype(R))
+        n = self.n
+        self.order = np.asarray(state.get("slot_order", np.arange(n)), np.int64).copy()
+        if sorted(self.order.tolist()) != list(range(n)):
+            raise ValueError("state's slot_order is not a permutation of the particles")
+        self._since_sort = int(state.get("steps_since_sort", 0))
+        S = self._to_slots
+        self.x.from_numpy(self._pad(S(state["positions"])).astype(R))
+        self.v.from_numpy(self._pad(S(state["velocities"])).astype(R))
+        self.w.from_numpy(self._pad(S(state["omegas"])).astype(R))
+        self.f.from_numpy(self._pad(S(state["forces"])).astype(R))
+        self.tq.from_numpy(self._pad(S(state["torques"])).astype(R))
+        self.x_ref.from_numpy(self._pad(S(state["x_ref"])).astype(R))
+        if "species" in state and not np.array_equal(S(state["species"]),
+                                                     self.species.to_numpy()[:n]):
+            # the engine was built from the particles in their own order: put them in slots
+            sp = np.zeros(max(n, 1), np.int32)
+            sp[:n] = S(state["species"])
+            self.species.from_numpy(sp)
         # saved between steps, when the list is valid for the saved positions by construction
         self.stale_step[None] = -1
         self.halted[None] = 0
         self.forces_recorded_at = None
         rows = {k[4:]: state[k] for k in state if k.startswith("nbr_")}
+        rows = {k: (S(a) if np.ndim(a) else a) for k, a in rows.items()}
+        # partners back from particles to slots: particle p sits in slot slot_of[p]
+        slot_of = np.empty(n, np.int64)
+        slot_of[self.order] = np.arange(n)
+        rows["nbr"] = self._renumber_rows(rows["nbr"], rows["count"], slot_of)
         need = int(rows["count"].max(initial=0))
         if need > self.nl.capacity or rows["nbr"].shape[1] != self.nl.capacity:
             self.nl.destroy()
@@ -1206,7 +1371,7 @@ class Engine:
         self._balance_teams()
         # the cell grid is only needed at the next rebuild, which re-bins anyway
         if self.wall_xi is not None and "wall_xi" in state:
-            self.wall_xi.from_numpy(self._pad(state["wall_xi"]).astype(R))
+            self.wall_xi.from_numpy(self._pad(S(state["wall_xi"])).astype(R))
 
     def energy_balance(self) -> dict:
         """Totals since the engine was built (needs ``track_energy=True``): work done by
@@ -1229,5 +1394,7 @@ class Engine:
     def destroy(self):
         self.nl.destroy()
         self._tree.destroy()
+        if getattr(self, "_sort_tree", None) is not None:
+            self._sort_tree.destroy()
         if hasattr(self, "_wall_tree"):
             self._wall_tree.destroy()

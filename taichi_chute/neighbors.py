@@ -299,6 +299,32 @@ class NeighborList:
             ti.atomic_max(self.max_count[None], cnt)
 
     @ti.kernel
+    def _load_renumbered(self, perm: ti.template(), new_of_old: ti.template()):
+        """The current rows as the previous list of a renumbering: row i := row perm[i], each
+        flowing partner j renumbered new_of_old[j], higher partners first (in row order: what
+        ``load(..., into_old=True)`` does on the host). The current rows are left as they were:
+        the build that follows overwrites them."""
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            o = perm[i]
+            c = self.count[o]
+            m = 0
+            for sweep in ti.static(range(2)):
+                if ti.static(sweep == 1):
+                    self.half_old[i] = m
+                for k in range(c):
+                    j = self.nbr[o, k]
+                    jn = j
+                    if j < self.n:
+                        jn = new_of_old[j]
+                    if (jn > i) == (sweep == 0):
+                        self.nbr_old[i, m] = jn
+                        if ti.static(self.friction):
+                            self.xi_old[i, m] = self.xi[o, k]
+                        m += 1
+            self.count_old[i] = c
+
+    @ti.kernel
     def _mirror(self):
         ti.loop_config(serialize=self.serial)
         for i in range(self.n):

@@ -101,6 +101,9 @@ class StripReducer:
             fb.dense(ti.ijk, (B, K, S)).place(self.p_msd, self.p_msd_n)
             self.origin_valid = np.zeros(self.n_origins, bool)
             self.sample_index = 0
+            # origins are stored per slot (as saved in checkpoints, with the engine's slot
+            # order): they follow the particles when the engine re-sorts its slots
+            engine._reorder_hooks.append(self._reorder)
         self._tree = fb.finalize()
         self.reset()
 
@@ -433,5 +436,14 @@ class StripReducer:
             self.origin_valid = arrays["reducer_origin_valid"].astype(bool).copy()
             self.sample_index = int(meta["sample_index"])
 
+    def _reorder(self, perm):
+        n = len(perm)
+        for fld in (self.o_y, self.o_strip):
+            a = fld.to_numpy()
+            a[:, :n] = a[:, :n][:, perm]
+            fld.from_numpy(a)
+
     def destroy(self):
+        if self.want_msd and self._reorder in self.e._reorder_hooks:
+            self.e._reorder_hooks.remove(self._reorder)
         self._tree.destroy()

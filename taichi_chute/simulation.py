@@ -47,7 +47,8 @@ class Simulation:
             arrays.positions, arrays.species, self.tables, sc.box_x, sc.box_z, self.dt,
             base_positions=arrays.base_positions, flat_base=(sc.base == "flat"), theta_deg=0.0,
             skin=cfg.engine.skin, capacity=cfg.engine.neighbor_capacity,
-            y_hi=arrays.lattice_top + dmax, track_energy=track_energy)
+            y_hi=arrays.lattice_top + dmax, track_energy=track_energy,
+            sort_interval=cfg.engine.sort_interval)
         self.engine.set_state(velocities=arrays.velocities)
         h = self.engine.health()
         if h["max_overlap"] > MAX_INITIAL_OVERLAP or h["nonfinite"] is not None:
@@ -132,7 +133,7 @@ class Simulation:
         return s
 
     def masses(self) -> np.ndarray:
-        return self.tables.mass[self.engine.species.to_numpy()[: self.n_particles]]
+        return self.tables.mass[self.engine.get_state()["species"]]
 
     def kinetic_energy(self) -> float:
         return self.engine.kinetic_energy()

@@ -424,7 +424,8 @@ def test_config_fields_unchanged():
                          fields=list(SAMPLING_FIELDS[:-1]), msd_lags=[0.5, 1.0, 2.0, 4.0]),
         "output": dict(directory="out/default", checkpoint_interval=50.0, quiet=False,
                        snapshot_interval=None, snapshot_base=None),
-        "engine": dict(arch="cpu", precision="f64", threads=None, skin=0.15, neighbor_capacity=0),
+        "engine": dict(arch="cpu", precision="f64", threads=None, skin=0.15, neighbor_capacity=0,
+                       sort_interval=1000),
     }
     cfg = Config()
     assert [f.name for f in dataclasses.fields(cfg)] == list(snapshot)

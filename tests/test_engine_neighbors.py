@@ -23,11 +23,12 @@ def brute_force_pairs(pos, base, box_x, box_z, cut):
 
 
 def listed_pairs(engine):
-    rows = engine.nl.export()
+    """Listed (particle, partner) pairs, by particle (the engine's slots are sorted in space)."""
+    s = engine.get_state(history=True)
     out = set()
     for i in range(engine.n):
-        for k in range(rows["count"][i]):
-            out.add((i, int(rows["nbr"][i, k])))
+        for k in range(s["nbr_count"][i]):
+            out.add((i, int(s["nbr_nbr"][i, k])))
     return out
 
 

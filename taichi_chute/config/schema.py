@@ -127,6 +127,9 @@ class EngineConfig:
     # per ~16 steps, 1.7x the particle-steps per CPU second; benchmarks/segregation_error.py)
     skin: float = 0.15
     neighbor_capacity: int = 0  # 0 -> sized from the scene; grows on overflow
+    # steps between re-sorts of the particles' memory order by neighbour cell (speed only: the
+    # trajectory changes only by the order of the sums, i.e. round-off); 0: never
+    sort_interval: int = 1000
 
 
 @dataclass

@@ -95,6 +95,7 @@ def _check(cfg: Config) -> None:
         _check_range("engine.threads", en.threads, lo=1)
     _check_range("engine.skin", en.skin, lo=0.0, lo_open=True)
     _check_range("engine.neighbor_capacity", en.neighbor_capacity, lo=0)
+    _check_range("engine.sort_interval", en.sort_interval, lo=0)
 
     # scene
     if not sc.species:
