@@ -217,6 +217,29 @@ def test_missing_inputs_give_not_available_rows_via_cli(tmp_path):
     assert "NOT STEADY" in rm["notes"] and rm["particle_force"] is not None
 
 
+def test_a_run_stopped_at_steady_state_uses_its_plateau(tmp_path):
+    """The runner's steady time is the end of the plateau it judged, and a run stopped at
+    steady state ends there: the report takes the plateau's windows as steady (it had asked
+    for windows after the steady time, found none and flagged the run NOT STEADY)."""
+    from analysis.report.published import RUNNER_PLATEAU_WINDOWS
+    root = tmp_path / "results"
+    tau = 270.0
+    ds = segregating(3.0, 0.5, tau, seed=8, t_end=T0 + 5 * tau)
+    t_stop = float(ds.time_bounds.values[-1, 1])
+    write_run(root, "stopped", ds, 3.0, 0.5, 8,
+              {"state": "finished", "wall_time": 5.0, "steady_state_time": t_stop,
+               "flow_regime": "steady"})
+    out = tmp_path / "report"
+    assert report.main([str(root), "--out", str(out)]) == 0
+    g = json.loads((out / "tables.json").read_text())["groups"][0]
+    assert g["steady"], g["flags"]
+    t = ds.time.values
+    lo, hi = g["steady_windows"]
+    assert hi == pytest.approx(t[-1])
+    assert lo <= t[-RUNNER_PLATEAU_WINDOWS] + 1e-9
+    assert lo >= t[-RUNNER_PLATEAU_WINDOWS - 1] - 1e-9 or lo >= T0 + 3 * tau - 1e-9
+
+
 def test_empty_results_dir_is_a_clear_error(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()

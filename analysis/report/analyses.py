@@ -13,7 +13,8 @@ from .. import calibration, compare, continuum, fits, profiles, rheology, timesc
 from .. import diffusivity as diffusivity_mod
 from .. import segregation as sg
 from .published import (
-    CALIBRATION_CASE, PUBLISHED, QUADRATIC_WINDOW, STEADY_AFTER_TAU, STUDY_B, T_F
+    CALIBRATION_CASE, PUBLISHED, QUADRATIC_WINDOW, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU,
+    STUDY_B, T_F
 )
 from .discovery import Group, Run, _families, _reason, _scope
 
@@ -102,7 +103,9 @@ def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
 
 
 def analyse_steady(group: Group) -> None:
-    """Choose the steady-state windows: after the runner's steady time and after t0 + 3 tau;
+    """Choose the steady-state windows: from the start of the plateau on which the runner
+    called the flow steady (its steady time is the plateau's end, ``RUNNER_PLATEAU_WINDOWS``
+    windows after its start; a run stopped at steady state ends there) and after t0 + 3 tau;
     a run without steady state gives its last windows, flagged."""
     ds = group.ds
     t = ds["time"].values
@@ -115,7 +118,9 @@ def analyse_steady(group: Group) -> None:
     t_tau = t0 + STEADY_AFTER_TAU * tau if tau is not None else None
     starts, flags = [], []
     if verdicts and not not_reached:
-        starts.append(max(float(v["steady_state_time"]) for v in verdicts))
+        spacing = float(np.median(np.diff(t))) if n > 1 else 0.0
+        starts.append(max(float(v["steady_state_time"]) for v in verdicts)
+                      - RUNNER_PLATEAU_WINDOWS * spacing)
     if t_tau is not None:
         starts.append(t_tau)
     steady = True

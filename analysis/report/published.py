@@ -115,6 +115,9 @@ QUADRATIC_WINDOW = (2.0, 4.0)       # the study's steady data window, units of t
 
 
 STEADY_AFTER_TAU = 3.0              # t0 + 3 tau: 95 % of the relaxation is done
+# the runner calls a flow steady when its last 5 windows are on a plateau (taichi_chute.steady):
+# its steady_state_time is the end of that plateau, and the plateau's windows are steady too
+RUNNER_PLATEAU_WINDOWS = 5
 
 
 
