@@ -144,10 +144,11 @@ def test_particle_ejected_far_above_surface(taichi_cpu):
     cfg = small_config()
 
     def kick(sim):
-        v = sim.engine.v.to_numpy()
-        top = int(np.argmax(sim.engine.x.to_numpy()[:150, 1]))
+        s = sim.engine.get_state()  # in the particles' order (the engine sorts its slots)
+        v = s["velocities"]
+        top = int(np.argmax(s["positions"][:150, 1]))
         v[top] = [0.0, 40.0, 0.0]  # rises ~800 d
-        sim.engine.v.from_numpy(v)
+        sim.engine.set_state(velocities=v, recompute=False)
         kick.top = top
 
     sim, b0 = settle_tilt_flow(cfg, settle=1.0, flow=3.0, hook=kick)
@@ -226,9 +227,9 @@ from taichi_chute.run import main
 step, particle = int(sys.argv[1]), int(sys.argv[2])
 def inject(sim):
     if sim.step_count >= step and not inject.done:
-        v = sim.engine.v.to_numpy()
+        v = sim.engine.get_state()["velocities"]
         v[particle] = np.nan
-        sim.engine.v.from_numpy(v)
+        sim.engine.set_state(velocities=v, recompute=False)
         inject.done = True
 inject.done = False
 sys.exit(main(sys.argv[3:], on_sample=inject))
@@ -242,17 +243,17 @@ def test_guards_stop_with_diagnostic_and_keep_checkpoint(tmp_path, taichi_cpu):
     cfg = small_config(n=60)
     sim = Simulation(cfg)
     sim.step(100)
-    x = sim.engine.x.to_numpy()
+    x = sim.engine.get_state()["positions"]
     y5 = x[5, 1]
     x[5, 1] = -30.0
-    sim.engine.x.from_numpy(x)
+    sim.engine.set_state(positions=x, recompute=False)
     with pytest.raises(GuardError, match=r"particle 5 fell below the base at step 100"):
         check_health(sim)
     x[5, 1] = y5
     # an isolated overlapping pair far above the lattice, so the worst overlap is theirs
     x[12] = [2.0, 30.0, 2.0]
     x[9] = [2.2, 30.0, 2.0]
-    sim.engine.set_state(positions=x[:60])
+    sim.engine.set_state(positions=x)
     with pytest.raises(GuardError, match=r"particle (9|12) overlaps by"):
         check_health(sim)
     sim.close()
