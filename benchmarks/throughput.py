@@ -17,11 +17,21 @@ Each Taichi row also carries ``"kernels"``: the time per kernel from Taichi's ke
 each code's per-round speed-up from its extra cores (where a shortfall against LAMMPS comes from:
 the one-thread speed or the scaling).
 
+``--scramble`` adds the same state with its particles numbered at random, which is what a long
+flow does to their memory order (a study run after 4400 time units: index against height,
+correlation 0.03): Taichi with its re-sorting (``engine.sort_interval``, the default) and without
+it, and LAMMPS (which sorts its atoms itself, every 1000 steps by default).
+
+Each Taichi child compiles before it times: a step, a rebuild, then steps until two rebuilds
+have happened in the middle of a batch (some kernel variants only run there). LAMMPS runs cold
+(its loop time excludes its set-up; a 2000-step warm-up measured no faster).
+
 ``--arch cuda`` (or vulkan) times the Taichi rows on that backend instead, and ``--tile NX NZ``
 repeats the state NX x NZ times in x and z (10x: 2 5, 100x: 10 10) for the large-scene rows.
 
     python benchmarks/throughput.py [--steps 2000] [--repeats 3] [--threads 2] [--skip-lammps]
-        [--arch cpu] [--tile 1 1] [--baseline-root PATH] [--scaling] [--out throughput.json]
+        [--arch cpu] [--tile 1 1] [--baseline-root PATH] [--scaling] [--scramble]
+        [--out throughput.json]
 
 Prints a Markdown table and writes ``benchmarks/results/throughput.json``; rows already there
 for another arch or tiling are kept (the file collects CPU and GPU rows).
@@ -81,10 +91,18 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
         sim.engine.set_state(omegas=st["omegas"])
         sim.engine.set_theta(float(st["theta"]))
     rss0 = peak_rss_mb()
-    # compile: the first steps run every kernel once (list rebuild included)
+    # compile: the first steps run every kernel once, including the variants that only a
+    # rebuild in the middle of a batch launches (the step it interrupted is finished by its own
+    # kernel); before these were compiled here, the first in-run rebuild loaded them inside the
+    # timed steps (~13 % of a two-thread row)
     with Timer() as t_compile:
         sim.step(1)
         sim.engine.rebuild()
+        rb = sim.engine.rebuilds
+        for _ in range(100):
+            sim.step(50)
+            if sim.engine.rebuilds >= rb + 2:
+                break
     sim.engine.set_state(positions=st["positions"], velocities=st["velocities"],
                          omegas=st["omegas"])
     times, rebuilds = [], []
@@ -348,6 +366,8 @@ def main():
                    and a.threads > 1), None)
     fast_base = next((r for r in rows if r["code"] == "lammps" and r.get("preset") == "fast"),
                      None)
+    scrambled_base = next((r for r in rows if r["code"] == "lammps" and r.get("scrambled")),
+                          None)
     print(f"\nScene: {rows[0]['n']} flowing particles (tile {a.tile[0]}x{a.tile[1]}), "
           f"{a.steps} steps from the same flowing state, Taichi on {a.arch} "
           f"({a.threads} threads on cpu), LAMMPS on {a.threads} MPI ranks; medians of "
@@ -360,11 +380,15 @@ def main():
         b = fast_base if r.get("preset") == "fast" else base
         if r["threads"] == 1 and a.threads > 1:
             b = base_1
+        if r.get("scrambled"):
+            b = scrambled_base
         ratio = r["particle_steps_per_s"] / b["particle_steps_per_s"] if b else None
         r["ratio_vs_lammps"] = ratio
         preset = "fast (k_n 2e4, t_c/20)" if r.get("preset") == "fast" else "default"
         code = r["code"] + (" (baseline)" if "baseline_root" in r else "") + (
-            " (1 thread)" if r["threads"] == 1 and a.threads > 1 else "")
+            " (1 thread)" if r["threads"] == 1 and a.threads > 1 else "") + (
+            (" (numbered at random" + (", never re-sorted)" if r.get("sort_interval") == 0
+                                       else ")")) if r.get("scrambled") else "")
         dx, dv = r["rms_position_diff_vs_taichi_f64"], r["rms_velocity_diff_vs_taichi_f64"]
         print(f"| {code} | {r.get('arch', 'cpu')} | {r['precision']} | {preset} | "
               f"{r['particle_steps_per_s'] / 1e6:.2f} | "
@@ -380,7 +404,8 @@ def main():
     one = {r["code"]: r for r in rows if r["threads"] == 1 and a.threads > 1}
     for r in rows:
         if r["code"] in one and r["threads"] == a.threads and r.get("preset") != "fast" \
-                and "baseline_root" not in r and r["precision"] == "f64":
+                and "baseline_root" not in r and r["precision"] == "f64" \
+                and not r.get("scrambled"):
             # per-round speed-up: rounds are interleaved, so the machine's phases cancel
             per = [w1 / w for w1, w in zip(one[r["code"]]["wall_s"], r["wall_s"])]
             r["speedup_over_one_thread"] = median(per)
