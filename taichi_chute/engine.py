@@ -262,7 +262,8 @@ class Engine:
                             self._grid_range[0], self._grid_range[1], self.friction,
                             self.base_radius, self.skin, self.record_contact_forces,
                             self.slot_major, self.newton, self.scatter,
-                            serial=True if self.serial_loops else None)
+                            serial=True if self.serial_loops else None,
+                            parallel_build=self.teams > 1)
 
     def _pad(self, a):
         out = np.zeros((max(self.n, 1), 3), np_real())

@@ -33,15 +33,21 @@ class NeighborList:
     def __init__(self, n: int, n_base: int, capacity: int, box_x: float, box_z: float,
                  cut: float, y_lo: float, y_hi: float, friction: bool, base_radius: float,
                  skin: float, record_forces: bool = False, slot_major: bool = False,
-                 newton: bool = False, scatter: bool = False, serial: bool | None = None):
+                 newton: bool = False, scatter: bool = False, serial: bool | None = None,
+                 parallel_build: bool = False):
         self.n, self.n_base, self.capacity = int(n), int(n_base), int(capacity)
         self.friction = bool(friction)
         self.base_radius = float(base_radius)
         self.skin = float(skin)
         self.slot_major = bool(slot_major)
-        # see taichi_chute._ti.serial_cpu; an engine stepping with thread teams builds its
-        # list serially too (a parallel launch would wait for the pool's workers to wake)
+        # see taichi_chute._ti.serial_cpu; an engine stepping with thread teams runs the
+        # list's small loops serially too (a parallel launch waits for the pool's workers)
         self.serial = serial_cpu() if serial is None else bool(serial)
+        # the rows (and the copy of the previous ones) built in parallel even where the other
+        # loops are serial: an engine with thread teams has the threads, and a row is written by
+        # one thread only (study scene, two teams, interleaved rounds: the fast preset, a
+        # rebuild every ~48 steps, +16 % in particle-steps/s; the default contacts ~+5 %)
+        self.serial_build = self.serial and not parallel_build
         # each pair evaluated once (Engine(newton=True)): a pair buffer and, for every lower
         # partner, the slot where this particle sits in that partner's row
         self.newton = bool(newton)
@@ -178,7 +184,7 @@ class NeighborList:
 
     @ti.kernel
     def _save_old(self):
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_build)
         for i in range(self.n):
             self.count_old[i] = self.count[i]
             self.half_old[i] = self.half[i]
@@ -208,7 +214,7 @@ class NeighborList:
     def _build(self, x: ti.template(), xb: ti.template(), species: ti.template(),
                radius: ti.template()):
         self.max_count[None] = 0
-        ti.loop_config(serialize=self.serial)
+        ti.loop_config(serialize=self.serial_build)
         for i in range(self.n):
             pi = x[i]
             Ri = radius[species[i]]
