@@ -19,12 +19,12 @@ from .config import Config, ConfigError, default_dt, pair_tables
 #: on the study scene (10 000 particles, developed flow, f64, k_n 2e5) on 2-core VMs, one
 #: thread and two thread teams in the same interleaved rounds (``--scaling``, medians of 5;
 #: benchmarks/results/throughput.json): one thread (serial loops, each pair once, a batch of
-#: steps per launch) 8.7 M/s, two teams 16.2 M/s together, 8.1 M per core. The same code
+#: steps per launch) 8.3 M/s, two teams 15.6 M/s together, 7.8 M per core. The same code
 #: ran 7-8.7 M/s on one thread across days: the VMs' speed varies. Softer contacts rebuild
 #: the list more often (k_n 2e4: ~6 M/s on one thread). Another machine, precision or scene
 #: size differs.
-PARTICLE_STEPS_PER_SECOND_ONE_THREAD = 8.7e6
-PARTICLE_STEPS_PER_CORE_SECOND = 8.1e6  # per thread team, with two or more
+PARTICLE_STEPS_PER_SECOND_ONE_THREAD = 8.3e6
+PARTICLE_STEPS_PER_CORE_SECOND = 7.8e6  # per thread team, with two or more
 #: fewest particles per thread team (below two teams' worth a run steps on one thread, which
 #: is faster there; the engine reads this too)
 ROWS_PER_TEAM = 2000
