@@ -1158,26 +1158,22 @@ class Engine:
     def _permute_particles(self):
         vec, ints, reals = ti.static(self._sort_fields)
         for f in ti.static(vec):
-            ti.loop_config(serialize=self.serial_loops)
-            for i in range(self.n):
-                self._tmp_v[i] = f[self._perm[i]]
-            ti.loop_config(serialize=self.serial_loops)
-            for i in range(self.n):
-                f[i] = self._tmp_v[i]
+            self._take_by_perm(f, self._tmp_v)
         for f in ti.static(ints):
-            ti.loop_config(serialize=self.serial_loops)
-            for i in range(self.n):
-                self._tmp_i[i] = f[self._perm[i]]
-            ti.loop_config(serialize=self.serial_loops)
-            for i in range(self.n):
-                f[i] = self._tmp_i[i]
+            self._take_by_perm(f, self._tmp_i)
         for f in ti.static(reals):
-            ti.loop_config(serialize=self.serial_loops)
-            for i in range(self.n):
-                self._tmp_s[i] = f[self._perm[i]]
-            ti.loop_config(serialize=self.serial_loops)
-            for i in range(self.n):
-                f[i] = self._tmp_s[i]
+            self._take_by_perm(f, self._tmp_s)
+
+    @ti.func
+    def _take_by_perm(self, f: ti.template(), tmp: ti.template()):
+        """f[i] <- f[perm[i]], through a scratch copy (every slot is read before any is
+        written)."""
+        ti.loop_config(serialize=self.serial_loops)
+        for i in range(self.n):
+            tmp[i] = f[self._perm[i]]
+        ti.loop_config(serialize=self.serial_loops)
+        for i in range(self.n):
+            f[i] = tmp[i]
 
     def _renumber_rows(self, nbr, count, new_index):
         """Rows with each flowing partner j renumbered to ``new_index[j]`` (base items,
