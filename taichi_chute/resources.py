@@ -100,6 +100,9 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
     threads = int(cfg.engine.threads or os.cpu_count() or 1)
     teams = min(threads, n // ROWS_PER_TEAM) if cpu else 1
     particles += (teams * n * 6 * R) if teams > 1 else 0
+    # the re-sort's scratch: the permutation both ways and one int, real and vector per slot
+    if cfg.engine.sort_interval > 0:
+        particles += n * (3 * _I32 + R + 3 * R)
     reducer = msd_origins(cfg) * n * (R + _I32)
     # the strip reductions' per-block partial sums (StripReducer.block_size particles a block):
     # per (block, strip, species) volume, momentum, count; per (block, species) centre-of-mass
