@@ -9,19 +9,22 @@ import pytest
 from taichi_chute import physics
 
 
-def _cloud(t, sort_interval, teams=1, **kw):
-    """A heap numbered x-major (the grid sorts y-major) thrown at a bumpy base: the particles
-    mix, the list is rebuilt every ~100 steps and the slots move at every re-sort."""
+def _cloud(t, sort_interval, teams=1, flat=False, **kw):
+    """A heap numbered x-major (the grid sorts y-major) thrown at a bumpy (or flat) base: the
+    particles mix, the list is rebuilt every ~100 steps and the slots move at every re-sort."""
     from taichi_chute.engine import Engine
     nx, ny, nz = 5, 6, 5
-    grid = np.stack(np.meshgrid(np.arange(nx) * 1.2 + 0.5, np.arange(ny) * 1.2 + 1.0,
+    y0 = 0.52 if flat else 1.0  # the lowest layer just above the flat floor or on the bumps
+    grid = np.stack(np.meshgrid(np.arange(nx) * 1.2 + 0.5, np.arange(ny) * 1.2 + y0,
                                 np.arange(nz) * 1.2 + 0.5, indexing="ij"), -1).reshape(-1, 3)
     base = np.stack(np.meshgrid(np.arange(7) + 0.5, [0.0], np.arange(7) + 0.5,
                                 indexing="ij"), -1).reshape(-1, 3)
     e = Engine(grid, np.arange(len(grid)) % 2, t, 7.0, 7.0, physics.choose_dt(t),
-               base_positions=base, y_hi=9.0, theta_deg=20.0, skin=0.1, teams=teams,
-               sort_interval=sort_interval, **kw)
-    e.set_state(velocities=np.random.default_rng(3).normal(0.0, 0.5, (len(grid), 3)))
+               base_positions=None if flat else base, flat_base=flat, y_hi=9.0,
+               theta_deg=20.0, skin=0.1, teams=teams, sort_interval=sort_interval, **kw)
+    # on the flat floor nothing scatters the particles: faster, so that they change cells
+    e.set_state(velocities=np.random.default_rng(3).normal(0.0, 2.0 if flat else 0.5,
+                                                           (len(grid), 3)))
     return e
 
 
@@ -39,14 +42,16 @@ def tables():
     return physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
 
 
-@pytest.mark.parametrize("mode", [{}, {"newton": False, "scatter": False}],
-                         ids=["each-pair-once", "full-list"])
+@pytest.mark.parametrize("mode", [{}, {"newton": False, "scatter": False},
+                                  {"flat": True, "track_energy": True}],
+                         ids=["each-pair-once", "full-list", "flat-base-energy"])
 def test_resorting_keeps_the_trajectory_and_the_springs(taichi_arch, tables, mode):
     if mode.get("newton") is not False and taichi_arch["actual_arch"] not in ("x64", "arm64"):
         pytest.skip("each pair once is the CPU path")
     plain = _cloud(tables, 0, **mode)
     sorted_ = _cloud(tables, 150, **mode)
     species = np.arange(150) % 2
+    loaded = wall = 0.0
     for _ in range(4):
         plain.step(750)
         sorted_.step(750)
@@ -58,11 +63,20 @@ def test_resorting_keeps_the_trajectory_and_the_springs(taichi_arch, tables, mod
         np.testing.assert_allclose(b["velocities"], a["velocities"], rtol=0, atol=1e-7)
         sa, sb = _springs(a), _springs(b)
         assert set(sa) == set(sb)
-        assert max(np.abs(v).max() for v in sa.values()) > 1e-4  # springs are loaded
+        loaded = max([loaded] + [np.abs(v).max() for v in sa.values()])
         for key in sa:
             np.testing.assert_allclose(sb[key], sa[key], rtol=0, atol=1e-12, err_msg=str(key))
+        if mode.get("flat"):
+            # the flat base's springs and the energy books follow their particles too
+            wall = max(wall, np.abs(a["wall_xi"]).max())
+            np.testing.assert_allclose(b["wall_xi"], a["wall_xi"], rtol=0, atol=1e-12)
+            ea, eb = plain.energy_balance(), sorted_.energy_balance()
+            for k in ea:
+                assert eb[k] == pytest.approx(ea[k], rel=1e-9, abs=1e-9), k
     assert plain.rebuilds == sorted_.rebuilds > 10
     assert sorted_.sorts >= 5
+    assert loaded > 1e-4  # the springs compared were loaded
+    assert wall > 1e-5 or not mode.get("flat")
     plain.destroy()
     sorted_.destroy()
 
