@@ -43,8 +43,9 @@ def tables():
 
 
 @pytest.mark.parametrize("mode", [{}, {"newton": False, "scatter": False},
+                                  {"newton": False, "scatter": False, "slot_major": True},
                                   {"flat": True, "track_energy": True}],
-                         ids=["each-pair-once", "full-list", "flat-base-energy"])
+                         ids=["each-pair-once", "full-list", "gpu-layout", "flat-base-energy"])
 def test_resorting_keeps_the_trajectory_and_the_springs(taichi_arch, tables, mode):
     if mode.get("newton") is not False and taichi_arch["actual_arch"] not in ("x64", "arm64"):
         pytest.skip("each pair once is the CPU path")
