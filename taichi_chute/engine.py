@@ -25,6 +25,13 @@ from .neighbors import NeighborList
 from .resources import ROWS_PER_TEAM
 
 
+def _inverse(perm: np.ndarray) -> np.ndarray:
+    """The inverse permutation: ``out[perm[k]] = k``."""
+    out = np.empty(len(perm), np.int64)
+    out[perm] = np.arange(len(perm))
+    return out
+
+
 @ti.data_oriented
 class Engine:
     """Low-level engine. Most users build it through :class:`taichi_chute.Simulation`."""
@@ -236,6 +243,7 @@ class Engine:
         # host array in and out is in the particles' own (input) order
         self.order = np.arange(self.n)
         self._reorder_hooks = []  # callables(perm) of per-particle device state kept elsewhere
+        self._sort_tree = None  # the re-sort's scratch, allocated at the first re-sort
         self.launched_steps = 0  # step launches, the held ones after a stale list included
         self._list_life = self.check_every  # steps the last neighbour list lasted
         self._list_age = 0                  # steps taken with the current one
@@ -1116,8 +1124,7 @@ class Engine:
         perm = np.lexsort((self.order, self.sort_keys(x)))  # new slot -> old slot
         if np.array_equal(perm, np.arange(n)):
             return False
-        new_of_old = np.empty(n, np.int64)
-        new_of_old[perm] = np.arange(n)
+        new_of_old = _inverse(perm)
         self._sort_buffers()
         pad = np.zeros(max(n, 1), np.int32)
         pad[:n] = perm
@@ -1137,7 +1144,7 @@ class Engine:
 
     def _sort_buffers(self):
         """Scratch for the re-sort (allocated at the first one)."""
-        if getattr(self, "_sort_tree", None) is None:
+        if self._sort_tree is None:
             fb = ti.FieldsBuilder()
             R = real()
             self._perm, self._new_of_old, self._tmp_i = (ti.field(ti.i32) for _ in range(3))
@@ -1152,7 +1159,6 @@ class Engine:
                                        and f.dtype == ti.i32),
                                  tuple(f for f in fields if not hasattr(f, "m")
                                        and f.dtype != ti.i32))
-        return self._sort_tree
 
     @ti.kernel
     def _permute_particles(self):
@@ -1334,7 +1340,7 @@ class Engine:
         R = np_real()
         n = self.n
         self.order = np.asarray(state.get("slot_order", np.arange(n)), np.int64).copy()
-        if sorted(self.order.tolist()) != list(range(n)):
+        if not np.array_equal(np.sort(self.order), np.arange(n)):
             raise ValueError("state's slot_order is not a permutation of the particles")
         self._since_sort = int(state.get("steps_since_sort", 0))
         S = self._to_slots
@@ -1356,10 +1362,8 @@ class Engine:
         self.forces_recorded_at = None
         rows = {k[4:]: state[k] for k in state if k.startswith("nbr_")}
         rows = {k: (S(a) if np.ndim(a) else a) for k, a in rows.items()}
-        # partners back from particles to slots: particle p sits in slot slot_of[p]
-        slot_of = np.empty(n, np.int64)
-        slot_of[self.order] = np.arange(n)
-        rows["nbr"] = self._renumber_rows(rows["nbr"], rows["count"], slot_of)
+        # partners back from particles to slots
+        rows["nbr"] = self._renumber_rows(rows["nbr"], rows["count"], _inverse(self.order))
         need = int(rows["count"].max(initial=0))
         if need > self.nl.capacity or rows["nbr"].shape[1] != self.nl.capacity:
             self.nl.destroy()
@@ -1391,7 +1395,7 @@ class Engine:
     def destroy(self):
         self.nl.destroy()
         self._tree.destroy()
-        if getattr(self, "_sort_tree", None) is not None:
+        if self._sort_tree is not None:
             self._sort_tree.destroy()
         if hasattr(self, "_wall_tree"):
             self._wall_tree.destroy()
