@@ -203,7 +203,8 @@ def select_window_tau(ds, tau, start=0.0, end=2.0, t0=None):
 def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, diffusivity=None,
                                b=0.041, shear_rate_method="central", gradient_method="central",
                                min_shear_rate=1e-3, min_packing_fraction=0.1, y_range=None,
-                               run=0, d=None, min_particles=MIN_PARTICLES):
+                               run=0, d=None, min_particles=MIN_PARTICLES,
+                               quantity="segregation"):
     r"""Flatten a run into samples of :math:`(f_j,\; v_{seg,i}/\dot\gamma)` per species.
 
     Each (time window, strip, species) becomes one sample: ``concentration_other`` = f_j, the
@@ -228,6 +229,10 @@ def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, dif
         Floor of the diffusional correction (:func:`diffusional_velocity`); samples below it
         are kept in the set, flagged ``dropped`` = 1, with NaN velocity, so that binning can
         say which bins lost samples and why.
+    quantity : {"segregation", "diffusional"}
+        "diffusional": the samples hold :math:`v_{diff,i}/\dot\gamma` instead (the
+        correction alone, :func:`diffusional_velocity`; ``diffusion_correction`` is then
+        ignored), in the same variable, so that the same binning applies (the study's Fig. 6).
 
     Returns
     -------
@@ -236,8 +241,15 @@ def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, dif
         ``dropped`` (1 where the floor removed the sample; reason in its attrs).
     """
     _checks.positive("min_shear_rate", min_shear_rate, allow_zero=True)
-    vseg = segregation_velocity(ds, diffusion_correction, diffusivity, b, shear_rate_method,
-                                gradient_method, d, min_particles=min_particles)
+    if quantity not in ("segregation", "diffusional"):
+        raise ValueError(f"quantity must be 'segregation' or 'diffusional', got {quantity!r}")
+    if quantity == "diffusional":
+        diffusion_correction = True  # the floor applies as for the corrected velocity
+        vseg = diffusional_velocity(ds, diffusivity, b, shear_rate_method, gradient_method, d,
+                                    min_particles=min_particles)
+    else:
+        vseg = segregation_velocity(ds, diffusion_correction, diffusivity, b, shear_rate_method,
+                                    gradient_method, d, min_particles=min_particles)
     if diffusion_correction and min_particles:
         floor = below_floor(ds, min_particles)
     else:
@@ -277,14 +289,16 @@ def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, dif
     out = xr.Dataset(
         {"concentration_other": ("sample", np.concatenate(cols["x"]), {"units": "1"}),
          "scaled_segregation_velocity": ("sample", vals,
-                                         {"units": "d", "definition": "v_seg,i / shear_rate"}),
+                                         {"units": "d", "definition": (
+                                             "v_diff,i / shear_rate" if quantity == "diffusional"
+                                             else "v_seg,i / shear_rate")}),
          "dropped": ("sample", drop, {"reason": FLOOR_REASON,
                                       "min_particles": float(min_particles)})},
         coords={"species": ("sample", np.concatenate(cols["sp"]).astype(str)),
                 "run": ("sample", np.full(n, run)),
                 "time": ("sample", np.concatenate(cols["t"])),
                 "y": ("sample", np.concatenate(cols["y"]))},
-        attrs={"diffusion_correction": int(bool(diffusion_correction)),
+        attrs={"diffusion_correction": int(bool(diffusion_correction)), "quantity": quantity,
                "shear_rate_method": shear_rate_method, "gradient_method": gradient_method,
                "b": b, "min_particles": float(min_particles) if diffusion_correction else 0.0,
                "species_names": ",".join(names),

@@ -25,7 +25,8 @@ C_D = 0.021
 CASES = [(3.0, 0.2, 330.0), (3.0, 0.5, 270.0), (3.0, 0.8, 190.0), (1.5, 0.5, 270.0),
          (5.0, 0.5, 270.0)]
 T0 = 40.0
-TABLES = ("timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rmsd")
+TABLES = ("timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rheology",
+          "rmsd")
 
 CONFIG = """[scene]
 box_x = 10.0

@@ -235,7 +235,10 @@ def test_coverage_of_a_table_with_cases_missing():
     assert cover["Fig. 3"]["status"] == "not drawn (3 of 5 cases run)"
     assert {c["item"]: c for c in marks.coverage(tables, groups, [])}["Fig. 2"]["status"] \
         == "not drawn"
-    assert cover["Fig. 4"]["status"].startswith("not drawn (3 of 5 cases run; the report has")
+    assert cover["Fig. 4"]["status"] == "not drawn (3 of 5 cases run)"
+    drawn.append(("vseg_windows_rho_3_theta_25_mixed", [(3.0, 0.5, 25.0, "mixed")]))
+    cover = {c["item"]: c for c in marks.coverage(tables, groups, drawn)}
+    assert cover["Fig. 4"]["status"] == "drawn (3 of 5 cases run)"
 
 
 # ------------------------------------------------------------------ a report end to end

@@ -13,10 +13,15 @@ from .. import calibration, compare, continuum, fits, profiles, rheology, timesc
 from .. import diffusivity as diffusivity_mod
 from .. import segregation as sg
 from .published import (
-    CALIBRATION_CASE, PUBLISHED, QUADRATIC_WINDOW, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU,
+    CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU,
     STUDY_B, T_F
 )
 from .discovery import Group, Run, _families, _reason, _scope
+
+#: Strips that enter the rheology fit: from 3 d above the base (the base perturbs the flow) and
+#: with pressure above 1 m g/d^2 (the dilute free surface is left out).
+RHEOLOGY_Y_MIN = 3.0
+RHEOLOGY_MIN_PRESSURE = 1.0
 
 
 @dataclass
@@ -214,7 +219,7 @@ def _window(group: Group, lo_tau: float, hi_tau: float, *, from_t0: bool) -> Tup
 
 
 def _samples(group: Group, window: xr.Dataset, correction: bool,
-             opts: Optional[Options] = None) -> xr.Dataset:
+             opts: Optional[Options] = None, quantity: str = "segregation") -> xr.Dataset:
     """(f_j, v_seg,i/shear_rate) samples of one group's windows, labelled with the group, with
     the group's b.
 
@@ -226,7 +231,7 @@ def _samples(group: Group, window: xr.Dataset, correction: bool,
                                          b=group.b_used, run=group.slug, partner=None,
                                          shear_rate_method=opts.derivative,
                                          gradient_method=opts.derivative,
-                                         min_particles=opts.min_particles)
+                                         min_particles=opts.min_particles, quantity=quantity)
 
 
 
@@ -481,26 +486,87 @@ def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
 
 
 
-def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict, mono: List[Run],
-                        opts: Options, notes: List[str]) -> Dict[str, Dict[str, Any]]:
+def _mono_window(r: Run) -> Tuple[xr.Dataset, bool, str]:
+    """A monodisperse run's steady windows: from the start of the plateau on which the runner
+    called it steady; else its last third, flagged."""
+    ds = r.ds
+    t = ds["time"].values
+    spacing = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    st = r.steady_time
+    if st is not None and np.any(t >= st - RUNNER_PLATEAU_WINDOWS * spacing - 1e-9):
+        sel = t >= st - RUNNER_PLATEAU_WINDOWS * spacing - 1e-9
+        return ds.isel(time=np.flatnonzero(sel)), True, ""
+    k = max(1, t.size // 3)
+    return ds.isel(time=slice(t.size - k, None)), False, f"NOT STEADY: last {k} windows used"
+
+
+def analyse_rheology(mono: List[Run]) -> Dict[str, Any]:
+    """mu(I), phi(I) of the particle force-based model, fitted to the steady windows of the
+    monodisperse runs (each angle gives one (I, mu, phi) point of a steady chute, so three
+    parameters need three angles or more); else the placeholder, with the reason.
+
+    Returns ``rheology`` (Dataset or None for the placeholder), ``note``, ``runs`` (per run:
+    theta, steady windows, bulk I, mu, phi as medians over the fitted strips) and ``local``
+    (the strips' I, mu, phi per run, for the figure)."""
+    out: Dict[str, Any] = {"rheology": None, "runs": [], "local": {},
+                           "note": "default mu(I), phi(I) (analysis.rheology.DEFAULT_RHEOLOGY)"}
+    usable = []
+    for r in mono:
+        row: Dict[str, Any] = {"run": r.name, "theta": r.theta}
+        if (r.status or {}).get("flow_regime") == "accelerating":
+            row["notes"] = "flow ACCELERATING: left out of the fit"
+            out["runs"].append(row)
+            continue
+        try:
+            w, steady, flag = _mono_window(r)
+            loc = rheology.local_rheology(w.mean("time", keep_attrs=True).expand_dims("time"))
+            loc = loc.isel(time=0)
+            ok = (np.isfinite(loc["inertial_number"]) & np.isfinite(loc["friction_coefficient"])
+                  & (loc["pressure"] > RHEOLOGY_MIN_PRESSURE) & (loc["y"] >= RHEOLOGY_Y_MIN))
+            pts = {k: loc[k].values[ok.values] for k in ("inertial_number",
+                                                          "friction_coefficient",
+                                                          "packing_fraction")}
+            if pts["inertial_number"].size == 0:
+                raise ValueError("no strip above the base with pressure > "
+                                 f"{RHEOLOGY_MIN_PRESSURE:g}")
+            row.update({"window": (float(w["time"].values[0]), float(w["time"].values[-1])),
+                        "steady": steady, "n_strips": int(pts["inertial_number"].size),
+                        "I": float(np.median(pts["inertial_number"])),
+                        "mu": float(np.median(pts["friction_coefficient"])),
+                        "phi": float(np.median(pts["packing_fraction"])),
+                        "notes": flag})
+            out["local"][r.name] = pts
+            usable.append((r, w))
+        except Exception as e:  # noqa: BLE001
+            row["notes"] = f"{NA}: {_reason(e)}"
+        out["runs"].append(row)
+    angles = sorted({round(r.theta, 3) for r, _ in usable if np.isfinite(r.theta)})
+    if len(angles) >= 3:
+        try:
+            rheo = rheology.fit_rheology([w for _, w in usable], min_pressure=RHEOLOGY_MIN_PRESSURE,
+                                         y_range=(RHEOLOGY_Y_MIN, None))
+            out["rheology"] = rheo
+            out["note"] = (f"mu(I), phi(I) fitted to {len(usable)} monodisperse run(s) at theta "
+                           "= " + ", ".join(f"{a:g}" for a in angles)
+                           + (" (some NOT STEADY)" if not all(x["steady"] for x in out["runs"]
+                                                               if "steady" in x) else ""))
+        except Exception as e:  # noqa: BLE001
+            out["note"] += f"; fit to the monodisperse runs failed ({_reason(e)})"
+    elif mono:
+        out["note"] += (f"; {len(usable)} usable monodisperse run(s) at {len(angles)} angle(s) "
+                        "are too few to fit mu(I) (needs >= 3 angles)")
+    return out
+
+
+def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
+                        rheo_result: Dict[str, Any], opts: Options,
+                        notes: List[str]) -> Dict[str, Dict[str, Any]]:
     """Steady profiles of the three models for every group, and their RMSD against the DEM.
 
     Each prediction uses the group's own b (the measured one by default) and is labelled
-    in-sample (the group's data entered the fit of its parameters) or out-of-sample."""
-    # Rheology for the particle force-based model: our own monodisperse runs if any.
-    rheo, rheo_note = None, "default mu(I), phi(I) (analysis.rheology.DEFAULT_RHEOLOGY)"
-    angles = sorted({round(r.theta, 3) for r in mono if np.isfinite(r.theta)})
-    if len(angles) >= 3:
-        try:
-            rheo = rheology.fit_rheology([r.ds for r in mono])
-            rheo_note = (f"mu(I), phi(I) fitted to {len(mono)} monodisperse run(s) at theta = "
-                         + ", ".join(f"{a:g}" for a in angles))
-        except Exception as e:  # noqa: BLE001
-            rheo_note += f"; fit to the monodisperse runs failed ({_reason(e)})"
-    elif mono:
-        # Each angle gives one (I, mu) point in a steady chute: three parameters need three.
-        rheo_note += (f"; {len(mono)} monodisperse run(s) at {len(angles)} angle(s) are too few "
-                      "to fit mu(I) (needs >= 3 angles)")
+    in-sample (the group's data entered the fit of its parameters) or out-of-sample.
+    ``rheo_result``: :func:`analyse_rheology`'s."""
+    rheo, rheo_note = rheo_result["rheology"], rheo_result["note"]
     notes.append(f"Particle force-based model: {rheo_note}.")
     # Drag coefficient: fitted on one binary case, used to predict the others (as in the study).
     steady_binary = [g for g in groups if g.binary and g.steady is not None

@@ -229,9 +229,8 @@ COVERAGE = [
                                "composition, binned and fitted by a line (rho = 3, 25 deg)",
      "cases": _cases([3], _FIVE, [25]), "drawn": ["vseg_linear_"]},
     {"item": "Fig. 4", "what": "the same in four observation windows 0.5-1, 1.5-2, 2.5-3, 3.5-4 "
-                               "tau (rho = 3, 25 deg; the report tabulates S_D against t_f but "
-                               "draws no per-window scatter)",
-     "cases": _cases([3], _FIVE, [25])},
+                               "tau, each with its line through the origin (rho = 3, 25 deg)",
+     "cases": _cases([3], _FIVE, [25]), "drawn": ["vseg_windows_"]},
     {"item": "Fig. 5", "what": "S_D/d against ln rho (25 deg, mixed); its slope C_D is compared "
                                "(derived from Table 2)",
      "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "marks": [("c_d", None)],
@@ -240,14 +239,15 @@ COVERAGE = [
                                "(a, b) identical particles tagged by height, (c, d) rho = 3 mixed, "
                                "(e, f) rho = 3 heavy near the base (f_L = 0.5, 25 deg)",
      "cases": [(1.0, 0.5, 25.0, "tagged"), (3.0, 0.5, 25.0, "mixed"),
-               (3.0, 0.5, 25.0, "heavy_near_base")]},
+               (3.0, 0.5, 25.0, "heavy_near_base")], "drawn": ["vdiff_"]},
     {"item": "Fig. 7", "what": "shear-rate-scaled segregation velocity against f_j with the "
                                "quadratic fits: rho = 1.5 and 3 at 25 deg, rho = 3 at 29 deg",
      "cases": _cases([1.5, 3], _FIVE, [25]) + _cases([3], _FIVE, [29]),
      "drawn": ["vseg_quadratic_"]},
     {"item": "Fig. 8", "what": "initial configurations heavy / light near the base (rho = 3, "
                                "f_L = 0.5, 25 deg)",
-     "cases": [(3.0, 0.5, 25.0, "heavy_near_base"), (3.0, 0.5, 25.0, "light_near_base")]},
+     "cases": [(3.0, 0.5, 25.0, "heavy_near_base"), (3.0, 0.5, 25.0, "light_near_base")],
+     "drawn": ["initial_"]},
     {"item": "Fig. 9", "what": "steady concentration profiles of DEM against the linear, quadratic "
                                "and particle force-based predictions (rho = 1.5, 2, 3, 5 at "
                                "f_L = 0.2, 0.5, 0.8, 25 deg)",
@@ -257,14 +257,18 @@ COVERAGE = [
      "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "marks": [("rmsd", None)],
      "drawn": ["rmsd_"]},
     {"item": "Fig. 11", "what": "ternary 3:2:1 at equal composition: profiles of the three species "
-                                "against the three models (25 deg)", "cases": _TERNARY[:1]},
+                                "against the three models (25 deg)", "cases": _TERNARY[:1],
+     "drawn": ["profile_"]},
     {"item": "Fig. 12", "what": "ternary 3:2:1 at 70/20/10, 10/70/20, 20/10/70: profiles against "
-                                "the three models (25 deg)", "cases": _TERNARY[1:]},
+                                "the three models (25 deg)", "cases": _TERNARY[1:],
+     "drawn": ["profile_"]},
     {"item": "Fig. 13", "what": "ternary 3:2:1: RMSD of each species and model at the three "
-                                "unequal compositions (25 deg)", "cases": _TERNARY[1:]},
+                                "unequal compositions (25 deg)", "cases": _TERNARY[1:],
+     "drawn": ["rmsd_ternary_"]},
     {"item": "Fig. 14", "what": "heavy-species segregation velocity per composition (rho = 1.5, "
-                                "25 deg; the data of Table 4)", "cases": _cases([1.5], _FIVE, [25])},
+                                "25 deg; the data of Table 4)", "cases": _cases([1.5], _FIVE, [25]),
+     "drawn": ["vseg_heavy_by_composition_"]},
     {"item": "Fig. S1", "what": "predictions with a constant diffusivity against D = b shear rate "
                                 "d^2 (rho = 3; (a) 25 deg, (b) 29 deg)",
-     "cases": _cases([3], [0.5], [25, 29])},
+     "cases": _cases([3], [0.5], [25, 29]), "drawn": ["constant_diffusivity_"]},
 ]

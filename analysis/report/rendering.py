@@ -24,13 +24,13 @@ from .discovery import (
 )
 from .analyses import (
     Options, analyse_cd, analyse_diffusion, analyse_predictions, analyse_quadratic,
-    analyse_segregation_length, analyse_steady, analyse_timescale
+    analyse_rheology, analyse_segregation_length, analyse_steady, analyse_timescale
 )
 from .tables import (
     Table, _finite, _fmt, _markdown_table, table_cd, table_diffusivity, table_quadratic,
-    table_rmsd, table_segregation_length, table_timescale
+    table_rheology, table_rmsd, table_segregation_length, table_timescale
 )
-from .figures import _Figures, make_figures
+from .figures import _Figures, make_figures, make_study_figures
 from .marks import (
     MARK_RULE, apply_marks, contact_set, coverage, depth_flag, describe_bound, describe_contacts,
     error_bound, replicate_values, same_contacts, surface_height
@@ -169,9 +169,10 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         raise ReportError(f"nothing to report under {results_dir!r}: {why}")
     os.makedirs(out_dir, exist_ok=True)
     groups, mono = group_runs(runs)
-    sd, cd, quad, pred, tables = _analyse(groups, mono, opts)
+    sd, cd, quad, pred, rheo, tables = _analyse(groups, mono, opts)
     F = _Figures(out_dir)
     make_figures(F, groups, sd, cd, quad, pred, tables)
+    make_study_figures(F, groups, sd, quad, pred, rheo, tables, opts)
 
     # ---- marks against the published values, with the replicate spread where there is one
     replicate_docs, replicate_notes = _replicate_tables(groups, mono, opts)
@@ -193,7 +194,8 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         fidelity[key] = vals
     walls = [row["wall_time_s"] for row in run_rows if row["wall_time_s"] is not None]
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-    order = ["timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rmsd"]
+    order = ["timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rheology",
+             "rmsd"]
     # Relative to the working directory when inside it, so a committed report names no machine.
     where = os.path.abspath(results_dir)
     rel = os.path.relpath(where)
@@ -304,13 +306,15 @@ def _analyse(groups: List[Group], mono: List[Run], opts: Options):
     sd = analyse_segregation_length(groups, opts.bin_width, opts)
     cd = analyse_cd(sd)
     quad = analyse_quadratic(groups, opts.bin_width, opts)
-    pred = analyse_predictions(groups, cd, sd, quad, mono, opts, general_notes)
+    rheo = analyse_rheology(mono)
+    pred = analyse_predictions(groups, cd, sd, quad, rheo, opts, general_notes)
     tables = {t.key: t for t in (table_timescale(groups, opts),
                                  table_segregation_length(sd, groups, opts),
                                  table_cd(cd), table_quadratic(quad),
-                                 table_diffusivity(groups, opts), table_rmsd(pred))}
+                                 table_diffusivity(groups, opts), table_rheology(rheo),
+                                 table_rmsd(pred))}
     tables["rmsd"].notes += general_notes
-    return sd, cd, quad, pred, tables
+    return sd, cd, quad, pred, rheo, tables
 
 
 

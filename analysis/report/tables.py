@@ -5,6 +5,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple
 
+import numpy as np
+
 from .published import NA, PUBLISHED, _pub_quad, _pub_rmsd, _pub_sd, _pub_timescale
 from .discovery import Group, _family_label, _scope
 from .analyses import Options, _family_sd
@@ -353,6 +355,45 @@ def table_diffusivity(groups: List[Group], opts: Optional[Options] = None) -> Ta
             T.unavailable(f"no run at rho = 3, f_L = {fL:g}, theta = {theta:g}, mixed",
                           group=f"rho=3 f_L={fL:g} theta={theta:g} mixed", D_published=v,
                           b_published=P["b"])
+    return T
+
+
+
+def table_rheology(rheo: Dict[str, Any]) -> Table:
+    """mu(I), phi(I) used by the particle force-based model, and the monodisperse runs behind it."""
+    from ..rheology import DEFAULT_RHEOLOGY
+    T = Table("rheology", "Rheology mu(I), phi(I) of the particle force-based model",
+              [("parameter", "parameter"), ("value", "value"), ("placeholder", "placeholder"),
+               ("notes", "notes")])
+    T.notes.append("mu = mu_s + (mu_2 - mu_s)/(1 + I0/I) (Jop et al. 2006), phi = phi_c - "
+                   "phi_slope I (da Cruz et al. 2005), I = shear_rate d/sqrt(P/rho_p); fitted to "
+                   "the strips of steady monodisperse chute flows (from 3 d above the base, "
+                   "pressure > 1 m g/d^2), each run time-averaged over its steady windows. In "
+                   "a steady chute mu = tan theta at every depth, so each angle is one point "
+                   "of mu(I): three parameters need three angles or more. The study does not "
+                   "give its rheology. ± is the least-squares standard error.")
+    T.notes.append("Used: " + rheo["note"] + ". With D = b shear_rate d^2 the model needs only "
+                   "phi(I) at I(tan theta); the constant-D variant (Fig. S1) needs the shear "
+                   "rate, hence I, too.")
+    for x in rheo["runs"]:
+        if "I" in x:
+            w = x["window"]
+            T.notes.append(
+                f"{x['run']}: theta = {x['theta']:g} (tan = {np.tan(np.radians(x['theta'])):.4f}),"
+                f" windows t = {w[0]:g}..{w[1]:g}, {x['n_strips']} strips: median I = "
+                f"{x['I']:.4g}, mu = {x['mu']:.4f}, phi = {x['phi']:.4f}"
+                + (f"; {x['notes']}" if x.get("notes") else ""))
+        else:
+            T.notes.append(f"{x['run']}: theta = {x['theta']:g}: {x.get('notes', '')}")
+    fit = rheo["rheology"]
+    for k in ("mu_s", "mu_2", "I0", "phi_c", "phi_slope"):
+        row = {"parameter": k, "placeholder": _val(DEFAULT_RHEOLOGY[k])}
+        if fit is not None:
+            row["value"] = _val(fit[k], fit[f"{k}_stderr"] if f"{k}_stderr" in fit else None)
+            row["notes"] = f"{fit.attrs.get('n_points')} strips of {fit.attrs.get('n_runs')} runs"
+        else:
+            row["notes"] = f"not fitted: the placeholder is used ({rheo['note']})"
+        T.rows.append(row)
     return T
 
 
