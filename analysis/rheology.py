@@ -98,8 +98,12 @@ def steady_flow_state(theta, rheology=None):
 def local_rheology(ds, shear_rate_method="central", d=None):
     r"""Per-strip inertial number, friction coefficient and packing fraction.
 
-    .. math:: I = \dot\gamma d/\sqrt{P/\rho_{mix}},\quad \mu = \sigma_{xy}/\sigma_{yy},\quad
+    .. math:: I = \dot\gamma d/\sqrt{P/\rho_{mix}},\quad \mu = -\sigma_{xy}/\sigma_{yy},\quad
               P = \sigma_{yy},\quad \rho_{mix} = \sum_j f_j m_j/(\pi d^3/6)
+
+    The Dataset's stress is compressive positive (docs/dataset.md): under a flow down +x the
+    shear stress on a horizontal plane is then negative, :math:`\sigma_{xy} = -\tan\theta\,P`
+    in a steady chute, hence the sign of mu.
 
     Returns
     -------
@@ -116,7 +120,7 @@ def local_rheology(ds, shear_rate_method="central", d=None):
     P = ds["stress_yy"]
     gdot = shear_rate(ds, method=shear_rate_method)
     I = gdot * dd / np.sqrt(P.where(P > 0) / rmix)
-    return xr.Dataset({"inertial_number": I, "friction_coefficient": ds["stress_xy"] / P,
+    return xr.Dataset({"inertial_number": I, "friction_coefficient": -ds["stress_xy"] / P,
                        "packing_fraction": total_packing_fraction(ds), "pressure": P})
 
 

@@ -173,7 +173,8 @@ def rheology_run(theta, rheology=None, height=30.0, noise_stress=0.01, noise_phi
                  n_windows=3, window=20.0, seed=0):
     r"""Steady monodisperse chute flow obeying :math:`\mu(I)`, :math:`\phi(I)`.
 
-    :math:`P = g\cos\theta\,\phi\rho_p (H - y)`, :math:`\sigma_{xy} = \tan\theta\,P`,
+    :math:`P = g\cos\theta\,\phi\rho_p (H - y)`, :math:`\sigma_{xy} = -\tan\theta\,P` (compressive
+    positive, as the runner's Dataset),
     :math:`\dot\gamma = I\sqrt{P/\rho_p}/d` integrated to
     :math:`v_x = \tfrac23 I\sqrt{g\cos\theta\,\phi}\,[H^{3/2} - (H-y)^{3/2}]`.
     Relative noise ``noise_stress`` on the stresses, absolute ``noise_phi`` on phi.
@@ -199,7 +200,8 @@ def rheology_run(theta, rheology=None, height=30.0, noise_stress=0.01, noise_phi
                        "synthetic monodisperse run",
                        {k: float(rheo[k]) for k in ("mu_s", "mu_2", "I0", "phi_c", "phi_slope")})
     syy = P[None, :] * (1 + noise_stress * rng.standard_normal((nt, ny)))
-    sxy = np.tan(th) * P[None, :] * (1 + noise_stress * rng.standard_normal((nt, ny)))
+    # compressive positive, as the runner writes it: sigma_xy = -tan(theta) P down +x
+    sxy = -np.tan(th) * P[None, :] * (1 + noise_stress * rng.standard_normal((nt, ny)))
     for name, val in (("stress_yy", syy), ("stress_xy", sxy), ("stress_xx", syy),
                       ("stress_zz", syy), ("stress_xz", 0 * syy), ("stress_yz", 0 * syy)):
         ds[name] = (("time", "y"), np.where(inside[None, :], val, 0.0), {"units": "m g / d^2"})

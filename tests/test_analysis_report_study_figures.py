@@ -174,3 +174,22 @@ def test_diffusional_samples_are_the_correction_itself():
     assert dif["scaled_segregation_velocity"].attrs["definition"] == "v_diff,i / shear_rate"
     with pytest.raises(ValueError, match="quantity"):
         sg.scaled_segregation_samples(w, quantity="drift")
+
+
+def test_friction_coefficient_of_a_committed_engine_run_is_tan_theta():
+    """On the engine's own Dataset (compressive-positive stress, flow down +x) the local
+    friction coefficient of a steady monodisperse chute is tan(theta) in the bulk, and I > 0."""
+    import os
+    import xarray as xr
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "results",
+                        "study_depth", "rheology", "mono_theta22", "profiles.nc")
+    if not os.path.exists(path):
+        pytest.skip("committed run results/study_depth/rheology/mono_theta22 not present")
+    with xr.open_dataset(path) as ds:
+        w = ds.isel(time=slice(-5, None)).mean("time", keep_attrs=True).load()
+    loc = rheology.local_rheology(w.expand_dims("time")).isel(time=0)
+    bulk = (loc["y"] >= 3) & (loc["pressure"] > 3.0)
+    mu = loc["friction_coefficient"].where(bulk)
+    assert int(bulk.sum()) >= 10
+    np.testing.assert_allclose(mu.dropna("y").values, np.tan(np.radians(22.0)), rtol=0.02)
+    assert float(loc["inertial_number"].where(bulk).min()) > 0
