@@ -146,6 +146,13 @@ def test_the_studys_figures_are_drawn_and_covered(built):
                  "vseg_heavy_by_composition_rho_3_theta_25_mixed.png"):
         assert name in figs, (name, sorted(figs))
     assert not doc["figure_failures"], doc["figure_failures"]
+    # the tagged control's windows are the rho = 3 mixed case's (its own relaxation is mixing)
+    mixed = next(r["tau"]["value"] for r in doc["tables"]["timescale"]["rows"]
+                 if r["group"] == "rho=3 f_L=0.5 theta=25 mixed" and r["species"] == "mixture")
+    assert abs(mixed - 270.0) < 10
+    assert (f"Fig. 6, rho=1 f_L=0.5 theta=25 tagged: no segregation time of its own; windows in "
+            f"units of the mixed case's tau = {mixed:.0f}") in " ".join(
+                doc["tables"]["quadratic"]["notes"])
     # Fig. S1's RMSD lines: each rho = 3 mixture with D = b shear_rate d^2 and both constant Ds
     s1 = [n for n in doc["tables"]["rmsd"]["notes"] if n.startswith("Fig. S1")]
     assert len(s1) == 4 and all("25 deg 50/50" in n and "29 deg 50/50" in n for n in s1)

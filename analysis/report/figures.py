@@ -355,7 +355,8 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
     # Fig. 6 and Fig. 8: single groups of the study's cases.
     ref_tau = {}
     for g in groups:
-        if g.binary and g.arrangement == "mixed" and _tau(g)[0] is not None:
+        if (g.binary and g.arrangement == "mixed" and g.ratio_value == 3.0
+                and _tau(g)[0] is not None):  # the study's Fig. 6 sets it beside rho = 3
             ref_tau[(g.theta, round(g.f_light, 6))] = _tau(g)
     fig6 = {_norm_case(c) for item in COVERAGE if item["item"] == "Fig. 6" for c in item["cases"]}
     fig8 = {_norm_case(c) for item in COVERAGE if item["item"] == "Fig. 8" for c in item["cases"]}
@@ -363,8 +364,16 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
         case = _case_of_group(g)
         if case in fig6 and g.steady is not None:
             tau, t0 = _tau(g)
-            if tau is None and (g.theta, round(g.f_light, 6)) in ref_tau:
+            equal = g.ratio_value == 1.0
+            if (equal or tau is None) and (g.theta, round(g.f_light, 6)) in ref_tau:
+                # identical particles tagged by height have no segregation time (their centres
+                # of mass relax by mixing): the windows are those of the rho = 3 mixed case of
+                # the same composition and angle, the case the study sets beside them
                 tau, t0 = ref_tau[(g.theta, round(g.f_light, 6))]
+                tables["quadratic"].notes.append(
+                    f"Fig. 6, {g.label}: no segregation time of its own; windows in units of "
+                    f"the mixed case's tau = {tau:.0f} (t0 = {t0:.0f}) at f_L = {g.f_light:g}, "
+                    f"theta = {g.theta:g}.")
             if tau is not None:
                 panels = []
                 for lo, hi in FIG6_WINDOWS:
