@@ -307,7 +307,7 @@ def _fig_rheology(plt, rheo):
         axes[0].plot(x, rh.friction_coefficient(x, rh_ds), ls, color="k", label=lab)
         axes[1].plot(x, rh.packing_fraction_of_inertial_number(x, rh_ds), ls, color="k",
                      label=lab)
-    axes[0].set_ylabel("mu = sigma_xy / sigma_yy")
+    axes[0].set_ylabel("mu = -sigma_xy / sigma_yy")
     axes[1].set_ylabel("phi")
     for ax in axes:
         ax.set_xlabel("I")
