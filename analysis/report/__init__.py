@@ -20,8 +20,12 @@ walks RESULTS_DIR recursively for run directories (a ``profiles.nc``, normally w
 
 Tables: segregation time scales (tau per species and mixture, t0); S_D against the observation
 time t_f = tau, 1.5 tau, 2 tau, 2.5 tau; C_D; quadratic parameters (A_LH, B_LH, A_HL, B_HL);
-mean diffusivity (and b); RMSD of the linear, quadratic and particle force-based predictions
-against the DEM steady profile.  A table whose inputs are missing still appears, with a
+mean diffusivity (and b); the rheology mu(I), phi(I) of the particle force-based model, fitted
+to the monodisperse runs found (>= 3 angles; else the placeholder, said so); RMSD of the linear,
+quadratic and particle force-based predictions against the DEM steady profile.  Figures: each
+table's, and the study's Figs 4 (S_D in four observation windows), 6 (diffusional velocity),
+8 (initial arrangements), 13 (ternary RMSD), 14 (heavy species per composition) and S1
+(constant diffusivity).  A table whose inputs are missing still appears, with a
 "not available: reason" row; runs that did not reach steady state contribute their last windows
 and are flagged.
 
