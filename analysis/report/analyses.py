@@ -409,6 +409,15 @@ def _dem_fractions(window: xr.Dataset, H: float) -> np.ndarray:
 
 
 
+def model_inputs(g: Group) -> Dict[str, Any]:
+    """What every continuum prediction of a group shares: its densities, the DEM's
+    depth-averaged composition below H, H, the grid, its b and species names."""
+    H = g.steady["height"]
+    return dict(densities=g.densities, fractions=_dem_fractions(g.steady["window"], H),
+                height=H, points=4 * int(H) + 1, b=g.b_used, species=g.species)
+
+
+
 def _linear_parameter(g: Group, cd: Dict, sd: Dict, opts: Options):
     """Linear-model parameter for group g, its source, and whether g's data were in the fit.
 
@@ -601,9 +610,7 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
             for m in continuum.MODELS:
                 res["reason"][m] = f"no flowing layer in the steady windows (H = {H})"
             continue
-        fT = _dem_fractions(st["window"], H)
-        kw = dict(densities=g.densities, fractions=fT, height=H, points=4 * int(H) + 1,
-                  b=g.b_used, species=g.species)
+        kw = model_inputs(g)
         jobs = {}
         lin_kw, src, label = (None, None, None)
         if g.binary and float(g.ratio) != 1.0:

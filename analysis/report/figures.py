@@ -9,6 +9,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .. import compare, continuum
+from .. import segregation as sg
 from .published import COVERAGE, STUDY_B, _pub_sd
 from .discovery import Group, _family_label, _reason, _scope, _slug
 from .analyses import _family_sd
@@ -171,11 +172,6 @@ FIG4_WINDOWS = ((0.5, 1.0), (1.5, 2.0), (2.5, 3.0), (3.5, 4.0))
 FIG6_WINDOWS = ((0.0, 2.0), (2.0, 4.0))
 
 
-def _binned(samples, width):
-    from .. import segregation as sg
-    return sg.bin_by_concentration(samples, width=width)
-
-
 def _fig_windows(plt, figs, fits_by_window, title):
     fig, axes = plt.subplots(2, 2, figsize=(9, 7), sharex=True, sharey=True,
                              constrained_layout=True)
@@ -201,7 +197,7 @@ def _fig_velocity_pair(plt, panels, g, width):
             for k, (s, mk) in enumerate(zip(g.species, ("o", "s", "D"))):
                 color = f"C{k}"  # one colour per species: open v_seg, filled v_diff
                 for smp, fill, what in ((seg, "none", "v_seg"), (diff, color, "v_diff")):
-                    b = _binned(smp, width).sel(species=s)
+                    b = sg.bin_by_concentration(smp, width=width).sel(species=s)
                     ax.errorbar(b["concentration_other_mean"], b["scaled_segregation_velocity"],
                                 yerr=b["scaled_segregation_velocity_stderr"], fmt=mk, ms=4,
                                 color=color, mfc=fill, label=f"{s} {what}/shear_rate")
@@ -321,7 +317,7 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
     diffusional velocity (Fig. 6), the initial arrangements (Fig. 8), the ternary RMSD
     (Fig. 13), the heavy species per composition (Fig. 14), constant diffusivity (Fig. S1) and
     the rheology fit."""
-    from .analyses import _fit_linear, _samples, _tau, _window, _dem_fractions
+    from .analyses import _fit_linear, _samples, _tau, _window, model_inputs
     figs, width = F.figures, opts.bin_width
     notes_rmsd = tables["rmsd"].notes
 
@@ -447,9 +443,8 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
                 continue
             base = r["predictions"]["particle-force"]
             H = g.steady["height"]
-            kw = dict(densities=g.densities, fractions=_dem_fractions(g.steady["window"], H),
-                      height=H, points=4 * int(H) + 1, b=g.b_used, species=g.species,
-                      theta=g.theta, drag=float(base.attrs["drag"]), rheology=rheo["rheology"])
+            kw = dict(model_inputs(g), theta=g.theta, drag=float(base.attrs["drag"]),
+                      rheology=rheo["rheology"])
             rm = lambda p: float(compare.rmsd(p, g.steady["window"], height=H)
                                  .sel(species=g.light))
             preds = {f"D = b shear_rate d^2 (RMSD {rm(base):.3f})": (base, "-")}
