@@ -42,9 +42,13 @@ def test_walkthrough_notebook_executes(tmp_path):
 
 @pytest.mark.slow
 def test_report_from_datasets_notebook_rebuilds_table_1(tmp_path):
-    """The committed-data notebook rebuilds Table 1 from the Datasets within the fit's
-    convergence tolerance (its own assert) and draws the centre-of-mass figure."""
+    """The committed-data notebook rebuilds Table 1 of the study-depth report from the
+    Datasets, replicate cases as window-by-window ensemble means with their replicate spread,
+    within the fit's convergence tolerance (its own assert) and draws the centre-of-mass
+    figure."""
     outputs, errors = _execute("report_from_datasets.ipynb")
     assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
-    assert "largest relative difference from the report" in _stream_text(outputs)
+    text = _stream_text(outputs)
+    assert "largest relative difference from the report: tau" in text
+    assert "replicate spread" in text
     assert any("image/png" in o.get("data", {}) for o in outputs)
