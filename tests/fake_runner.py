@@ -5,7 +5,9 @@ take seconds.
 
 What each run does comes from ``<root>/fake_plan.json`` (root = the parent of the run's output
 directory): ``{"default": {...}, "runs": {NAME: {...}}}`` with keys
-  steps (int, 3), sleep (s per step, 0.05),
+  steps (int, 3; or "duration": one step per sampling window of time.duration, so a longer
+  duration means more steps), sleep (s per step, 0.05),
+  steady_at (int: stop there as steady, as time.stop_at_steady does; status steady_state_time),
   fail (str: fail with this error at step fail_at, default 1),
   kill_parent (true: SIGKILL the parent process, e.g. a Dask worker, after checkpointing step
   kill_at, default 2, on the first attempt only).
@@ -58,7 +60,11 @@ def main(argv=None) -> int:
         plan = {}
     p = dict(plan.get("default", {}))
     p.update(plan.get("runs", {}).get(name, {}))
-    steps, sleep = int(p.get("steps", 3)), float(p.get("sleep", 0.05))
+    steps = p.get("steps", 3)
+    steps = (int(round(cfg.time.duration / cfg.sampling.window)) if steps == "duration"
+             else int(steps))
+    sleep = float(p.get("sleep", 0.05))
+    steady_at = p.get("steady_at")
     os.makedirs(d, exist_ok=True)
     checkpoint = os.path.join(d, "checkpoint.npz")  # JSON inside; only the name matters
 
@@ -74,7 +80,11 @@ def main(argv=None) -> int:
     t0 = time.time()
     _status(d, "running", wall_time=0.0, step=step, steps=steps)
     print(f"fake run {name}: start at step {step} of {steps}", flush=True)
+    steady_time = None
     while step < steps:
+        if steady_at is not None and step >= int(steady_at):
+            steady_time = step * cfg.sampling.window
+            break
         time.sleep(sleep)
         step += 1
         if p.get("fail") and step >= int(p.get("fail_at", 1)):
@@ -89,7 +99,8 @@ def main(argv=None) -> int:
             time.sleep(30)  # the kernel's parent-death signal ends us
     with open(os.path.join(d, "profiles.nc"), "wb") as fh:
         fh.write(b"fake")
-    _status(d, "finished", wall_time=time.time() - t0, step=step, steps=steps)
+    _status(d, "finished", wall_time=time.time() - t0, step=step, steps=steps,
+            steady_state_time=steady_time)
     return 0
 
 

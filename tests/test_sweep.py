@@ -493,3 +493,53 @@ def test_dry_run_shows_each_runs_progress_and_whether_it_runs_now(tmp_path, caps
         fcntl.flock(fh, fcntl.LOCK_EX)
         assert "running now" in lines()["theta25"]
     assert "running now" not in lines()["theta25"]
+
+
+def test_a_longer_duration_extends_runs_that_ran_to_it_and_nothing_else(tmp_path, capsys):
+    """time.duration is the one change a run survives: a finished run that ran to its old
+    duration continues from its final checkpoint to the new one; a run that stopped at its
+    steady state stays finished; a shorter duration, or a run to extend whose checkpoint is
+    gone, is refused before anything runs."""
+    body = THREE.replace("product = {\"scene.theta\" = [20.0, 25.0, 29.0]}",
+                         "product = {\"scene.theta\" = [20.0, 25.0]}")
+    body = body.replace("time = {settle_time = 0.05, duration = 0.1}",
+                        "time = {settle_time = 0.05, duration = 0.1, stop_at_steady = true}")
+    plan = {"default": {"steps": "duration", "sleep": 0.01},
+            "runs": {"theta25": {"steady_at": 1}}}
+    path, root = _write_sweep(tmp_path, body, plan=plan)
+    p = _cli(path, executor="pool")
+    assert p.returncode == 0, p.stderr
+    assert _starts(root, "theta20")[-1]["step"] == 0 and _step(root, "theta20") == 2
+
+    longer = path.replace(".toml", "_longer.toml")
+    with open(path) as src, open(longer, "w") as dst:
+        dst.write(src.read().replace("duration = 0.1", "duration = 0.2"))
+    assert sw.main([longer, "--dry-run"]) == 0
+    out = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()}
+    assert "[extend]" in out["theta20"] and "[finished]" in out["theta25"]
+    assert out["1"] == "1 finished, 0 to resume, 1 to extend, 0 new"
+
+    p = _cli(longer, executor="pool")
+    assert p.returncode == 0, p.stderr
+    starts = _starts(root, "theta20")
+    assert len(starts) == 2 and starts[-1]["resume"] and starts[-1]["step"] == 2
+    assert _step(root, "theta20") == 4  # two more windows: 0.2 / 0.05
+    assert load_config(str(root / "theta20" / "config.toml")).time.duration == 0.2
+    assert len(_starts(root, "theta25")) == 1  # steady at its first window: not run again
+    assert all(e["status"] == "finished" for e in _index(root).values())
+    p = _cli(longer, executor="pool")
+    assert p.returncode == 0 and "all finished already" in p.stdout
+    assert len(_starts(root, "theta20")) == 2
+
+    # shorter than what ran: refused
+    with open(path) as src, open(path.replace(".toml", "_short.toml"), "w") as dst:
+        dst.write(src.read().replace("duration = 0.1", "duration = 0.05"))
+    p = _cli(path.replace(".toml", "_short.toml"), executor="pool")
+    assert p.returncode == 2 and "extended, not shortened" in p.stderr
+    # longer again, but the final checkpoint is gone: nothing to continue from
+    os.remove(root / "theta20" / "checkpoint.npz")
+    with open(path) as src, open(path.replace(".toml", "_longest.toml"), "w") as dst:
+        dst.write(src.read().replace("duration = 0.1", "duration = 0.3"))
+    p = _cli(path.replace(".toml", "_longest.toml"), executor="pool")
+    assert p.returncode == 2 and "no checkpoint to continue from" in p.stderr
+    assert len(_starts(root, "theta20")) == 2

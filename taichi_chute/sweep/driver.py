@@ -23,6 +23,10 @@ MAX_UNSTARTED_LOSSES = 5
 # Not part of what a run computes: where it writes (a moved root), how loud it is, and how many
 # threads it had (--threads-per-run may change between invocations).
 _IGNORED_IN_DIFF = ("output.directory", "output.quiet", "engine.threads")
+# What a run may change and still continue from its checkpoint bit for bit: a longer duration
+# (a slow case that would stop at its old cap before its steady state), as the runner's own
+# ``--resume --set time.duration=...`` does.
+_EXTENDABLE = ("time.duration",)
 
 
 def _flat_config(cfg: Config) -> Dict[str, Any]:
@@ -49,9 +53,15 @@ def changed_keys(old: Config, new: Config) -> List[str]:
 
 
 def plan(sweep: Sweep) -> Dict[str, str]:
-    """name -> "finished" | "resume" | "new". Refuses runs whose directory already holds
-    results of a different config: skipping or resuming those would file wrong results
-    under this run's name."""
+    """name -> "finished" | "resume" | "extend" | "new". Refuses runs whose directory already
+    holds results of a different config: skipping or resuming those would file wrong results
+    under this run's name.
+
+    The one change a run survives is a longer ``time.duration``: an unfinished run resumes
+    towards the new duration, and a finished one that ran to its old duration (it did not stop
+    at a steady state) is "extend": it continues from its final checkpoint. A run that stopped
+    at its steady state stays finished; a shorter duration, or a run to extend without its
+    checkpoint, is refused like any other change."""
     from ..config import load_config
 
     out = {}
@@ -59,17 +69,33 @@ def plan(sweep: Sweep) -> Dict[str, str]:
     for r in sweep.runs:
         st = read_status(r.directory)
         inp = os.path.join(r.directory, INPUT_NAME)
-        if os.path.exists(inp) and (st is not None or
-                                    os.path.exists(run_paths(r.directory).checkpoint)):
+        has_checkpoint = os.path.exists(run_paths(r.directory).checkpoint)
+        longer = False
+        if os.path.exists(inp) and (st is not None or has_checkpoint):
             try:
-                diff = changed_keys(load_config(inp), r.config)
+                old = load_config(inp)
+                diff = changed_keys(old, r.config)
             except ConfigError:
-                diff = ["(unreadable " + INPUT_NAME + ")"]
+                old, diff = None, ["(unreadable " + INPUT_NAME + ")"]
+            if diff and set(diff) <= set(_EXTENDABLE):
+                was, now = float(old.time.duration), float(r.config.time.duration)
+                if now < was:
+                    stale.append(f"{r.name} (time.duration {was:g} -> {now:g}: a run can be "
+                                 "extended, not shortened)")
+                longer, diff = now > was, []
             if diff:
                 stale.append(f"{r.name} ({', '.join(diff[:4])}{', ...' if len(diff) > 4 else ''})")
-        if st and st.get("state") == "finished":
+        finished = bool(st and st.get("state") == "finished")
+        if finished and longer and not (st.get("steady_state_time") is not None
+                                        and old.time.stop_at_steady):
+            if not has_checkpoint:
+                stale.append(f"{r.name} (time.duration {old.time.duration:g} -> "
+                             f"{r.config.time.duration:g}: it ran to its old duration and has "
+                             "no checkpoint to continue from)")
+            out[r.name] = "extend"
+        elif finished:
             out[r.name] = "finished"
-        elif os.path.exists(run_paths(r.directory).checkpoint):
+        elif has_checkpoint:
             out[r.name] = "resume"
         else:
             out[r.name] = "new"
@@ -134,10 +160,12 @@ def print_grid(sweep: Sweep, states: Mapping[str, str], out=None) -> None:
         progress = run_progress(r, state) if state != "new" else ""
         print(f"{r.name:<{width}}  [{state}]  {params}" + (f"  ({progress})" if progress else ""),
               file=out)
-    counts = {k: sum(v == k for v in states.values()) for k in ("finished", "resume", "new")}
-    if counts["finished"] or counts["resume"]:
-        print(f"{counts['finished']} finished, {counts['resume']} to resume, {counts['new']} new",
-              file=out)
+    counts = {k: sum(v == k for v in states.values())
+              for k in ("finished", "resume", "extend", "new")}
+    if counts["finished"] or counts["resume"] or counts["extend"]:
+        extend = f", {counts['extend']} to extend" if counts["extend"] else ""
+        print(f"{counts['finished']} finished, {counts['resume']} to resume{extend}, "
+              f"{counts['new']} new", file=out)
 
 
 def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = None,
@@ -191,7 +219,8 @@ def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[s
         e = index.runs[r.name]
         task = {"name": r.name, "directory": r.directory,
                 "config": os.path.join(r.directory, INPUT_NAME), "runner": runner,
-                "attempt": e["attempts"], "env": env, "token": uuid.uuid4().hex}
+                "attempt": e["attempts"], "env": env, "token": uuid.uuid4().hex,
+                "extend": states[r.name] == "extend"}
         futures[executor.submit(run_one, task)] = (r, task["token"])
 
     def started(r: RunSpec, token: str) -> bool:

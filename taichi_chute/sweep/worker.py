@@ -74,6 +74,18 @@ def _mtime(path: str) -> Optional[int]:
         return None
 
 
+def _extended(status: Dict[str, Any], task: Dict[str, Any]) -> bool:
+    """Did the finished run already run under the task's (longer) duration? Its config.toml is
+    the config of its last invocation."""
+    from ..config import ConfigError, load_config
+    try:
+        ran = load_config(run_paths(task["directory"]).config)
+        want = load_config(task["config"])
+    except (ConfigError, OSError):
+        return False
+    return float(ran.time.duration) >= float(want.time.duration)
+
+
 def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
     """Run one config to completion (or failure) in a subprocess; returns a plain dict.
 
@@ -99,7 +111,11 @@ def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
         if task.get("token"):
             write_text_atomic(os.path.join(d, ATTEMPT_NAME), task["token"])
         status = read_status(d)
-        if status and status.get("state") == "finished":
+        # an extended run is finished at its old duration: it continues from that checkpoint
+        # (once it has been extended its status no longer says finished at the old time)
+        extending = task.get("extend") and os.path.exists(paths.checkpoint) and not (
+            status and status.get("state") == "finished" and _extended(status, task))
+        if status and status.get("state") == "finished" and not extending:
             res.update(skipped=True, returncode=0, status=status,
                        wall_time=status.get("wall_time"))
             return res
