@@ -543,3 +543,33 @@ def test_a_longer_duration_extends_runs_that_ran_to_it_and_nothing_else(tmp_path
     p = _cli(path.replace(".toml", "_longest.toml"), executor="pool")
     assert p.returncode == 2 and "no checkpoint to continue from" in p.stderr
     assert len(_starts(root, "theta20")) == 2
+
+
+def test_lifting_the_steady_state_stop_extends_a_run_that_stopped_there(tmp_path, capsys):
+    """time.stop_at_steady true -> false carries a run that stopped at its steady state on to
+    its duration from its final checkpoint; imposing the stop on a run that went past it is
+    refused."""
+    body = THREE.replace("product = {\"scene.theta\" = [20.0, 25.0, 29.0]}",
+                         "product = {\"scene.theta\" = [25.0]}")
+    body = body.replace("time = {settle_time = 0.05, duration = 0.1}",
+                        "time = {settle_time = 0.05, duration = 0.2, stop_at_steady = true}")
+    plan = {"default": {"steps": "duration", "sleep": 0.01, "steady_at": 1}}
+    path, root = _write_sweep(tmp_path, body, plan=plan)
+    assert _cli(path, executor="pool").returncode == 0
+    assert _step(root, "theta25") == 1  # stopped at its steady state
+    lifted = path.replace(".toml", "_lifted.toml")
+    with open(path) as src, open(lifted, "w") as dst:
+        dst.write(src.read().replace("stop_at_steady = true", "stop_at_steady = false"))
+    (root / "fake_plan.json").write_text(json.dumps({"default": {"steps": "duration",
+                                                                 "sleep": 0.01}}))
+    assert sw.main([lifted, "--dry-run"]) == 0
+    assert "[extend]" in capsys.readouterr().out
+    p = _cli(lifted, executor="pool")
+    assert p.returncode == 0, p.stderr
+    assert _starts(root, "theta25")[-1] == {**_starts(root, "theta25")[-1], "resume": True,
+                                            "step": 1}
+    assert _step(root, "theta25") == 4  # on to its duration: 0.2 / 0.05 windows
+    assert not load_config(str(root / "theta25" / "config.toml")).time.stop_at_steady
+    assert "all finished already" in _cli(lifted, executor="pool").stdout
+    p = _cli(path, executor="pool")  # the stop again, on a run that went past it
+    assert p.returncode == 2 and "lifted, not imposed" in p.stderr

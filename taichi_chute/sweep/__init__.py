@@ -30,9 +30,10 @@ starts.
 
 Runs whose status.json says finished are skipped; interrupted ones (killed, failed, worker lost)
 continue from their checkpoint via ``--resume``. A root that holds results of another config is
-refused, with one exception: a longer ``time.duration`` (a slow case that needs more time)
-resumes unfinished runs towards it and continues finished ones that ran to their old duration
-from their final checkpoint ("extend"); runs that stopped at a steady state stay finished.
+refused, with two exceptions: a longer ``time.duration`` (a slow case that needs more time) and
+a lifted ``time.stop_at_steady`` resume unfinished runs under the new config and continue
+finished ones that the new config carries further from their final checkpoint ("extend"); runs
+that stopped at a steady state that still stops them stay finished.
 ``ROOT/index.json`` and ``ROOT/index.csv`` list
 every run (parameters, output file, status, wall time, attempts, error) and are rewritten
 atomically as runs complete. Exit status: 0 when every run finished, 1 when some failed, 2 on a

@@ -23,10 +23,11 @@ MAX_UNSTARTED_LOSSES = 5
 # Not part of what a run computes: where it writes (a moved root), how loud it is, and how many
 # threads it had (--threads-per-run may change between invocations).
 _IGNORED_IN_DIFF = ("output.directory", "output.quiet", "engine.threads")
-# What a run may change and still continue from its checkpoint bit for bit: a longer duration
-# (a slow case that would stop at its old cap before its steady state), as the runner's own
-# ``--resume --set time.duration=...`` does.
-_EXTENDABLE = ("time.duration",)
+# What a run may change and still continue from its checkpoint bit for bit, as the runner's own
+# ``--resume --set time.duration=...`` does: a longer duration (a slow case that would stop at
+# its old cap before its steady state) and lifting the steady-state stop (a case whose analysis
+# needs a fixed span, e.g. windows in units of another case's segregation time).
+_EXTENDABLE = ("time.duration", "time.stop_at_steady")
 
 
 def _flat_config(cfg: Config) -> Dict[str, Any]:
@@ -57,11 +58,13 @@ def plan(sweep: Sweep) -> Dict[str, str]:
     holds results of a different config: skipping or resuming those would file wrong results
     under this run's name.
 
-    The one change a run survives is a longer ``time.duration``: an unfinished run resumes
-    towards the new duration, and a finished one that ran to its old duration (it did not stop
-    at a steady state) is "extend": it continues from its final checkpoint. A run that stopped
-    at its steady state stays finished; a shorter duration, or a run to extend without its
-    checkpoint, is refused like any other change."""
+    The changes a run survives are a longer ``time.duration`` and lifting
+    ``time.stop_at_steady``: an unfinished run resumes under the new config, and a finished one
+    that the new config would have carried further (it ran to its old duration, or it stopped
+    at a steady state that no longer stops it) is "extend": it continues from its final
+    checkpoint. A run that stopped at its steady state under a config that still stops there
+    stays finished. A shorter duration, imposing the steady-state stop, or a run to extend
+    without its checkpoint is refused like any other change."""
     from ..config import load_config
 
     out = {}
@@ -79,19 +82,26 @@ def plan(sweep: Sweep) -> Dict[str, str]:
                 old, diff = None, ["(unreadable " + INPUT_NAME + ")"]
             if diff and set(diff) <= set(_EXTENDABLE):
                 was, now = float(old.time.duration), float(r.config.time.duration)
+                new_stop = bool(r.config.time.stop_at_steady)
                 if now < was:
                     stale.append(f"{r.name} (time.duration {was:g} -> {now:g}: a run can be "
                                  "extended, not shortened)")
-                longer, diff = now > was, []
+                elif new_stop and not old.time.stop_at_steady:
+                    stale.append(f"{r.name} (time.stop_at_steady false -> true: the steady-state "
+                                 "stop can be lifted, not imposed on a run that went past it)")
+                diff = []
+                stopped = bool(st and st.get("steady_state_time") is not None
+                               and old.time.stop_at_steady)
+                # would the new config have carried this run past where it ended?
+                longer = (now > was) if not stopped else not new_stop
             if diff:
                 stale.append(f"{r.name} ({', '.join(diff[:4])}{', ...' if len(diff) > 4 else ''})")
         finished = bool(st and st.get("state") == "finished")
-        if finished and longer and not (st.get("steady_state_time") is not None
-                                        and old.time.stop_at_steady):
+        if finished and longer:
             if not has_checkpoint:
-                stale.append(f"{r.name} (time.duration {old.time.duration:g} -> "
-                             f"{r.config.time.duration:g}: it ran to its old duration and has "
-                             "no checkpoint to continue from)")
+                stale.append(f"{r.name} ({', '.join(changed_keys(old, r.config))}: the new "
+                             "config carries it further, and it has no checkpoint to continue "
+                             "from)")
             out[r.name] = "extend"
         elif finished:
             out[r.name] = "finished"

@@ -75,15 +75,16 @@ def _mtime(path: str) -> Optional[int]:
 
 
 def _extended(status: Dict[str, Any], task: Dict[str, Any]) -> bool:
-    """Did the finished run already run under the task's (longer) duration? Its config.toml is
-    the config of its last invocation."""
+    """Did the finished run already run under the task's config (its longer duration, its lifted
+    steady-state stop)? Its config.toml is the config of its last invocation."""
     from ..config import ConfigError, load_config
     try:
         ran = load_config(run_paths(task["directory"]).config)
         want = load_config(task["config"])
     except (ConfigError, OSError):
         return False
-    return float(ran.time.duration) >= float(want.time.duration)
+    return (float(ran.time.duration) >= float(want.time.duration)
+            and bool(ran.time.stop_at_steady) == bool(want.time.stop_at_steady))
 
 
 def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
