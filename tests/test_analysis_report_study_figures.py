@@ -59,11 +59,12 @@ def _write(root, name, ds, species, theta, arrangement, seed, status):
     return d
 
 
-def _binary(root, name, rho, fL, tau, theta=25.0, arrangement="mixed", seed=0):
+def _binary(root, name, rho, fL, tau, theta=25.0, arrangement="mixed", seed=0, t_end=None):
     names = ("lower", "upper") if arrangement == "tagged" else ("light", "heavy")
     ds = synthetic.segregating_run(densities=(1.0, rho), fractions=(fL, 1 - fL),
                                    segregation_length=0.021 * np.log(rho), tau=tau, t0=T0,
-                                   t_end=T0 + 5 * tau, theta=theta, seed=seed, names=list(names))
+                                   t_end=T0 + 5 * tau if t_end is None else t_end, theta=theta,
+                                   seed=seed, names=list(names))
     _write(root, name, ds, [(names[0], 1.0, fL), (names[1], rho, round(1 - fL, 6))], theta,
            arrangement, seed, {"state": "finished", "wall_time": 10.0,
                                "steady_state_time": T0 + 4 * tau, "flow_regime": "steady"})
@@ -83,10 +84,12 @@ def built(tmp_path_factory):
     for k, (fL, tau) in enumerate(((0.2, 330.0), (0.5, 270.0), (0.8, 190.0))):
         _binary(root, f"rho3_fL{fL:g}_theta25", 3.0, fL, tau, seed=k)
     _binary(root, "rho3_fL0.5_theta29", 3.0, 0.5, 200.0, theta=29.0, seed=5)
-    _binary(root, "rho3_fL0.5_theta25_heavy_near_base", 3.0, 0.5, 270.0,
-            arrangement="heavy_near_base", seed=6)
-    _binary(root, "rho3_fL0.5_theta25_light_near_base", 3.0, 0.5, 270.0,
-            arrangement="light_near_base", seed=7)
+    # the other starts relax on their own time scales (heavy near the base hardly moves), but
+    # the study counts their windows in the mixed case's tau (270)
+    _binary(root, "rho3_fL0.5_theta25_heavy_near_base", 3.0, 0.5, 90.0,
+            arrangement="heavy_near_base", seed=6, t_end=T0 + 5 * 270.0)
+    _binary(root, "rho3_fL0.5_theta25_light_near_base", 3.0, 0.5, 400.0,
+            arrangement="light_near_base", seed=7, t_end=T0 + 5 * 270.0)
     _binary(root, "tagged_fL0.5_theta25", 1.0, 0.5, 270.0, arrangement="tagged", seed=8)
     for k, th in enumerate(MONO_ANGLES):
         _mono(root / "rheology", th, seed=20 + k)
@@ -153,6 +156,22 @@ def test_the_studys_figures_are_drawn_and_covered(built):
     assert (f"Fig. 6, rho=1 f_L=0.5 theta=25 tagged: no segregation time of its own; windows in "
             f"units of the mixed case's tau = {mixed:.0f}") in " ".join(
                 doc["tables"]["quadratic"]["notes"])
+    # the heavy- and light-near-base starts: their own tau in Table 1, the mixed case's for
+    # every window (Figs 6, 8, their S_D and quadratic rows, their steady state)
+    own = {r["group"]: r["tau"]["value"] for r in doc["tables"]["timescale"]["rows"]
+           if r["species"] == "mixture" and r["tau"]}
+    assert abs(own["rho=3 f_L=0.5 theta=25 heavy_near_base"] - 90.0) < 10
+    assert abs(own["rho=3 f_L=0.5 theta=25 light_near_base"] - 400.0) < 20
+    notes = {g["label"]: " ".join(g["notes"]) for g in doc["groups"]}
+    for start in ("heavy_near_base", "light_near_base"):
+        label = f"rho=3 f_L=0.5 theta=25 {start}"
+        assert (f"windows in units of the mixed case's tau = {mixed:.0f} "
+                "(t0 = ") in notes[label], notes[label]
+        assert (f"Fig. 6, {label}: the study's windows for this start; windows in units of the "
+                f"mixed case's tau = {mixed:.0f}") in " ".join(doc["tables"]["quadratic"]["notes"]) \
+            or start == "light_near_base"  # Fig. 6 shows heavy near the base only
+        st = next(g for g in doc["groups"] if g["label"] == label)
+        assert st["steady_windows"][0] >= T0 + 3 * mixed - 20  # steady after 3 mixed taus
     # Fig. S1's RMSD lines: each rho = 3 mixture with D = b shear_rate d^2 and both constant Ds
     s1 = [n for n in doc["tables"]["rmsd"]["notes"] if n.startswith("Fig. S1")]
     assert len(s1) == 4 and all("25 deg 50/50" in n and "29 deg 50/50" in n for n in s1)

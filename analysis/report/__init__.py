@@ -36,7 +36,11 @@ the diffusional correction leaves out strips with fewer than 2 particles of the 
 (``--min-particles``); the centre-of-mass fits start when the bed's dilation is 95 % done
 (``--dilation sinking-maximum``: at the maximum of the sinking species); the empirical laws
 predict each composition from fits that leave that composition out (``--in-sample``: fitted on
-all), and every prediction is labelled in-sample or out-of-sample.
+all), and every prediction is labelled in-sample or out-of-sample.  Observation windows are in
+units of each group's own tau, except for the heavy- and light-near-base starts and the tagged
+identical particles: their windows (and steady state) count in the tau of the well-mixed case
+of the same mixture (rho = 3 for the tagged control), as the study sets them beside it; their
+own centre-of-mass fits stay in Table 1.
 
 Modules: ``published`` (the study's values), ``discovery`` (run directories and groups),
 ``analyses``, ``tables``, ``figures``, ``rendering`` (report.md, tables.json, the command line),

@@ -51,10 +51,47 @@ class Options:
 
 
 def _tau(group: Group) -> Tuple[Optional[float], Optional[float]]:
-    """(mixture tau, dilation time t0) of a group, or (None, None)."""
+    """(tau, dilation time t0) that count a group's observation windows: its own mixture fit,
+    or the mixed case's for the starts that the study measures in those units (see
+    :func:`assign_reference_windows`); (None, None) when there is neither."""
+    if group.window_tau is not None:
+        return group.window_tau
     if group.tau_fit is None:
         return None, None
     return float(group.tau_fit["tau_mixture"]), float(group.t0[0])
+
+
+#: Starts whose observation windows (t0..2 tau, 2..4 tau) the study counts in the segregation
+#: time of the well-mixed start of the same mixture: heavy near the base starts close to its
+#: segregated state (its own centre-of-mass relaxation is short and small), light near the base
+#: inverts, and the study sets both beside the mixed case in the same windows.
+REFERENCE_WINDOW_STARTS = ("heavy_near_base", "light_near_base")
+
+
+def assign_reference_windows(groups: List[Group]) -> None:
+    """Give the heavy- and light-near-base starts, and identical particles tagged by height
+    (whose centres of mass relax by mixing, not segregation), the (tau, t0) of the well-mixed
+    binary case at the same angle and composition: of the same density ratio, and for the
+    identical particles of rho = 3, the case the study sets beside them. Their own
+    centre-of-mass fits stay in Table 1. Call after :func:`analyse_timescale` of every group."""
+    mixed = {}
+    for g in groups:
+        if g.binary and g.arrangement == "mixed" and g.tau_fit is not None:
+            mixed[(g.ratio_value, g.theta, round(g.f_light, 6))] = g
+    for g in groups:
+        equal = g.binary and g.ratio_value == 1.0
+        if not g.binary or not (equal or g.arrangement in REFERENCE_WINDOW_STARTS):
+            continue
+        ref = mixed.get((3.0 if equal else g.ratio_value, g.theta, round(g.f_light, 6)))
+        if ref is None:
+            if not equal:
+                g.notes.append("no well-mixed case of this mixture: windows in units of its own "
+                               "tau")
+            continue
+        g.window_tau, g.window_source = _tau(ref), ref.label
+        tau, t0 = g.window_tau
+        g.notes.append(f"windows in units of the mixed case's tau = {tau:.0f} (t0 = {t0:.0f}; "
+                       f"{ref.label})")
 
 
 
@@ -309,10 +346,10 @@ def analyse_segregation_length(groups: List[Group], width: float,
             for tf in T_F:
                 samples, used, notes, why = [], [], [], None
                 for g in unit:
-                    if g.tau_fit is None:
+                    tau, t0 = _tau(g)
+                    if tau is None:
                         why = f"{g.label}: no tau ({g.tau_reason})"
                         break
-                    tau, t0 = _tau(g)
                     if tf * tau <= t0:
                         # Times count from the tilt, as in the study: a dilation that outlasts
                         # t_f tau (a fast-segregating mixture on a steep slope) leaves no window.
@@ -401,7 +438,7 @@ def analyse_quadratic(groups: List[Group], width: float, opts: Optional[Options]
             samples, notes, why = [], [], None
             notes_by: Dict[str, List[str]] = {}
             for g in unit:
-                if g.tau_fit is None:
+                if _tau(g)[0] is None:
                     why = f"{g.label}: no tau ({g.tau_reason})"
                     break
                 try:

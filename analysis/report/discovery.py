@@ -65,6 +65,10 @@ class Group:
     diffusion: Optional[Dict[str, Any]] = None  # D_avg and the measured b
     b_used: float = STUDY_B
     b_source: str = "study"
+    # (tau, t0) of the case whose segregation time counts this group's observation windows,
+    # when it is not its own (analyses.assign_reference_windows), and that case's label
+    window_tau: Optional[Tuple[float, float]] = None
+    window_source: str = ""
 
     @property
     def species(self) -> List[str]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import compare, continuum
 from .. import segregation as sg
-from .published import COVERAGE, STUDY_B, _pub_sd
+from .published import COVERAGE, QUADRATIC_WINDOW, STUDY_B, _pub_sd
 from .discovery import Group, _family_label, _reason, _scope, _slug
 from .analyses import _family_sd
 from .tables import Table
@@ -210,11 +210,12 @@ def _fig_velocity_pair(plt, panels, g, width):
     return fig
 
 
-def _fig_initial(plt, figs, g, r):
-    """Fig. 8: the initial arrangement (first window's profile, for the study's snapshot) and
-    the scaled segregation velocity without the diffusional correction (t0 <= t <= 2 tau)."""
+def _fig_initial(plt, figs, g, r, q, tau):
+    """Fig. 8: the initial arrangement (first window's profile, for the study's snapshot), the
+    scaled segregation velocity without the diffusional correction (t0 <= t <= 2 tau, linear
+    fit) and with it (2 tau <= t <= 4 tau, quadratic fit ``q``)."""
     from ..profiles import concentration, total_packing_fraction
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
     first = g.ds.isel(time=0)
     f = concentration(first).where(total_packing_fraction(first) > 0.1)
     for s in g.species:
@@ -225,7 +226,13 @@ def _fig_initial(plt, figs, g, r):
     axes[0].legend(fontsize=7)
     figs.plot_scaled_segregation_velocity(r["samples"], r["binned"], r["fit"], ax=axes[1],
                                           raw=False)
-    axes[1].set_title("t0 <= t <= 2 tau, v_seg = v_i - v_mix", fontsize=8)
+    axes[1].set_title(f"t0 <= t <= 2 tau (tau = {tau:.0f}), v_seg = v_i - v_mix", fontsize=8)
+    if q is None:
+        axes[2].text(0.5, 0.5, "record too short", ha="center", transform=axes[2].transAxes)
+    else:
+        figs.plot_scaled_segregation_velocity(q["samples"], q["binned"], q["fit"], ax=axes[2],
+                                              raw=False)
+    axes[2].set_title("2 tau <= t <= 4 tau, diffusional correction, quadratic fit", fontsize=8)
     return fig
 
 
@@ -317,7 +324,7 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
     diffusional velocity (Fig. 6), the initial arrangements (Fig. 8), the ternary RMSD
     (Fig. 13), the heavy species per composition (Fig. 14), constant diffusivity (Fig. S1) and
     the rheology fit."""
-    from .analyses import _fit_linear, _samples, _tau, _window, model_inputs
+    from .analyses import _fit_linear, _fit_quad, _samples, _tau, _window, model_inputs
     figs, width = F.figures, opts.bin_width
     notes_rmsd = tables["rmsd"].notes
 
@@ -328,7 +335,7 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
         for lo, hi in FIG4_WINDOWS:
             smp = []
             for g in unit:
-                if g.tau_fit is None:
+                if _tau(g)[0] is None:
                     continue
                 try:
                     w, _ = _window(g, lo, hi, from_t0=True)
@@ -348,27 +355,21 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
             if p:
                 tables["segregation_length"].figures.append(p)
 
-    # Fig. 6 and Fig. 8: single groups of the study's cases.
-    ref_tau = {}
-    for g in groups:
-        if (g.binary and g.arrangement == "mixed" and g.ratio_value == 3.0
-                and _tau(g)[0] is not None):  # the study's Fig. 6 sets it beside rho = 3
-            ref_tau[(g.theta, round(g.f_light, 6))] = _tau(g)
+    # Fig. 6 and Fig. 8: single groups of the study's cases. The tagged control and the
+    # heavy-/light-near-base starts count their windows in the mixed case's tau
+    # (analyses.assign_reference_windows).
     fig6 = {_norm_case(c) for item in COVERAGE if item["item"] == "Fig. 6" for c in item["cases"]}
     fig8 = {_norm_case(c) for item in COVERAGE if item["item"] == "Fig. 8" for c in item["cases"]}
     for g in groups:
         case = _case_of_group(g)
         if case in fig6 and g.steady is not None:
             tau, t0 = _tau(g)
-            equal = g.ratio_value == 1.0
-            if (equal or tau is None) and (g.theta, round(g.f_light, 6)) in ref_tau:
-                # identical particles tagged by height have no segregation time (their centres
-                # of mass relax by mixing): the windows are those of the rho = 3 mixed case of
-                # the same composition and angle, the case the study sets beside them
-                tau, t0 = ref_tau[(g.theta, round(g.f_light, 6))]
+            if g.window_source:
+                own = ("no segregation time of its own" if g.ratio_value == 1.0
+                       else "the study's windows for this start")
                 tables["quadratic"].notes.append(
-                    f"Fig. 6, {g.label}: no segregation time of its own; windows in units of "
-                    f"the mixed case's tau = {tau:.0f} (t0 = {t0:.0f}) at f_L = {g.f_light:g}, "
+                    f"Fig. 6, {g.label}: {own}; windows in units of the mixed case's "
+                    f"tau = {tau:.0f} (t0 = {t0:.0f}) at f_L = {g.f_light:g}, "
                     f"theta = {g.theta:g}.")
             if tau is not None:
                 panels = []
@@ -387,14 +388,23 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
                         F.plt, panels, g, width), groups=[g])
                     if p:
                         tables["quadratic"].figures.append(p)
-        if case in fig8 and g.tau_fit is not None:
+        if case in fig8 and _tau(g)[0] is not None:
             try:
                 w, _ = _window(g, 0.0, 2.0, from_t0=True)
                 r = _fit_linear([_samples(g, w, False, opts)], g.light, g.heavy, width)
             except Exception as ex:  # noqa: BLE001
                 F.failed.append(f"initial_{g.slug}: {_reason(ex)}")
                 continue
-            p = F.save(f"initial_{g.slug}", lambda g=g, r=r: _fig_initial(F.plt, figs, g, r),
+            try:  # the study's Fig. 8e-f: the corrected velocity and its quadratic fit, 2..4 tau
+                w, _ = _window(g, *QUADRATIC_WINDOW, from_t0=False)
+                if w.sizes["time"] == 0:
+                    raise ValueError("the record ends before 2 tau")
+                q = _fit_quad([_samples(g, w, True, opts)], g.light, g.heavy, width,
+                              "per-species")
+            except Exception:  # noqa: BLE001 - the panel says the record is too short
+                q = None
+            p = F.save(f"initial_{g.slug}",
+                       lambda g=g, r=r, q=q: _fig_initial(F.plt, figs, g, r, q, _tau(g)[0]),
                        groups=[g])
             if p:
                 tables["segregation_length"].figures.append(p)

@@ -24,7 +24,8 @@ from .discovery import (
 )
 from .analyses import (
     Options, analyse_cd, analyse_diffusion, analyse_predictions, analyse_quadratic,
-    analyse_rheology, analyse_segregation_length, analyse_steady, analyse_timescale
+    analyse_rheology, analyse_segregation_length, analyse_steady, analyse_timescale,
+    assign_reference_windows
 )
 from .tables import (
     Table, _finite, _fmt, _markdown_table, table_cd, table_diffusivity, table_quadratic,
@@ -295,6 +296,8 @@ def _analyse(groups: List[Group], mono: List[Run], opts: Options):
             g.ds = g.runs[0].ds
             g.notes.append(f"replicates not averaged ({_reason(e)}): first run used")
         analyse_timescale(g, opts)
+    assign_reference_windows(groups)
+    for g in groups:
         try:
             analyse_steady(g)
         except Exception as e:  # noqa: BLE001 - e.g. no packing_fraction: tables say why
