@@ -74,7 +74,7 @@ def _mtime(path: str) -> Optional[int]:
         return None
 
 
-def _extended(status: Dict[str, Any], task: Dict[str, Any]) -> bool:
+def _extended(task: Dict[str, Any]) -> bool:
     """Did the finished run already run under the task's config (its longer duration, its lifted
     steady-state stop)? Its config.toml is the config of its last invocation."""
     from ..config import ConfigError, load_config
@@ -112,10 +112,11 @@ def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
         if task.get("token"):
             write_text_atomic(os.path.join(d, ATTEMPT_NAME), task["token"])
         status = read_status(d)
-        # an extended run is finished at its old duration: it continues from that checkpoint
-        # (once it has been extended its status no longer says finished at the old time)
+        # a run to extend says finished (at its old duration, or at a steady state that no
+        # longer stops it): it continues from its final checkpoint, unless it has already run
+        # under the new config (a retry, or a second sweep, got there first)
         extending = task.get("extend") and os.path.exists(paths.checkpoint) and not (
-            status and status.get("state") == "finished" and _extended(status, task))
+            status and status.get("state") == "finished" and _extended(task))
         if status and status.get("state") == "finished" and not extending:
             res.update(skipped=True, returncode=0, status=status,
                        wall_time=status.get("wall_time"))
