@@ -89,7 +89,7 @@ def plan(sweep: Sweep) -> Dict[str, str]:
                 elif new_stop and not old.time.stop_at_steady:
                     stale.append(f"{r.name} (time.stop_at_steady false -> true: the steady-state "
                                  "stop can be lifted, not imposed on a run that went past it)")
-                diff = []
+                extended_keys, diff = diff, []
                 stopped = bool(st and st.get("steady_state_time") is not None
                                and old.time.stop_at_steady)
                 # would the new config have carried this run past where it ended?
@@ -99,7 +99,7 @@ def plan(sweep: Sweep) -> Dict[str, str]:
         finished = bool(st and st.get("state") == "finished")
         if finished and longer:
             if not has_checkpoint:
-                stale.append(f"{r.name} ({', '.join(changed_keys(old, r.config))}: the new "
+                stale.append(f"{r.name} ({', '.join(extended_keys)}: the new "
                              "config carries it further, and it has no checkpoint to continue "
                              "from)")
             out[r.name] = "extend"
