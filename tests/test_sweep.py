@@ -573,3 +573,34 @@ def test_lifting_the_steady_state_stop_extends_a_run_that_stopped_there(tmp_path
     assert "all finished already" in _cli(lifted, executor="pool").stdout
     p = _cli(path, executor="pool")  # the stop again, on a run that went past it
     assert p.returncode == 2 and "lifted, not imposed" in p.stderr
+
+
+def test_runs_kept_without_the_sweep_input_are_compared_through_their_config(tmp_path, capsys):
+    """results/ keeps a run's config.toml, not the sweep's expanded input: a root rebuilt from
+    it is still checked against the sweep, so a changed config is refused (or extended) and not
+    skipped as finished."""
+    body = THREE.replace("product = {\"scene.theta\" = [20.0, 25.0, 29.0]}",
+                         "product = {\"scene.theta\" = [20.0, 25.0]}")
+    path, root = _write_sweep(tmp_path, body, plan={"default": {"steps": "duration",
+                                                                "sleep": 0.01}})
+    assert _cli(path, executor="pool").returncode == 0
+    for name in ("theta20", "theta25"):
+        os.remove(root / name / sw.INPUT_NAME)
+    capsys.readouterr()
+    assert sw.main([path, "--dry-run"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "2 finished, 0 to resume, 0 new"
+
+    def variant(suffix, old, new):
+        out = path.replace(".toml", f"_{suffix}.toml")
+        with open(path) as src, open(out, "w") as dst:
+            dst.write(src.read().replace(old, new))
+        return out
+
+    longer = variant("longer", "duration = 0.1", "duration = 0.2")
+    assert sw.main([longer, "--dry-run"]) == 0
+    assert "0 finished, 0 to resume, 2 to extend, 0 new" in capsys.readouterr().out
+    denser = variant("denser", "n_particles = 60", "n_particles = 80")
+    assert sw.main([denser, "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "2 run directories hold results of a different config" in err
+    assert "theta20 (scene.n_particles)" in err

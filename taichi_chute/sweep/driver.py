@@ -72,6 +72,10 @@ def plan(sweep: Sweep) -> Dict[str, str]:
     for r in sweep.runs:
         st = read_status(r.directory)
         inp = os.path.join(r.directory, INPUT_NAME)
+        if not os.path.exists(inp):
+            # a run copied or committed without the sweep's input (results/ keeps config.toml
+            # only) is compared through the config its runner wrote at its last invocation
+            inp = run_paths(r.directory).config
         has_checkpoint = os.path.exists(run_paths(r.directory).checkpoint)
         longer = False
         if os.path.exists(inp) and (st is not None or has_checkpoint):
@@ -79,7 +83,7 @@ def plan(sweep: Sweep) -> Dict[str, str]:
                 old = load_config(inp)
                 diff = changed_keys(old, r.config)
             except ConfigError:
-                old, diff = None, ["(unreadable " + INPUT_NAME + ")"]
+                old, diff = None, ["(unreadable " + os.path.basename(inp) + ")"]
             if diff and set(diff) <= set(_EXTENDABLE):
                 was, now = float(old.time.duration), float(r.config.time.duration)
                 new_stop = bool(r.config.time.stop_at_steady)
