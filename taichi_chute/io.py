@@ -78,8 +78,10 @@ def git_revision() -> Optional[str]:
                              text=True, timeout=5)
         if rev.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=here, capture_output=True, text=True, timeout=5)
+        # dirty means the package's own sources differ from the commit: a study worktree
+        # whose results/ files change as runs land still runs the committed code
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                "."], cwd=here, capture_output=True, text=True, timeout=5)
         return rev.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
         return None
@@ -408,7 +410,12 @@ class ProfileWriter:
 
         A run appends a window before it checkpoints, so the file may hold one more window than
         the checkpoint; never fewer. ``attrs`` (the resuming run's) replace the stored ones,
-        except ``created``: a run extended with a longer ``time.duration`` must say so."""
+        except ``created``: a run extended with a longer ``time.duration`` must say so.
+
+        ``git_revision`` is the revision of the latest invocation; a run resumed under another
+        revision than the one that wrote the file also gets ``git_revision_history``, e.g.
+        ``"a5eb62d... from window 0; 83be2d6... from window 240"``, so every window's code is
+        known."""
         path = os.fspath(path)
         with xr.open_dataset(path, engine="netcdf4") as src:
             ds = src.load()
@@ -419,6 +426,12 @@ class ProfileWriter:
         attrs = {**attrs_old, **dict(attrs or {})}
         if "created" in attrs_old:
             attrs["created"] = attrs_old["created"]
+        was, now = attrs_old.get("git_revision"), git_revision()
+        if now is not None:
+            attrs["git_revision"] = now
+            if was != now:
+                first = attrs_old.get("git_revision_history") or f"{was or 'unknown'} from window 0"
+                attrs["git_revision_history"] = f"{first}; {now} from window {n_windows}"
         w = cls(path, y=ds["y"].values, y_bounds=ds["y_bounds"].values,
                 species=[str(s) for s in ds["species"].values], density=ds["density"].values,
                 mass=ds["mass"].values, diameter=ds["diameter"].values,

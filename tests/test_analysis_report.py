@@ -350,3 +350,13 @@ def test_every_published_value_is_marked_and_no_depth_flag_at_the_study_depth(bu
     md = (out / "report.md").read_text()
     assert "study 24 d)" not in md.split("## Runs")[1]
     assert {c["item"] for c in doc["coverage"]} >= {"Table 1", "Table S1", "Fig. 2", "Fig. S1"}
+
+
+def test_the_run_table_names_the_code_of_every_window():
+    from analysis.report.rendering import _revision
+    a, b = "a5eb62dff7d5af894292703a680ff24506ae7e42", "83be2d611e37daa4f09c822ac3795fafa4f47b46"
+    assert _revision({}) is None
+    assert _revision({"git_revision": a + "-dirty"}) == "a5eb62d-dirty"
+    assert _revision({"git_revision": b, "git_revision_history":
+                      f"{a}-dirty from window 0; {b} from window 240"}) == \
+        "a5eb62d-dirty (windows 0..), 83be2d6 (windows 240..)"

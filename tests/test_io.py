@@ -375,3 +375,23 @@ def test_run_paths():
     assert p.profiles == os.path.join("out/x", "profiles.nc")
     assert p.checkpoint.endswith("checkpoint.npz") and p.status.endswith("status.json")
     assert p.config.endswith("config.toml")
+
+
+def test_a_run_resumed_under_another_revision_records_where_it_took_over(tmp_path, monkeypatch):
+    _, attrs = _attrs()
+    path = tmp_path / "p.nc"
+    monkeypatch.setattr(io, "git_revision", lambda: "aaa")
+    w = io.ProfileWriter(path, attrs=attrs, variables=ALL_VARS, **_coords())
+    for i in range(4):
+        w.append([i, i + 1.0], _window(i, ALL_VARS))
+    io.ProfileWriter.resume(path, 4).append([4.0, 5.0], _window(4, ALL_VARS))
+    with xr.open_dataset(path) as ds:  # same revision: nothing to record
+        assert ds.attrs["git_revision"] == "aaa" and "git_revision_history" not in ds.attrs
+    monkeypatch.setattr(io, "git_revision", lambda: "bbb")
+    io.ProfileWriter.resume(path, 3).append([3.0, 4.0], _window(3, ALL_VARS))
+    monkeypatch.setattr(io, "git_revision", lambda: "ccc")
+    io.ProfileWriter.resume(path, 4)
+    with xr.open_dataset(path) as ds:
+        assert ds.attrs["git_revision"] == "ccc"
+        assert ds.attrs["git_revision_history"] == ("aaa from window 0; bbb from window 3; "
+                                                    "ccc from window 4")

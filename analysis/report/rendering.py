@@ -61,7 +61,22 @@ def _run_row(r: Run, group_label: str) -> Dict[str, Any]:
             "t_last": float(t[-1]) if t.size else None, "windows": int(t.size),
             "arch": r.ds.attrs.get("arch"),
             "wall_time_s": _finite(st.get("wall_time")),
+            "revision": _revision(r.ds.attrs),
             "notes": "; ".join(r.notes)}
+
+
+def _revision(attrs) -> Optional[str]:
+    """The code that produced a run: short commits, and where a resumed run changed revision."""
+    def short(rev):
+        rev = str(rev)
+        return rev[:7] + ("-dirty" if rev.endswith("-dirty") else "")
+    hist = attrs.get("git_revision_history")
+    if hist:
+        parts = [p.strip().split(" from window ") for p in str(hist).split(";") if p.strip()]
+        return ", ".join(f"{short(p[0])} (windows {p[1]}..)" if len(p) == 2 else short(p[0])
+                         for p in parts)
+    rev = attrs.get("git_revision")
+    return None if rev is None else short(rev)
 
 
 
@@ -257,7 +272,8 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                                        ("k_n", "k_n"), ("dt", "dt"), ("box", "box"),
                                        ("n_particles", "particles"), ("duration", "duration"),
                                        ("t_last", "last window t"),
-                                       ("wall_time_s", "wall time [s]"), ("notes", "notes")],
+                                       ("wall_time_s", "wall time [s]"),
+                                       ("revision", "code revision"), ("notes", "notes")],
                       rows=run_rows)
     md += _markdown_table(run_table)
     if unreadable:
