@@ -360,3 +360,54 @@ def test_the_run_table_names_the_code_of_every_window():
     assert _revision({"git_revision": b, "git_revision_history":
                       f"{a}-dirty from window 0; {b} from window 240"}) == \
         "a5eb62d-dirty (windows 0..), 83be2d6 (windows 240..)"
+
+
+def _drift_run(tmp_path, ramp_end_tau, rise=0.4):
+    """A run whose light centre of mass climbs ``rise`` d at a constant rate from the runner's
+    steady time (3.5 tau) to ``ramp_end_tau`` tau after t0: 0.4 d over 2.5 tau is a slow tail
+    that the runner's 5-window plateau passes (0.03 d per 5 windows)."""
+    tau = 270.0
+    ds = segregating(3.0, 0.5, tau, seed=9, t_end=T0 + 8 * tau)
+    t = ds.time.values
+    t_s, t_k = T0 + 3.5 * tau, T0 + ramp_end_tau * tau
+    ramp = -rise * np.clip((t_k - t) / (t_k - t_s), 0.0, 1.0)
+    light = ds.species.values[0]
+    com = ds["center_of_mass_y"].copy()
+    com.loc[{"species": light}] = com.sel(species=light) + ramp
+    ds["center_of_mass_y"] = com
+    write_run(tmp_path / "results", "tail", ds, 3.0, 0.5, 9,
+              {"state": "finished", "wall_time": 5.0, "steady_state_time": t_s,
+               "flow_regime": "steady"})
+    out = tmp_path / "report"
+    assert report.main([str(tmp_path / "results"), "--out", str(out)]) == 0
+    g = json.loads((out / "tables.json").read_text())["groups"][0]
+    return ds, g, t_s, t_k
+
+
+def _drift(ds, lo):
+    w = ds["center_of_mass_y"].sel(time=slice(lo, None))
+    t = w.time.values
+    slopes = np.polyfit(t - t.mean(), w.transpose("time", ...).values, 1)[0]
+    return float(np.max(np.abs(slopes)) * (t[-1] - t[0]))
+
+
+def test_the_steady_window_skips_a_slow_tail_of_the_centres_of_mass(tmp_path):
+    """The steady window starts where no centre of mass drifts more than STEADY_DRIFT_ATOL to
+    the end of the record, not at the runner's plateau, when a slow tail follows it."""
+    from analysis.report.published import STEADY_DRIFT_ATOL
+    ds, g, t_s, t_k = _drift_run(tmp_path, ramp_end_tau=6.0)
+    assert g["steady"], g["flags"]
+    lo, hi = g["steady_windows"]
+    t = ds.time.values
+    assert t_s + 200.0 < lo <= t_k and hi == pytest.approx(t[-1])
+    assert any("steady window starts at" in f for f in g["flags"])
+    assert _drift(ds, lo) <= STEADY_DRIFT_ATOL
+    earlier = t[np.searchsorted(t, lo) - 1]
+    assert _drift(ds, earlier) > STEADY_DRIFT_ATOL
+
+
+def test_centres_of_mass_drifting_to_the_end_are_not_steady(tmp_path):
+    """1.2 d over the last 4.5 tau: 0.08 d over every span of 5 windows or more."""
+    ds, g, _, _ = _drift_run(tmp_path, ramp_end_tau=8.0, rise=1.2)
+    assert not g["steady"]
+    assert any("still drifting" in f for f in g["flags"])

@@ -27,7 +27,11 @@ table's, and the study's Figs 4 (S_D in four observation windows), 6 (diffusiona
 8 (initial arrangements), 13 (ternary RMSD), 14 (heavy species per composition) and S1
 (constant diffusivity).  A table whose inputs are missing still appears, with a
 "not available: reason" row; runs that did not reach steady state contribute their last windows
-and are flagged.
+and are flagged.  The steady windows start at the latest of: the plateau on which the runner
+called the flow steady, t0 + 3 tau, and the first window from which no centre of mass drifts by
+more than STEADY_DRIFT_ATOL (0.05 d, a least-squares line) to the end of the record (a slow
+tail, as of a bed inverted at the start, passes a 5-window plateau); a record that drifts over
+every later span of 5 windows is flagged not steady.
 
 Analysis choices (each a command-line option, each stated in the report): b in D = b shear_rate d^2
 is measured on each run from its MSD by default (``--b 0.041`` for the study's value); shear rate
@@ -54,13 +58,15 @@ each replicate is also analysed on its own, and the spread of those analyses is 
 comparisons with the published values are judged against.
 """
 from .published import (  # noqa: F401
-    CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, STEADY_AFTER_TAU, STUDY_B, T_F,
+    CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, STEADY_AFTER_TAU, STEADY_DRIFT_ATOL,
+    STUDY_B, T_F,
 )
 from .discovery import Group, Run, find_run_dirs, group_runs, load_run  # noqa: F401
 from .analyses import Options  # noqa: F401
 from .tables import Table  # noqa: F401
 from .rendering import ReportError, build_parser, build_report, main  # noqa: F401
 
-__all__ = ["CALIBRATION_CASE", "NA", "PUBLISHED", "QUADRATIC_WINDOW", "STEADY_AFTER_TAU", "STUDY_B",
+__all__ = ["CALIBRATION_CASE", "NA", "PUBLISHED", "QUADRATIC_WINDOW", "STEADY_AFTER_TAU",
+           "STEADY_DRIFT_ATOL", "STUDY_B",
            "T_F", "Group", "Run", "find_run_dirs", "group_runs", "load_run", "Options", "Table",
            "ReportError", "build_parser", "build_report", "main"]

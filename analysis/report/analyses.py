@@ -14,7 +14,7 @@ from .. import diffusivity as diffusivity_mod
 from .. import segregation as sg
 from .published import (
     CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU,
-    STUDY_B, T_F
+    STEADY_DRIFT_ATOL, STUDY_B, T_F
 )
 from .discovery import Group, Run, _families, _reason, _scope
 
@@ -151,8 +151,9 @@ def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
 def analyse_steady(group: Group) -> None:
     """Choose the steady-state windows: from the start of the plateau on which the runner
     called the flow steady (its steady time is the plateau's end, ``RUNNER_PLATEAU_WINDOWS``
-    windows after its start; a run stopped at steady state ends there) and after t0 + 3 tau;
-    a run without steady state gives its last windows, flagged."""
+    windows after its start; a run stopped at steady state ends there) and after t0 + 3 tau,
+    and no earlier than the first window from which the centres of mass stay within
+    STEADY_DRIFT_ATOL to the end; a run without steady state gives its last windows, flagged."""
     ds = group.ds
     t = ds["time"].values
     n = t.size
@@ -187,9 +188,11 @@ def analyse_steady(group: Group) -> None:
     if start is not None and np.sum(t >= start) < 1:
         steady = False
         flags.append(f"record ends at t = {t[-1]:g} before the steady start t = {start:g}")
-    if steady and start is not None:
+    if steady and start is not None and "center_of_mass_y" in ds:
+        sel, steady = _drift_free(t, ds["center_of_mass_y"], t >= start, flags)
+    elif steady and start is not None:
         sel = t >= start
-    else:
+    if not (steady and start is not None):
         k = min(n, max(3, n // 5))
         sel = np.zeros(n, bool)
         sel[n - k:] = True
@@ -201,6 +204,37 @@ def analyse_steady(group: Group) -> None:
                     "n_windows": int(sel.sum()), "window": window, "height": H,
                     "flags": flags}
 
+
+
+def _com_drift(t: np.ndarray, com: np.ndarray) -> float:
+    """The largest change of any species' centre of mass across the span of ``t``, from a
+    least-squares line (the runner's plateau measure, taichi_chute.steady)."""
+    if t.size < 2:
+        return 0.0
+    slopes = np.polyfit(t - t.mean(), com, 1)[0]
+    return float(np.max(np.abs(np.atleast_1d(slopes))) * (t[-1] - t[0]))
+
+
+def _drift_free(t: np.ndarray, com: xr.DataArray, sel: np.ndarray,
+                flags: List[str]) -> Tuple[np.ndarray, bool]:
+    """Start the steady window no earlier than the first window from which no centre of mass
+    drifts by more than STEADY_DRIFT_ATOL to the end of the record (keeping at least
+    RUNNER_PLATEAU_WINDOWS windows); ``(sel, False)`` with a flag when no such start exists."""
+    y = np.asarray(com.transpose("time", ...).values, float).reshape(t.size, -1)
+    idx = np.flatnonzero(sel)
+    drift = _com_drift(t[idx], y[idx])
+    if drift <= STEADY_DRIFT_ATOL:
+        return sel, True
+    for k in idx[:max(0, idx.size - RUNNER_PLATEAU_WINDOWS) + 1]:
+        if _com_drift(t[k:], y[k:]) <= STEADY_DRIFT_ATOL:
+            flags.append(f"steady window starts at t = {t[k]:g}, not {t[idx[0]]:g}: a centre of "
+                         f"mass drifts {drift:.2f} d over {t[idx[0]]:g}..{t[-1]:g} "
+                         f"(> {STEADY_DRIFT_ATOL:g} d)")
+            return t >= t[k], True
+    flags.append(f"centres of mass still drifting: {drift:.2f} d over {t[idx[0]]:g}..{t[-1]:g} "
+                 f"and > {STEADY_DRIFT_ATOL:g} d over every later window of "
+                 f">= {RUNNER_PLATEAU_WINDOWS} windows")
+    return sel, False
 
 
 def analyse_diffusion(group: Group, opts: Optional[Options] = None) -> None:

@@ -118,6 +118,12 @@ STEADY_AFTER_TAU = 3.0              # t0 + 3 tau: 95 % of the relaxation is done
 # the runner calls a flow steady when its last 5 windows are on a plateau (taichi_chute.steady):
 # its steady_state_time is the end of that plateau, and the plateau's windows are steady too
 RUNNER_PLATEAU_WINDOWS = 5
+# ... but a plateau over 5 windows (100 time units) passes a slow tail: a bed started light near
+# the base relaxes from an inverted state, twice the amplitude of the mixed case, and at 4 of its
+# tau its centres of mass still climb ~0.07 d per 400 time units. The steady window is also held
+# to the runner's plateau tolerance across its whole span: no species' centre of mass may change
+# by more than STEADY_DRIFT_ATOL (d, a least-squares line over the window) from its start to its end
+STEADY_DRIFT_ATOL = 0.05
 
 
 
