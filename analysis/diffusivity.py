@@ -82,3 +82,57 @@ def fit_diffusion_coefficient(diffusivity, shear_rate, d=1.0, min_shear_rate=1e-
     return xr.Dataset({"b": ((), b), "b_stderr": ((), se), "n": ((), int(x.size)),
                        "mean_diffusivity": ((), float(y.mean()), {"units": "d^2 sqrt(g/d)"})},
                       attrs={"model": "D = b shear_rate d^2"})
+
+
+def mixing_diffusivity(separation: xr.DataArray, height: float, start: float | None = None
+                       ) -> xr.Dataset:
+    r"""D from the mixing of identical particles tagged by height.
+
+    In a layer of depth H with no flux through its base and its free surface, the separation
+    s = y_upper - y_lower of the two tagged halves' centres of mass relaxes through the odd
+    cosine modes of the diffusion equation, the slowest being
+
+    .. math:: s(t) \propto \exp(-t/\tau_{mix}),\qquad \tau_{mix} = \frac{H^2}{\pi^2 D}
+
+    (mode n decays n^2 times faster, and a step start puts 1/n^2 of the amplitude in it). The
+    fit is a straight line through log s; from ``start`` or, by default, from a quarter of the
+    first pass's tau_mix after the record's start (mode 3 down to e^{-9/4} of its 1/9 share).
+    Where D varies with depth, this D is a mean weighted by sin^2(pi y/H): it tests the MSD's
+    D_avg with an independent observable, not the same number twice.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``mixing_time`` (± ``mixing_time_stderr``, the line's standard error: the windows are
+        correlated, so a lower bound), ``diffusivity`` = H^2/(pi^2 tau_mix) (±
+        ``diffusivity_stderr``), ``fit_start``, ``height``, ``n`` (windows fitted).
+    """
+    H = _checks.positive("height", height)
+    s = separation.dropna("time")
+    t = np.asarray(s["time"].values, float)
+    y = np.abs(np.asarray(s.values, float))
+
+    def line(lo):
+        m = (t >= lo) & (y > 0)
+        if m.sum() < 3:
+            raise ValueError(f"separation: need >= 3 windows after t = {lo:g}, got {int(m.sum())}")
+        (slope, icept), cov = np.polyfit(t[m], np.log(y[m]), 1, cov=True)
+        if not slope < 0:
+            raise ValueError("separation: the tagged halves do not mix (log s does not fall)")
+        return -1.0 / slope, float(np.sqrt(cov[0, 0])) / slope ** 2, int(m.sum())
+
+    if start is None:
+        tau, _, _ = line(t[0])
+        start = t[0] + tau / 4.0
+        if np.sum(t >= start) < 3:
+            start = t[0]
+    tau, tau_se, n = line(float(start))
+    D = H * H / (np.pi ** 2 * tau)
+    return xr.Dataset(
+        {"mixing_time": ((), tau, {"units": "sqrt(d/g)"}),
+         "mixing_time_stderr": ((), tau_se, {"units": "sqrt(d/g)"}),
+         "diffusivity": ((), D, {"units": "d^2 sqrt(g/d)"}),
+         "diffusivity_stderr": ((), D * tau_se / tau, {"units": "d^2 sqrt(g/d)"}),
+         "fit_start": ((), float(start), {"units": "sqrt(d/g)"}),
+         "height": ((), H, {"units": "d"}), "n": ((), n)},
+        attrs={"model": "s ~ exp(-t/tau_mix), tau_mix = H^2/(pi^2 D)"})

@@ -185,3 +185,43 @@ def test_max_lag_takes_the_same_nominal_lags_whatever_the_time_step(lags):
     np.testing.assert_allclose(D.values.ravel(), expect, rtol=1e-12)
     D2 = diffusivity.diffusivity_from_msd(ds, max_lag=0.5, species_mean=False)
     np.testing.assert_allclose(D2.values.ravel(), 0.03 * lags[0] ** 0.4 / 2, rtol=1e-12)
+
+
+def _tagged_mixing(D, H=24.0, t_end=6000.0, dt_window=20.0, ny=96):
+    """The tagged halves of a layer of depth H mixing by diffusion (no flux at y = 0, H),
+    integrated by finite volumes from a step: the separation of their centres of mass."""
+    dy = H / ny
+    y = (np.arange(ny) + 0.5) * dy
+    c = (y < H / 2).astype(float)          # the lower half's share of each strip
+    dt = 0.2 * dy * dy / D
+    per = int(round(dt_window / dt))
+    dt = dt_window / per
+    times, sep = [], []
+    for k in range(int(t_end / dt_window)):
+        for _ in range(per):
+            flux = -D * np.diff(c) / dy
+            c[1:-1] -= dt / dy * np.diff(flux)
+            c[0] -= dt / dy * flux[0]
+            c[-1] += dt / dy * flux[-1]
+        lower = (y * c).sum() / c.sum()
+        upper = (y * (1 - c)).sum() / (1 - c).sum()
+        times.append((k + 1) * dt_window)
+        sep.append(upper - lower)
+    return xr.DataArray(np.array(sep), coords={"time": np.array(times)}, dims="time")
+
+
+@pytest.mark.parametrize("D", [0.008, 0.0146, 0.03])
+def test_mixing_diffusivity_recovers_D_from_a_diffusing_step(D):
+    """The tagged-step separation of a layer diffusing with a known D: the fit after the
+    higher modes have died gives D back to 1 %, on a record of 1-4 mixing times."""
+    from analysis.diffusivity import mixing_diffusivity
+    sep = _tagged_mixing(D)
+    fit = mixing_diffusivity(sep, height=24.0)
+    assert float(fit["diffusivity"]) == pytest.approx(D, rel=0.01)
+    assert float(fit["mixing_time"]) == pytest.approx(24.0 ** 2 / (np.pi ** 2 * D), rel=0.01)
+    assert float(fit["fit_start"]) > 0
+    with pytest.raises(ValueError, match="height"):
+        mixing_diffusivity(sep, height=0.0)
+    with pytest.raises(ValueError, match="do not mix"):
+        mixing_diffusivity(sep.isel(time=slice(None, None, -1)).assign_coords(
+            time=sep.time.values), height=24.0)

@@ -411,3 +411,31 @@ def test_centres_of_mass_drifting_to_the_end_are_not_steady(tmp_path):
     ds, g, _, _ = _drift_run(tmp_path, ramp_end_tau=8.0, rise=1.2)
     assert not g["steady"]
     assert any("still drifting" in f for f in g["flags"])
+
+
+def test_tagged_identical_particles_give_a_second_diffusivity(tmp_path):
+    """The tagged control's diffusivity row carries D from the mixing of its halves: a
+    separation built from a layer diffusing with a known D is read back through the report."""
+    from analysis import profiles
+    from test_analysis_fits import _tagged_mixing
+    ds = synthetic.segregating_run(densities=(1.0, 1.0), fractions=(0.5, 0.5),
+                                   segregation_length=0.0, tau=270.0, t0=T0,
+                                   t_end=T0 + 5 * 270.0, seed=11)
+    H = float(profiles.layer_height(ds.mean("time", keep_attrs=True).expand_dims("time"))
+              .isel(time=0))
+    D = 0.0146
+    sep = _tagged_mixing(D, H=H, t_end=float(ds.time.values[-1]) + 20.0)
+    sep = sep.interp(time=ds.time.values)
+    com = ds["center_of_mass_y"].copy()
+    a, b = ds.species.values
+    com.loc[{"species": a}] = H / 2 - sep.values / 2
+    com.loc[{"species": b}] = H / 2 + sep.values / 2
+    ds["center_of_mass_y"] = com
+    write_run(tmp_path / "results", "tagged", ds, 1.0, 0.5, 11,
+              {"state": "finished", "wall_time": 5.0, "steady_state_time": None})
+    out = tmp_path / "report"
+    assert report.main([str(tmp_path / "results"), "--out", str(out)]) == 0
+    rows = json.loads((out / "tables.json").read_text())["tables"]["diffusivity"]["rows"]
+    note = next(r["notes"] for r in rows if "tagged halves mix" in str(r.get("notes")))
+    got = float(re.search(r"H\^2/\(pi\^2 tau_mix\) = ([0-9.e-]+)", note).group(1))
+    assert got == pytest.approx(D, rel=0.03), note

@@ -262,6 +262,8 @@ def analyse_diffusion(group: Group, opts: Optional[Options] = None) -> None:
             res.update(_short_lag_diffusion(w, gd, mask))
         except Exception as e:  # noqa: BLE001
             res = {"reason": _reason(e)}
+    if "D_avg" in res and group.binary and group.ratio_value == 1.0:
+        res["mixing"] = _mixing(group, st["height"])
     group.diffusion = res
     if opts.b == "measured":
         if "b" in res and np.isfinite(res["b"]) and res["b"] > 0:
@@ -273,6 +275,21 @@ def analyse_diffusion(group: Group, opts: Optional[Options] = None) -> None:
         group.b_used, group.b_source = float(opts.b), (
             "study" if float(opts.b) == STUDY_B else "given")
 
+
+
+def _mixing(group: Group, height: float) -> Dict[str, Any]:
+    """Identical particles tagged by height: D from the mixing of the two halves over the whole
+    record (analysis.diffusivity.mixing_diffusivity), beside the MSD's D_avg."""
+    if "center_of_mass_y" not in group.ds:
+        return {"reason": "no center_of_mass_y"}
+    com = group.ds["center_of_mass_y"]
+    a, b = (com.sel(species=s) for s in group.species)
+    try:
+        fit = diffusivity_mod.mixing_diffusivity(b - a, height)
+    except Exception as e:  # noqa: BLE001 - a diagnostic beside D_avg
+        return {"reason": _reason(e)}
+    return {k: float(fit[k]) for k in ("mixing_time", "mixing_time_stderr", "diffusivity",
+                                       "diffusivity_stderr", "fit_start", "height")}
 
 
 def _layer_mean(D: xr.DataArray, mask: xr.DataArray) -> Tuple[float, float]:

@@ -337,6 +337,11 @@ def table_diffusivity(groups: List[Group], opts: Optional[Options] = None) -> Ta
                    "towards the diffusive D as the lag grows. The marks of the converged columns "
                    "are the comparison; the short-lag ones show how much of a difference the "
                    "lag choice alone could make.")
+    T.notes.append("Identical particles tagged by height (the control) give a second, independent "
+                   "D: their halves' centre-of-mass separation decays as the slowest diffusive "
+                   "mode of the layer, exp(-t/tau_mix) with tau_mix = H^2/(pi^2 D) "
+                   "(analysis.diffusivity.mixing_diffusivity; a depth average weighted by "
+                   "sin^2(pi y/H) where D varies with depth).")
     T.notes.append("Study: " + PUBLISHED["mean_diffusivity"]["where"] + ".")
     T.notes.append("'b used' is the b of the diffusional correction and of the continuum "
                    "predictions of that run: " + ("the run's own measured b" if opts.b ==
@@ -362,11 +367,22 @@ def table_diffusivity(groups: List[Group], opts: Optional[Options] = None) -> Ta
                   "b_short": _val(res["b_short"], res.get("b_short_se"))}
                  if "D_avg_short" in res else {})
         by_lag = res.get("apparent_by_lag") or {}
+        notes = list(st["flags"])
+        mix = res.get("mixing")
+        if mix is not None:
+            notes.append(
+                "tagged halves mix: " + (
+                    f"tau_mix = {mix['mixing_time']:.0f} ± {mix['mixing_time_stderr']:.0f} "
+                    f"(exp fit from t = {mix['fit_start']:.0f}), H^2/(pi^2 tau_mix) = "
+                    f"{mix['diffusivity']:.4g} ± {mix['diffusivity_stderr']:.2g} with H = "
+                    f"{mix['height']:.2f}, against D_avg (MSD) = {res['D_avg']:.4g}"
+                    if "reason" not in mix
+                    else f"not measured ({mix['reason']})"))
         T.rows.append({**base, "D_avg": _val(res["D_avg"], res.get("D_avg_se")),
                        "b": _val(res["b"], res["b_se"]), **short,
                        "apparent_by_lag": ", ".join(f"{v:.4g} ({l:.2g})"
                                                     for l, v in sorted(by_lag.items())) or None,
-                       "n_strips": res["n"], "notes": "; ".join(st["flags"])})
+                       "n_strips": res["n"], "notes": "; ".join(notes)})
     for (theta, fL), v in pubmap.items():
         if (theta, fL) not in covered:
             T.unavailable(f"no run at rho = 3, f_L = {fL:g}, theta = {theta:g}, mixed",
