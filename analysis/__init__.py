@@ -6,7 +6,7 @@ nothing imports Taichi or the engine.  Modules:
 profiles      concentration, mixture velocity, shear rate, gradients
 segregation   segregation/diffusional velocities, time windows, pooling and binning
 timescale     centre-of-mass fits (t0, tau) and the mixture time scale
-diffusivity   D(y) from the MSD, fit of b in D = b shear_rate d^2
+diffusivity   D(y) from the MSD, fit of b in D = b shear_rate d^2, D from tagged halves mixing
 fits          S_D, C_D, quadratic (A_ij, B_ij) per species or flux-consistent
 rheology      mu(I), phi(I) from monodisperse runs
 calibration   drag coefficient c of the particle force-based model from a DEM run
