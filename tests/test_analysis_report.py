@@ -439,3 +439,12 @@ def test_tagged_identical_particles_give_a_second_diffusivity(tmp_path):
     note = next(r["notes"] for r in rows if "tagged halves mix" in str(r.get("notes")))
     got = float(re.search(r"H\^2/\(pi\^2 tau_mix\) = ([0-9.e-]+)", note).group(1))
     assert got == pytest.approx(D, rel=0.03), note
+    # Equal densities still name two species: the separation fitted is the halves' (it starts
+    # at -H/2 and decays with the species' own tau), not y_lower - y_lower = 0.
+    ts = json.loads((out / "tables.json").read_text())["tables"]["timescale"]["rows"]
+    tagged = [r for r in ts if r["group"].startswith("rho=1 ")]
+    mixture = next(r for r in tagged if r["species"] == "mixture")
+    species_tau = [r["tau"]["value"] for r in tagged if r["species"] != "mixture"]
+    sep = mixture["tau_separation"]
+    assert sep is not None and sep["stderr"] > 0
+    assert sep["value"] == pytest.approx(np.mean(species_tau), rel=0.02)

@@ -88,7 +88,10 @@ class Group:
 
     @property
     def heavy(self) -> str:
-        return self.species[int(np.argmax(self.densities))]
+        # Ties go to the last species, so that equal densities (identical particles tagged by
+        # height) still name two species and y_L - y_H is the tagged halves' separation, not 0.
+        rho = np.asarray(self.densities)
+        return self.species[rho.size - 1 - int(np.argmax(rho[::-1]))]
 
     @property
     def f_light(self) -> float:
