@@ -448,3 +448,70 @@ def test_tagged_identical_particles_give_a_second_diffusivity(tmp_path):
     sep = mixture["tau_separation"]
     assert sep is not None and sep["stderr"] > 0
     assert sep["value"] == pytest.approx(np.mean(species_tau), rel=0.02)
+
+
+def _pair_law(r):
+    """Quadratic law of a binary at density ratio r, flux-consistent, growing with ln r."""
+    a, b = 0.06 * np.log(r) / np.log(3.0), -0.03 * np.log(r) / np.log(3.0)
+    return a, b, -(a + b), b  # A_LH, B_LH, A_HL, B_HL
+
+
+def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
+    """A 3:2:1 mixture predicted with A_ij, B_ij from the binaries at rho = 1.5, 2, 3 (the
+    study's way): the profile the same pair laws produce is recovered, and the linear model
+    takes the binaries' C_D."""
+    root = tmp_path / "results"
+    for k, r in enumerate((1.5, 2.0, 3.0)):
+        aLH, bLH, aHL, bHL = _pair_law(r)
+        A, B = np.array([[0, aLH], [aHL, 0]]), np.array([[0, bLH], [bHL, 0]])
+        ds = synthetic.segregating_run(densities=(1.0, r), fractions=(0.5, 0.5), model="quadratic",
+                                       quadratic=(A, B), tau=270.0, t0=T0, t_end=T0 + 5 * 270.0,
+                                       seed=20 + k)
+        write_run(root, f"rho{r:g}_fL0.5_theta25", ds, r, 0.5, 20 + k,
+                  {"state": "finished", "wall_time": 5.0, "steady_state_time": T0 + 3.5 * 270.0})
+    rho = np.array([1.0, 2.0, 3.0])
+    A, B = np.zeros((3, 3)), np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                aLH, bLH, aHL, bHL = _pair_law(max(rho[i], rho[j]) / min(rho[i], rho[j]))
+                A[i, j], B[i, j] = (aLH, bLH) if rho[i] < rho[j] else (aHL, bHL)
+    fT = (0.2, 0.1, 0.7)
+    names = ["light", "medium", "heavy"]
+    ds = synthetic.segregating_run(densities=rho, fractions=fT, model="quadratic",
+                                   quadratic=(A, B), tau=270.0, t0=T0, t_end=T0 + 5 * 270.0,
+                                   names=names, seed=30)
+    head, tail = CONFIG.split("[[scene.species]]", 1)
+    species = "".join(f'[[scene.species]]\nname = "{n}"\ndensity = {r}\nfraction = {f}\n'
+                      f"diameter = 1.0\n\n" for n, r, f in zip(names, rho, fT))
+    text = (head.format(seed=30) + species + "[contact]" + tail.split("[contact]", 1)[1]
+            .format(duration=float(ds.time_bounds.values[-1, 1])))
+    d = root / "ternary" / "L0.2_M0.1_H0.7_theta25"
+    d.mkdir(parents=True)
+    ds.attrs["config"] = text
+    ds.to_netcdf(d / "profiles.nc")
+    (d / "config.toml").write_text(text)
+    (d / "status.json").write_text(json.dumps({"state": "finished", "wall_time": 5.0,
+                                               "steady_state_time": T0 + 3.5 * 270.0}))
+    out = tmp_path / "report"
+    assert report.main([str(root), "--out", str(out)]) == 0
+    rows = [r for r in json.loads((out / "tables.json").read_text())["tables"]["rmsd"]["rows"]
+            if r["group"].startswith("rho=3:2:1")]
+    assert [r["species"] for r in rows] == names
+    for r in rows:
+        assert r["quadratic"]["value"] < 0.01, r
+        assert "quadratic: out-of-sample" in r["sample"] and "linear: out-of-sample" in r["sample"]
+        for ratio in ("rho=1.5 (ours", "rho=2 (ours", "rho=3 (ours"):
+            assert ratio in r["notes"], r["notes"]
+        assert "binary mixtures at rho = 1.5, 2, 3" in r["notes"]
+    # The recovery is not automatic: the rho = 3 law for every pair misses the profile.
+    from analysis import continuum
+    wrong = np.where(rho[:, None] < rho[None, :], 1, 0)
+    a3 = _pair_law(3.0)
+    Aw = np.where(wrong == 1, a3[0], a3[2]) * (1 - np.eye(3))
+    Bw = np.where(wrong == 1, a3[1], a3[3]) * (1 - np.eye(3))
+    H = rows[0]["height"]
+    good = continuum.quadratic_profile(rho, fT, H, A=A, B=B, points=4 * int(H) + 1)
+    bad = continuum.quadratic_profile(rho, fT, H, A=Aw, B=Bw, points=4 * int(H) + 1)
+    gap = float(np.sqrt(((good["concentration"] - bad["concentration"]) ** 2).mean("y")).max())
+    assert gap > 0.02, gap

@@ -16,7 +16,7 @@ from .published import (
     CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU,
     STEADY_DRIFT_ATOL, STUDY_B, T_F
 )
-from .discovery import Group, Run, _families, _reason, _scope
+from .discovery import Group, Run, _families, _ratio_label, _reason, _scope
 
 #: Strips that enter the rheology fit: from 3 d above the base (the base perturbs the flow) and
 #: with pressure above 1 m g/d^2 (the dilute free surface is left out).
@@ -557,8 +557,12 @@ def _linear_parameter(g: Group, cd: Dict, sd: Dict, opts: Options):
     ratio, g's family pooled over its other compositions only (one ratio left: C_D = S_D/ln rho).
     """
     best = _family_sd(sd)
+    # Every start is predicted with the mixed start's parameters, as in the study ("we use the
+    # parameters for mixed configuration"); another start's own, if no mixed family exists.
+    arrangement = "mixed" if any(f[1] == g.theta and f[2] == "mixed" for f in best) \
+        else g.arrangement
     if not opts.out_of_sample:
-        c = cd.get((g.theta, g.arrangement), {}).get(2.0, {})
+        c = cd.get((g.theta, arrangement), {}).get(2.0, {})
         if "c_d" in c:
             return {"c_d": c["c_d"]}, f"C_D = {c['c_d']:.4g} (ours, 2 tau, all compositions)", \
                 "in-sample"
@@ -570,7 +574,7 @@ def _linear_parameter(g: Group, cd: Dict, sd: Dict, opts: Options):
         return None, None, None
     pts, used = [], []
     for fam, e in best.items():
-        if fam[1] != g.theta or fam[2] != g.arrangement or float(fam[0]) == 1.0:
+        if fam[1] != g.theta or fam[2] != arrangement or float(fam[0]) == 1.0:
             continue
         r = e["by_tf"].get(2.0, {})
         if "per_group" not in r:
@@ -604,9 +608,15 @@ def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
     """Quadratic coefficients for g (species order), source and sample label: left out of the
     fit when its family has other compositions, else the family's own fit, labelled in-sample."""
     pooled = None
-    for e in quad.values():
-        if e["family"] == g.family and (pooled is None or len(e["groups"]) > len(pooled["groups"])):
-            pooled = e
+    # The mixed start's fit serves every start (the study's choice); a start's own fit only
+    # where no mixed family was run.
+    for fam in ((g.ratio, g.theta, "mixed"), g.family):
+        for e in quad.values():
+            if e["family"] == fam and (pooled is None
+                                       or len(e["groups"]) > len(pooled["groups"])):
+                pooled = e
+        if pooled is not None:
+            break
     if pooled is None:
         return None, None, None, "no quadratic fit for this rho/theta"
     others = [smp for slug, smp in pooled["per_group"].items() if slug != g.slug]
@@ -626,6 +636,52 @@ def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
     coef_by = {g.light: (q["A_LH"], q["B_LH"]), g.heavy: (q["A_HL"], q["B_HL"])}
     return [v for s in g.species for v in coef_by[s]], src, label, None
 
+
+
+def _pair_quadratic_parameters(g: Group, quad: Dict):
+    """A_ij, B_ij (N x N) of an N-species group from the binary fits of each pair's density
+    ratio (the study's way for its ternary mixtures: 'A_ij and B_ij for the specific
+    combinations of density ratios corresponding to the binary mixture of the same density
+    ratio'): ours pooled over the compositions of the binary family at the same theta, mixed
+    start, per-species fits; the study's Table 3 where we have no such family.
+
+    Returns (A, B, source) or (None, None, reason)."""
+    rho = np.asarray(g.densities, float)
+    n = rho.size
+    A, B = np.zeros((n, n)), np.zeros((n, n))
+    used: Dict[str, str] = {}
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            if rho[i] == rho[j]:
+                return None, None, (f"species {g.species[i]} and {g.species[j]} have equal "
+                                    "densities: no binary segregation parameters")
+            label = _ratio_label(np.array([rho[i], rho[j]]))
+            light_of_pair = rho[i] < rho[j]
+            pooled = None
+            for e in quad.values():
+                if (e["family"] == (label, g.theta, "mixed") and "A_LH" in e["per-species"]
+                        and (pooled is None or len(e["groups"]) > len(pooled["groups"]))):
+                    pooled = e
+            if pooled is not None:
+                q = pooled["per-species"]
+                a, bb = ((q["A_LH"], q["B_LH"]) if light_of_pair else (q["A_HL"], q["B_HL"]))
+                used[label] = f"rho={label} (ours, {_scope(pooled['groups'])})"
+            else:
+                pub = [r for r in PUBLISHED["quadratic"]["rows"]
+                       if r["rho"] == float(label) and r["theta"] == g.theta]
+                if not pub:
+                    return None, None, (f"no binary quadratic fit at rho = {label}, theta = "
+                                        f"{g.theta:g}, mixed start, ours or the study's (pair "
+                                        f"{g.species[i]}-{g.species[j]})")
+                r = pub[0]
+                a, bb = ((r["A_LH"], r["B_LH"]) if light_of_pair else (r["A_HL"], r["B_HL"]))
+                used[label] = f"rho={label} (study, Table 3)"
+            A[i, j], B[i, j] = float(a), float(bb)
+    src = "A_ij, B_ij of each pair's binary fit (per-species): " + "; ".join(
+        used[k] for k in sorted(used, key=float))
+    return A, B, src
 
 
 def _mono_window(r: Run) -> Tuple[xr.Dataset, bool, str]:
@@ -748,6 +804,15 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
         lin_kw, src, label = (None, None, None)
         if g.binary and float(g.ratio) != 1.0:
             lin_kw, src, label = _linear_parameter(g, cd, sd, opts)
+        elif not g.binary and len(set(np.asarray(g.densities, float))) > 1:
+            # S_D(i,j) = C_D d ln(rho_j/rho_i) serves any pair: the binaries' C_D (2 tau) at
+            # this angle, which no N-species data entered.
+            c = cd.get((g.theta, "mixed"), {}).get(2.0, {})
+            if "c_d" in c:
+                lin_kw = {"c_d": c["c_d"]}
+                src = (f"C_D = {c['c_d']:.4g} (ours, 2 tau, binary mixtures at rho = "
+                       + ", ".join(f"{x:g}" for x in np.asarray(c["rhos"], float)) + ")")
+                label = "out-of-sample"
         if lin_kw is None and float(g.ratio_value or 2.0) != 1.0:
             c_pub = PUBLISHED["c_d"]["rows"][2]["c_d"]
             lin_kw, src, label = ({"c_d": c_pub}, f"C_D = {c_pub} (study, derived; none of ours)",
@@ -774,8 +839,13 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
                 else:
                     res["reason"]["quadratic"] = f"no quadratic fit for this rho/theta ({why})"
         else:
-            res["reason"]["quadratic"] = ("ternary: needs binary pair fits for every species "
-                                          "pair (fits.quadratic_coefficient_set); not assembled")
+            A, B, qsrc = _pair_quadratic_parameters(g, quad)
+            if A is not None:
+                # Out of sample: no N-species data enter the binary fits.
+                jobs["quadratic"] = (continuum.quadratic_profile, {"A": A, "B": B}, qsrc,
+                                     "out-of-sample")
+            else:
+                res["reason"]["quadratic"] = qsrc
         jobs["particle-force"] = (continuum.particle_force_profile,
                                   {"theta": g.theta, "drag": drag, "rheology": rheo},
                                   drag_note.split(" fitted")[0] + (" (fitted here)" if g is ref
