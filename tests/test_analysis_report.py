@@ -515,3 +515,30 @@ def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
     bad = continuum.quadratic_profile(rho, fT, H, A=Aw, B=Bw, points=4 * int(H) + 1)
     gap = float(np.sqrt(((good["concentration"] - bad["concentration"]) ** 2).mean("y")).max())
     assert gap > 0.02, gap
+
+
+def test_a_tau_set_by_noise_is_flagged(tmp_path):
+    """A bed that starts near its end state (heavy near the base) moves its centres of mass by
+    ~0.1 d: its fitted tau is noise, and the time-scale row says so; a segregating run is not
+    flagged."""
+    root = tmp_path / "results"
+    for name, S, seed in (("rho3_fL0.5_theta25", C_D * np.log(3.0), 1),
+                          ("rho3_fL0.5_theta25_seed7", 0.0003, 7)):
+        ds = synthetic.segregating_run(densities=(1.0, 3.0), fractions=(0.5, 0.5),
+                                       segregation_length=S, tau=270.0, t0=T0, noise_com=0.05,
+                                       t_end=T0 + 5 * 270.0, seed=seed)
+        d = write_run(root, name, ds, 3.0, 0.5, seed,
+                      {"state": "finished", "wall_time": 5.0, "steady_state_time": None})
+        if S < 0.001:  # another start, so that the two runs are not one replicate group
+            cfg = (d / "config.toml").read_text().replace('arrangement = "mixed"',
+                                                           'arrangement = "heavy_near_base"')
+            (d / "config.toml").write_text(cfg)
+            ds.attrs["config"] = cfg
+            ds.to_netcdf(d / "profiles2.nc")
+            (d / "profiles2.nc").replace(d / "profiles.nc")
+    out = tmp_path / "report"
+    assert report.main([str(root), "--out", str(out)]) == 0
+    rows = json.loads((out / "tables.json").read_text())["tables"]["timescale"]["rows"]
+    notes = {r["group"]: r["notes"] for r in rows if r["species"] == "mixture" and r["tau"]}
+    flagged = {g for g, n in notes.items() if "tau poorly constrained" in n}
+    assert flagged == {"rho=3 f_L=0.5 theta=25 heavy_near_base"}, notes

@@ -31,7 +31,11 @@ and are flagged.  The steady windows start at the latest of: the plateau on whic
 called the flow steady, t0 + 3 tau, and the first window from which no centre of mass drifts by
 more than STEADY_DRIFT_ATOL (0.05 d, a least-squares line) to the end of the record (a slow
 tail, as of a bed inverted at the start, passes a 5-window plateau); a record that drifts over
-every later span of 5 windows is flagged not steady.
+every later span of 5 windows is flagged not steady.  A fitted tau whose standard error exceeds
+TAU_REL_STDERR_FLAG (20 %) of it is flagged poorly constrained (a start already near its end
+state).  Every start is predicted with the mixed start's empirical parameters (the study's
+choice); an N-species mixture with the binaries' C_D and each pair's quadratic A_ij, B_ij from
+the binary family of that pair's density ratio.
 
 Analysis choices (each a command-line option, each stated in the report): b in D = b shear_rate d^2
 is measured on each run from its MSD by default (``--b 0.041`` for the study's value); shear rate
@@ -59,7 +63,7 @@ comparisons with the published values are judged against.
 """
 from .published import (  # noqa: F401
     CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, STEADY_AFTER_TAU, STEADY_DRIFT_ATOL,
-    STUDY_B, T_F,
+    STUDY_B, T_F, TAU_REL_STDERR_FLAG,
 )
 from .discovery import Group, Run, find_run_dirs, group_runs, load_run  # noqa: F401
 from .analyses import Options  # noqa: F401
@@ -67,6 +71,6 @@ from .tables import Table  # noqa: F401
 from .rendering import ReportError, build_parser, build_report, main  # noqa: F401
 
 __all__ = ["CALIBRATION_CASE", "NA", "PUBLISHED", "QUADRATIC_WINDOW", "STEADY_AFTER_TAU",
-           "STEADY_DRIFT_ATOL", "STUDY_B",
+           "STEADY_DRIFT_ATOL", "STUDY_B", "TAU_REL_STDERR_FLAG",
            "T_F", "Group", "Run", "find_run_dirs", "group_runs", "load_run", "Options", "Table",
            "ReportError", "build_parser", "build_report", "main"]

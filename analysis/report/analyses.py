@@ -14,7 +14,7 @@ from .. import diffusivity as diffusivity_mod
 from .. import segregation as sg
 from .published import (
     CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU,
-    STEADY_DRIFT_ATOL, STUDY_B, T_F
+    STEADY_DRIFT_ATOL, STUDY_B, T_F, TAU_REL_STDERR_FLAG
 )
 from .discovery import Group, Run, _families, _ratio_label, _reason, _scope
 
@@ -145,6 +145,13 @@ def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
     elif group.t0[0] + tau > t_end:
         group.notes.append(f"tau = {tau:.0f} exceeds the record after t0 (ends at {t_end:g}): "
                            "extrapolated, poorly constrained")
+    if group.tau_fit is not None:
+        rel = float(group.tau_fit["tau_stderr"].max() / group.tau_fit["tau"].min())
+        if rel > TAU_REL_STDERR_FLAG:
+            move = float(np.abs(group.tau_fit["y_inf"] - group.tau_fit["y0"]).max())
+            group.notes.append(f"tau poorly constrained (standard error up to {100 * rel:.0f} % "
+                               f"of it): the centres of mass move by only {move:.2g} d after "
+                               "the fit start")
 
 
 

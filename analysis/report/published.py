@@ -124,6 +124,10 @@ RUNNER_PLATEAU_WINDOWS = 5
 # to the runner's plateau tolerance across its whole span: no species' centre of mass may change
 # by more than STEADY_DRIFT_ATOL (d, a least-squares line over the window) from its start to its end
 STEADY_DRIFT_ATOL = 0.05
+# A start already close to its end state (heavy near the base) leaves its centres of mass only
+# ~0.1 d to relax: the exponential fit then returns a tau set by the noise. Flag a fitted tau
+# whose standard error exceeds this fraction of it.
+TAU_REL_STDERR_FLAG = 0.2
 
 
 
