@@ -456,6 +456,7 @@ def _pair_law(r):
     return a, b, -(a + b), b  # A_LH, B_LH, A_HL, B_HL
 
 
+@pytest.mark.slow
 def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
     """A 3:2:1 mixture predicted with A_ij, B_ij from the binaries at rho = 1.5, 2, 3 (the
     study's way): the profile the same pair laws produce is recovered, and the linear model
@@ -517,6 +518,7 @@ def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
     assert gap > 0.02, gap
 
 
+@pytest.mark.slow
 def test_a_tau_set_by_noise_is_flagged(tmp_path):
     """A bed that starts near its end state (heavy near the base) moves its centres of mass by
     ~0.1 d: its fitted tau is noise, and the time-scale row says so; a segregating run is not
