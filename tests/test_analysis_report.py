@@ -162,6 +162,16 @@ def test_every_table_present_with_published_values(built):
     assert cd["c_d"]["value"] == pytest.approx(C_D, rel=0.03)
     assert cd["density_ratios"] == "1.5, 3, 5"
     assert cd["c_d_published"] == pytest.approx(0.023 / np.log(3), abs=1e-4)
+    # rho = 3 pooled over three compositions, 1.5 and 5 at f_L = 0.5 only: flagged, and the
+    # one composition all three share gives its own C_D (the generating one: S_D here does not
+    # depend on the composition)
+    assert cd["compositions"] == "each ratio's, pooled"
+    assert "compositions differ across the ratios" in cd["notes"]
+    one = [r for r in tables["c_d"]["rows"] if r["t_f"] == 2.0 and r["compositions"] != cd[
+        "compositions"]]
+    assert [r["compositions"] for r in one] == ["f_L=0.5"]
+    assert one[0]["density_ratios"] == "1.5, 3, 5" and one[0]["c_d_published"] is None
+    assert one[0]["c_d"]["value"] == pytest.approx(C_D, rel=0.03)
     quad = [r for r in tables["quadratic"]["rows"] if r.get("A_LH")]
     assert quad and all(r["B_HL"] is not None for r in quad)
     assert any(r["pub_A_LH"] == 0.082 and r["A_LH"] for r in quad)

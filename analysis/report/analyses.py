@@ -455,8 +455,25 @@ def _family_sd(sd: Dict) -> Dict[Tuple, Dict[float, Dict[str, Any]]]:
 
 
 
+def _single_composition_sd(sd: Dict) -> Dict[Tuple[float, str, str], List]:
+    """(theta, start, composition label) -> [(rho, that composition's own S_D fits by t_f)]."""
+    out: Dict[Tuple[float, str, str], List] = {}
+    for entry in sd.values():
+        if len(entry["groups"]) != 1:
+            continue
+        g, fam = entry["groups"][0], entry["family"]
+        out.setdefault((fam[1], fam[2], g.comp_label), []).append((float(fam[0]), entry))
+    return out
+
+
 def analyse_cd(sd: Dict) -> Dict[Tuple[float, str], Dict[float, Dict[str, Any]]]:
+    """C_D per (theta, start) and t_f: through the origin of each density ratio's mean abs S_D,
+    pooled over its compositions (the study's Fig. 5), with the compositions behind each ratio
+    (``compositions``) and, where a composition was run at >= 2 ratios, C_D from that
+    composition alone (``by_composition``): S_D depends on the composition too, so a pooled
+    C_D over ratios run at different compositions mixes the two."""
     best = _family_sd(sd)
+    single = _single_composition_sd(sd)
     series: Dict[Tuple[float, str], List] = {}
     for fam, entry in best.items():
         series.setdefault((fam[1], fam[2]), []).append((float(fam[0]), entry))
@@ -480,6 +497,30 @@ def analyse_cd(sd: Dict) -> Dict[Tuple[float, str], Dict[float, Dict[str, Any]]]
                            "rhos": rhos, "S": S, "se": se, "fit": fit}
             except Exception as e:  # noqa: BLE001
                 res[tf] = {"reason": f"fit failed ({_reason(e)})", "rhos": rhos, "points": pts}
+                continue
+            comps = {}
+            for rho, e in items:
+                r = e["by_tf"][tf]
+                if "reason" not in r:
+                    comps[rho] = [g.comp_label for g in e["groups"]
+                                  if g.slug in r.get("per_group", {})]
+            res[tf]["compositions"] = comps
+            by_comp = {}
+            for (th, a, label), cands in single.items():
+                if th != theta or a != arr:
+                    continue
+                cp = sorted((rho, e["by_tf"][tf]) for rho, e in cands
+                            if "reason" not in e["by_tf"][tf])
+                if len(cp) < 2:
+                    continue
+                try:
+                    f = fits.fit_cd(np.array([c[1]["mean"] for c in cp]),
+                                    np.log([c[0] for c in cp]))
+                except Exception:  # noqa: BLE001 - this composition's row just drops out
+                    continue
+                by_comp[label] = {"c_d": float(f["c_d"]), "c_d_se": float(f["c_d_stderr"]),
+                                  "rhos": [c[0] for c in cp]}
+            res[tf]["by_composition"] = dict(sorted(by_comp.items()))
         out[(theta, arr)] = res
     return out
 

@@ -46,7 +46,8 @@ def summarise(doc):
                 and r["t_f"] == 2.0:
             out["S_D"] = {k: _cell(r, k) for k in ("S_D_light", "S_D_heavy", "S_D_mean")}
     for r in T["c_d"]["rows"]:
-        if r["t_f"] == 2.0 and r["theta"] == 25.0:
+        # rows of one composition (newer reports) sit beside the pooled C_D: take the pooled
+        if r["t_f"] == 2.0 and r["theta"] == 25.0 and r.get("c_d_published") is not None:
             out["C_D"] = _cell(r, "c_d")
     for r in T["quadratic"]["rows"]:
         if r["family"] == "rho=3 theta=25 mixed" and str(r["scope"]).startswith("pooled") \

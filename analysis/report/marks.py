@@ -342,7 +342,7 @@ def _all_specs():
 
 #: The columns that identify a row across replicate analyses.
 ROW_KEYS = {"timescale": ("group", "species"), "segregation_length": ("family", "scope", "t_f"),
-            "c_d": ("theta", "arrangement", "t_f"), "quadratic": ("family", "scope", "mode"),
+            "c_d": ("theta", "arrangement", "t_f", "compositions"), "quadratic": ("family", "scope", "mode"),
             "diffusivity": ("group",), "rmsd": ("group", "species")}
 
 _NOT_RUN = ("no run", "no binary runs", "no pooled binary runs", "C_D needs S_D at >= 2",

@@ -224,15 +224,23 @@ def table_segregation_length(sd: Dict, groups: List[Group],
 
 
 
+#: The compositions cell of the C_D rows fitted to each ratio's pooled S_D (the study's C_D).
+POOLED_PER_RATIO = "each ratio's, pooled"
+
+
 def table_cd(cd: Dict) -> Table:
     T = Table("c_d", "C_D in S_D(i,j)/d = C_D ln(rho_j/rho_i), across density ratios",
               [("theta", "theta"), ("arrangement", "start"), ("t_f", "t_f [tau]"),
+               ("compositions", "compositions"),
                ("c_d", "C_D"), ("c_d_published", "study C_D (derived)"),
                ("c_d_mark", "C_D vs study"),
                ("density_ratios", "rho used"), ("notes", "notes")])
     T.notes.append("Least squares through the origin of the mean abs S_D of each density ratio "
                    "(each pooled over its compositions) against ln rho; ± from the residual "
-                   "scatter (n - 1 degrees of freedom).")
+                   "scatter (n - 1 degrees of freedom). S_D depends on the composition too, so "
+                   "while "
+                   "the ratios were run at different compositions the pooled C_D mixes the two "
+                   "(flagged); the rows of one composition compare like with like.")
     T.notes.append("Study: " + PUBLISHED["c_d"]["where"] + ".")
     pubrows = {r["t_f"]: r["c_d"] for r in PUBLISHED["c_d"]["rows"]}
     seen25 = False
@@ -244,9 +252,22 @@ def table_cd(cd: Dict) -> Table:
                     "c_d_published": pubrows.get(tf) if is_pub else None,
                     "density_ratios": ", ".join(f"{x:g}" for x in r["rhos"]) or None}
             if "reason" in r:
-                T.unavailable(r["reason"], **base)
-            else:
-                T.rows.append({**base, "c_d": _val(r["c_d"], r["c_d_se"]), "notes": ""})
+                T.unavailable(r["reason"], compositions=POOLED_PER_RATIO, **base)
+                continue
+            comps = r.get("compositions", {})
+            note = ""
+            if len({tuple(c) for c in comps.values()}) > 1:
+                note = ("compositions differ across the ratios (" + "; ".join(
+                    f"rho={rho:g}: {', '.join(c)}" for rho, c in comps.items())
+                    + "): this C_D mixes composition with density ratio")
+            T.rows.append({**base, "compositions": POOLED_PER_RATIO,
+                           "c_d": _val(r["c_d"], r["c_d_se"]), "notes": note})
+            for label, c in r.get("by_composition", {}).items():
+                T.rows.append({"theta": theta, "arrangement": arr, "t_f": tf,
+                               "compositions": label, "c_d": _val(c["c_d"], c["c_d_se"]),
+                               "c_d_published": None,
+                               "density_ratios": ", ".join(f"{x:g}" for x in c["rhos"]),
+                               "notes": ""})
     if not seen25:
         for tf, c in pubrows.items():
             T.unavailable("no binary runs at theta = 25, mixed", theta=25.0,
