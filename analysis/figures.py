@@ -70,16 +70,19 @@ def plot_scaled_segregation_velocity(samples, binned=None, fit=None, ax=None, ra
 
 
 def plot_segregation_length_vs_log_density(density_ratio, segregation_length, stderr=None,
-                                           cd_fit=None, ax=None, label=None):
-    """S_D/d against the density ratio on a semi-log axis, with the C_D line."""
+                                           cd_fit=None, ax=None, label=None, color=None,
+                                           marker="s"):
+    """S_D/d against the density ratio on a semi-log axis, with the C_D line (one colour per
+    series, so that several series, e.g. one per composition, can share ``ax``)."""
     fig, ax = _fig_ax(ax)
     r = np.asarray(density_ratio, dtype=float)
     S = np.asarray(segregation_length, dtype=float)
-    ax.errorbar(r, S, yerr=stderr, fmt="s", label=label or "S_D/d")
+    h = ax.errorbar(r, S, yerr=stderr, fmt=marker, color=color, label=label or "S_D/d")
     if cd_fit is not None:
         rr = np.geomspace(1.0, r.max() * 1.2, 50)
         c = float(cd_fit["c_d"])
-        ax.plot(rr, c * np.log(rr), "-", label=f"C_D = {c:.4f} +- {float(cd_fit['c_d_stderr']):.4f}")
+        ax.plot(rr, c * np.log(rr), "-", color=h.lines[0].get_color(),
+                label=f"C_D = {c:.4f} +- {float(cd_fit['c_d_stderr']):.4f}")
     ax.set_xscale("log")
     ax.set_xlabel("rho = rho_j / rho_i")
     ax.set_ylabel("S_D / d")

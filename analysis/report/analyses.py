@@ -519,7 +519,9 @@ def analyse_cd(sd: Dict) -> Dict[Tuple[float, str], Dict[float, Dict[str, Any]]]
                 except Exception:  # noqa: BLE001 - this composition's row just drops out
                     continue
                 by_comp[label] = {"c_d": float(f["c_d"]), "c_d_se": float(f["c_d_stderr"]),
-                                  "rhos": [c[0] for c in cp]}
+                                  "rhos": [c[0] for c in cp], "fit": f,
+                                  "S": np.array([c[1]["mean"] for c in cp]),
+                                  "se": np.array([c[1]["mean_se"] for c in cp])}
             res[tf]["by_composition"] = dict(sorted(by_comp.items()))
         out[(theta, arr)] = res
     return out

@@ -115,7 +115,17 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
         if "c_d" in r:
             def mk(r=r):
                 fig = figs.plot_segregation_length_vs_log_density(
-                    r["rhos"], r["S"], r["se"], r["fit"], label="mean abs S_D, t_f = 2 tau")
+                    r["rhos"], r["S"], r["se"], r["fit"],
+                    label="mean abs S_D, t_f = 2 tau, pooled per ratio")
+                for k, (label, c) in enumerate(r.get("by_composition", {}).items()):
+                    figs.plot_segregation_length_vs_log_density(
+                        c["rhos"], c["S"], c["se"], c["fit"], ax=fig.axes[0],
+                        label=f"{label} only", marker="ovD^<>"[k % 6])
+                ax = fig.axes[0]
+                top = max([float(np.max(r["S"] + r["se"]))] + [
+                    float(np.max(c["S"] + c["se"])) for c in r.get("by_composition", {}).values()])
+                ax.set_ylim(0.0, 1.5 * top)  # room for the legend above the points
+                ax.legend(fontsize=7, loc="upper left")
                 return fig
             shown = [g for e in _family_sd(sd).values() for g in e["groups"]
                      if e["family"][1] == theta and e["family"][2] == arr
