@@ -77,7 +77,7 @@ def segregating_run(densities=(1.0, 3.0), fractions=(0.5, 0.5), height=24, model
                     dilation=0.3, t_end=None, window=20.0, b=0.041, theta=25.0,
                     surface_velocity=6.0, noise_velocity=3e-4, noise_com=0.01,
                     noise_msd=0.0, lags=(0.5, 1.0, 1.5, 2.0), names=None, seed=0,
-                    shear_rate_method="central", gradient_method="central"):
+                    shear_rate_method="central", gradient_method="central", closure="auto"):
     r"""Mixture relaxing to its steady profile, with known segregation law, tau, t0 and b.
 
     Concentration: :math:`f_i(y,t) = f_i^T + [f_i^{ss}(y) - f_i^T]\,r(t)`,
@@ -95,6 +95,8 @@ def segregating_run(densities=(1.0, 3.0), fractions=(0.5, 0.5), height=24, model
         S_D of the first species against the others (binary) or the full matrix.
     quadratic : (A, B) tuple of (N, N) arrays
         For model="quadratic".
+    closure : str
+        Closure of the steady profile (:mod:`analysis.continuum.solve`).
     """
     rng = np.random.default_rng(seed)
     rho = np.asarray(densities, float)
@@ -116,12 +118,14 @@ def segregating_run(densities=(1.0, 3.0), fractions=(0.5, 0.5), height=24, model
             if n != 2:
                 raise ValueError("segregation_length must be an N x N matrix for N != 2")
             S = np.array([[0.0, float(S)], [-float(S), 0.0]])
-        ss = continuum.linear_profile(rho, fT, H, y=y[inside], segregation_length=S, b=b)
+        ss = continuum.linear_profile(rho, fT, H, y=y[inside], segregation_length=S, b=b,
+                                      closure=closure)
         w_of = lambda f: f @ S.T
         tr = {"model": "linear", "segregation_length": S.tolist()}
     elif model == "quadratic":
         A, B = (np.asarray(q, float) for q in quadratic)
-        ss = continuum.quadratic_profile(rho, fT, H, A=A, B=B, y=y[inside], b=b)
+        ss = continuum.quadratic_profile(rho, fT, H, A=A, B=B, y=y[inside], b=b,
+                                         closure=closure)
         w_of = lambda f: continuum.shear_scaled_velocity(f, A, B, 1.0)
         tr = {"model": "quadratic", "A": A.tolist(), "B": B.tolist()}
     else:

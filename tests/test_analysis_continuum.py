@@ -223,3 +223,34 @@ def test_bad_arguments_raise_valueerror():
         C.quadratic_profile([1, 3], [0.5, 0.5], 24, coefficients=[1, 2, 3])
     with pytest.raises(ValueError, match="y must"):
         C.linear_profile([1, 3], [0.5, 0.5], 24, y=[0, 30])
+
+
+def _ternary_pair_fits():
+    """A 3:2:1 mixture's A_ij, B_ij from per-species binary fits (the report's rho = 3 and 1.5
+    values at 25 degrees; rho = 2 between them): the pairs' fluxes do not balance."""
+    pairs = {3.0: (0.0523, -0.0323, -0.0178, -0.034), 1.5: (0.0471, -0.0431, 0.0090, -0.064),
+             2.0: (0.05, -0.04, -0.005, -0.05)}
+    rho = np.array([1.0, 2.0, 3.0])
+    A, B = np.zeros((3, 3)), np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            if i != j:
+                p = pairs[max(rho[i], rho[j]) / min(rho[i], rho[j])]
+                A[i, j], B[i, j] = (p[0], p[1]) if rho[i] < rho[j] else (p[2], p[3])
+    return rho, A, B
+
+
+def test_ternary_per_species_pair_fits_need_volume_mean():
+    """Dropping the last species (f_N = 1 - sum) drives it through zero inside the layer for
+    unbalanced pair fluxes: a clear error that names the cure, and volume-mean referencing
+    meets the mass constraints with every species in [0, 1], light up and heavy down."""
+    rho, A, B = _ternary_pair_fits()
+    fT = (1 / 3, 1 / 3, 1 / 3)
+    with np.errstate(all="ignore"), pytest.raises(S.ConvergenceError, match="volume-mean"):
+        C.quadratic_profile(rho, fT, 24, A=A, B=B, points=97, closure="drop-last")
+    for fT in ((1 / 3, 1 / 3, 1 / 3), (0.7, 0.2, 0.1), (0.1, 0.7, 0.2), (0.2, 0.1, 0.7)):
+        ds = C.quadratic_profile(rho, fT, 24, A=A, B=B, points=97, closure="volume-mean")
+        f = ds.concentration.values
+        assert ds.attrs["mass_constraint_error"] < 1e-8
+        assert np.all(f >= 0) and np.all(f <= 1)
+        assert f[-1, 0] > fT[0] > f[0, 0] and f[0, 2] > fT[2] > f[-1, 2]

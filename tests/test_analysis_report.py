@@ -491,7 +491,7 @@ def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
     names = ["light", "medium", "heavy"]
     ds = synthetic.segregating_run(densities=rho, fractions=fT, model="quadratic",
                                    quadratic=(A, B), tau=270.0, t0=T0, t_end=T0 + 5 * 270.0,
-                                   names=names, seed=30)
+                                   names=names, seed=30, closure="volume-mean")
     head, tail = CONFIG.split("[[scene.species]]", 1)
     species = "".join(f'[[scene.species]]\nname = "{n}"\ndensity = {r}\nfraction = {f}\n'
                       f"diameter = 1.0\n\n" for n, r, f in zip(names, rho, fT))
@@ -515,6 +515,7 @@ def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
         for ratio in ("rho=1.5 (ours", "rho=2 (ours", "rho=3 (ours"):
             assert ratio in r["notes"], r["notes"]
         assert "binary mixtures at rho = 1.5, 2, 3" in r["notes"]
+        assert "closure volume-mean" in r["notes"]
     # The recovery is not automatic: the rho = 3 law for every pair misses the profile.
     from analysis import continuum
     wrong = np.where(rho[:, None] < rho[None, :], 1, 0)
@@ -522,8 +523,9 @@ def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
     Aw = np.where(wrong == 1, a3[0], a3[2]) * (1 - np.eye(3))
     Bw = np.where(wrong == 1, a3[1], a3[3]) * (1 - np.eye(3))
     H = rows[0]["height"]
-    good = continuum.quadratic_profile(rho, fT, H, A=A, B=B, points=4 * int(H) + 1)
-    bad = continuum.quadratic_profile(rho, fT, H, A=Aw, B=Bw, points=4 * int(H) + 1)
+    kw = dict(points=4 * int(H) + 1, closure="volume-mean")
+    good = continuum.quadratic_profile(rho, fT, H, A=A, B=B, **kw)
+    bad = continuum.quadratic_profile(rho, fT, H, A=Aw, B=Bw, **kw)
     gap = float(np.sqrt(((good["concentration"] - bad["concentration"]) ** 2).mean("y")).max())
     assert gap > 0.02, gap
 

@@ -298,7 +298,10 @@ def solve_shear_scaled(w_func, fractions, height, y, b, d, closure, tol, jw_func
     closure = resolve_closure(closure, w_func, n)
 
     def mean(u):
-        sol = integrate_shear_scaled(w_func, log_base(u), height, bd2, closure)
+        z0 = log_base(u)
+        if not np.all(np.isfinite(z0)):  # a root-finder step that left the domain
+            return np.full(n, np.nan)
+        sol = integrate_shear_scaled(w_func, z0, height, bd2, closure)
         if sol.status != 0:
             return np.full(n, np.nan)
         return sol.y[nz:nz + n, -1] / height
@@ -306,13 +309,28 @@ def solve_shear_scaled(w_func, fractions, height, y, b, d, closure, tol, jw_func
     nz = n
 
     def mean_jac(u):
-        sol = integrate_shear_scaled(w_func, log_base(u), height, bd2, closure, jw_func=jw_func)
+        z0 = log_base(u)
+        if not np.all(np.isfinite(z0)):
+            return np.full(n, np.nan), np.full((n, n - 1), np.nan)
+        sol = integrate_shear_scaled(w_func, z0, height, bd2, closure, jw_func=jw_func)
         m = sol.y[nz:nz + n, -1] / height
         J = sol.y[-n * (n - 1):, -1].reshape(n, n - 1) / height
         return m, J
 
-    u, err, nev = find_base(mean, fractions, tol,
-                            mean_jac=mean_jac if jw_func is not None else None)
+    try:
+        u, err, nev = find_base(mean, fractions, tol,
+                                mean_jac=mean_jac if jw_func is not None else None)
+    except ConvergenceError as e:
+        if closure == "drop-last" and n >= 3:
+            # d ln f_N/dy = -sum_{i<N} f_i w_i/(f_N b d^2) is singular where f_N -> 0, and for
+            # N >= 3 the numerator keeps the i-j pairs' unbalanced flux, so the dropped species
+            # is driven through zero inside the layer (e.g. per-species binary fits of a
+            # ternary): volume-mean referencing stays finite.
+            raise ConvergenceError(
+                f"{e}; with closure 'drop-last' the dropped species (the last) reaches zero "
+                "inside the layer when the species' fluxes do not sum to zero (per-species "
+                "pair fits of an N >= 3 mixture); closure='volume-mean' is well posed") from e
+        raise
     logf0 = log_base(u)
     sol = integrate_shear_scaled(w_func, logf0, height, bd2, closure, dense=True)
     z = sol.sol(np.asarray(y, dtype=float))

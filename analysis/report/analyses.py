@@ -891,9 +891,14 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
         else:
             A, B, qsrc = _pair_quadratic_parameters(g, quad)
             if A is not None:
-                # Out of sample: no N-species data enter the binary fits.
-                jobs["quadratic"] = (continuum.quadratic_profile, {"A": A, "B": B}, qsrc,
-                                     "out-of-sample")
+                # Out of sample: no N-species data enter the binary fits. Per-species pair fits
+                # do not balance the species' fluxes, and the study's closure (the last
+                # species from 1 - sum of the others) then drives that species through zero
+                # inside the layer (3 of the 4 ternary compositions with our fits): the fluxes
+                # are referenced to the volume mean instead.
+                jobs["quadratic"] = (continuum.quadratic_profile,
+                                     {"A": A, "B": B, "closure": "volume-mean"},
+                                     qsrc + "; closure volume-mean", "out-of-sample")
             else:
                 res["reason"]["quadratic"] = qsrc
         jobs["particle-force"] = (continuum.particle_force_profile,
