@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from .continuum import linear_profile, particle_force_profile, quadratic_profile
+from .continuum.solve import CLOSURES, ConvergenceError
 
 
 def _floats(text):
@@ -37,6 +38,10 @@ def build_parser():
                    help="C_D of the linear model, S_D = C_D d ln(rho_j/rho_i) (default 0.021)")
     p.add_argument("--quadratic", type=_floats, default=None,
                    help="A_ij,B_ij for the ordered pairs (i, j), i != j, row-major")
+    p.add_argument("--closure", choices=CLOSURES, default="auto",
+                   help="how the species' fluxes close: volume-mean referencing, or the last "
+                        "species from 1 - sum of the others (drop-last, the study's); auto: "
+                        "volume-mean where the fluxes sum to zero identically, else drop-last")
     p.add_argument("--theta", type=float, default=25.0, help="inclination, degrees (default 25)")
     p.add_argument("--drag", type=float, default=2.5,
                    help="drag coefficient c of the particle force-based model (default 2.5)")
@@ -46,6 +51,8 @@ def build_parser():
 def predict(args):
     common = dict(densities=args.densities, fractions=args.fractions, height=args.height,
                   points=args.points, b=args.b)
+    if args.model != "particle-force":
+        common["closure"] = args.closure
     if args.model == "linear":
         return linear_profile(c_d=args.cd, **common)
     if args.model == "quadratic":
@@ -61,7 +68,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     try:
         ds = predict(args)
-    except ValueError as e:
+    except (ValueError, ConvergenceError) as e:
         parser.error(str(e))
     f = ds["concentration"].values
     names = [str(s) for s in ds["species"].values]

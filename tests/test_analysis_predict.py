@@ -69,3 +69,21 @@ def test_cli_errors(argv, msg, capsys):
         predict.main(argv)
     assert e.value.code == 2
     assert msg in capsys.readouterr().err
+
+
+def test_cli_closure_for_unbalanced_ternary_pair_fits(capsys):
+    """Per-species pair fits of a 3:2:1 mixture: the study's drop-last closure fails with one
+    line naming the cure (exit 2, no traceback); --closure volume-mean predicts."""
+    from test_analysis_continuum import _ternary_pair_fits
+    _, A, B = _ternary_pair_fits()
+    coeffs = [v for i in range(3) for j in range(3) if i != j for v in (A[i, j], B[i, j])]
+    argv = ["--model", "quadratic", "--densities", "1,2,3", "--fractions", "0.34,0.33,0.33",
+            "--height", "24", "--points", "9", "--quadratic", ",".join(str(float(c)) for c in coeffs)]
+    with np.errstate(all="ignore"), pytest.raises(SystemExit) as e:
+        predict.main(argv + ["--closure", "drop-last"])
+    assert e.value.code == 2
+    assert "closure='volume-mean' is well posed" in capsys.readouterr().err
+    header, rows = parse(run_main(argv + ["--closure", "volume-mean"]))
+    assert header == ["y", "s0", "s1", "s2"] and rows.shape == (9, 4)
+    np.testing.assert_allclose(rows[:, 1:].sum(axis=1), 1.0, atol=1e-12)
+    assert rows[-1, 1] > 0.34 > rows[0, 1]  # light at the surface
