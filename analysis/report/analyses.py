@@ -444,14 +444,18 @@ def analyse_segregation_length(groups: List[Group], width: float,
 
 
 
-def _family_sd(sd: Dict) -> Dict[Tuple, Dict[float, Dict[str, Any]]]:
-    """The widest pooling available per family (all its compositions)."""
+def _widest_per_family(entries: Dict) -> Dict[Tuple, Dict[str, Any]]:
+    """The widest pooling available per family (all its compositions), of the S_D or the
+    quadratic analyses (entries with "family" and "groups")."""
     best: Dict[Tuple, Dict] = {}
-    for key, entry in sd.items():
+    for entry in entries.values():
         fam = entry["family"]
         if fam not in best or len(entry["groups"]) > len(best[fam]["groups"]):
             best[fam] = entry
     return best
+
+
+_family_sd = _widest_per_family
 
 
 
@@ -657,16 +661,10 @@ def _linear_parameter(g: Group, cd: Dict, sd: Dict, opts: Options):
 def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
     """Quadratic coefficients for g (species order), source and sample label: left out of the
     fit when its family has other compositions, else the family's own fit, labelled in-sample."""
-    pooled = None
     # The mixed start's fit serves every start (the study's choice); a start's own fit only
     # where no mixed family was run.
-    for fam in ((g.ratio, g.theta, "mixed"), g.family):
-        for e in quad.values():
-            if e["family"] == fam and (pooled is None
-                                       or len(e["groups"]) > len(pooled["groups"])):
-                pooled = e
-        if pooled is not None:
-            break
+    widest = _widest_per_family(quad)
+    pooled = widest.get((g.ratio, g.theta, "mixed")) or widest.get(g.family)
     if pooled is None:
         return None, None, None, "no quadratic fit for this rho/theta"
     others = [smp for slug, smp in pooled["per_group"].items() if slug != g.slug]
@@ -700,6 +698,7 @@ def _pair_quadratic_parameters(g: Group, quad: Dict):
     n = rho.size
     A, B = np.zeros((n, n)), np.zeros((n, n))
     used: Dict[str, str] = {}
+    fitted = _widest_per_family({k: e for k, e in quad.items() if "A_LH" in e["per-species"]})
     for i in range(n):
         for j in range(n):
             if i == j:
@@ -708,15 +707,9 @@ def _pair_quadratic_parameters(g: Group, quad: Dict):
                 return None, None, (f"species {g.species[i]} and {g.species[j]} have equal "
                                     "densities: no binary segregation parameters")
             label = _ratio_label(np.array([rho[i], rho[j]]))
-            light_of_pair = rho[i] < rho[j]
-            pooled = None
-            for e in quad.values():
-                if (e["family"] == (label, g.theta, "mixed") and "A_LH" in e["per-species"]
-                        and (pooled is None or len(e["groups"]) > len(pooled["groups"]))):
-                    pooled = e
+            pooled = fitted.get((label, g.theta, "mixed"))
             if pooled is not None:
                 q = pooled["per-species"]
-                a, bb = ((q["A_LH"], q["B_LH"]) if light_of_pair else (q["A_HL"], q["B_HL"]))
                 used[label] = f"rho={label} (ours, {_scope(pooled['groups'])})"
             else:
                 pub = [r for r in PUBLISHED["quadratic"]["rows"]
@@ -725,10 +718,11 @@ def _pair_quadratic_parameters(g: Group, quad: Dict):
                     return None, None, (f"no binary quadratic fit at rho = {label}, theta = "
                                         f"{g.theta:g}, mixed start, ours or the study's (pair "
                                         f"{g.species[i]}-{g.species[j]})")
-                r = pub[0]
-                a, bb = ((r["A_LH"], r["B_LH"]) if light_of_pair else (r["A_HL"], r["B_HL"]))
+                q = pub[0]
                 used[label] = f"rho={label} (study, Table 3)"
-            A[i, j], B[i, j] = float(a), float(bb)
+            # the lighter species of the pair takes the light species' law
+            key = "LH" if rho[i] < rho[j] else "HL"
+            A[i, j], B[i, j] = float(q[f"A_{key}"]), float(q[f"B_{key}"])
     src = "A_ij, B_ij of each pair's binary fit (per-species): " + "; ".join(
         used[k] for k in sorted(used, key=float))
     return A, B, src

@@ -12,7 +12,7 @@ from .. import compare, continuum
 from .. import segregation as sg
 from .published import COVERAGE, QUADRATIC_WINDOW, STUDY_B, _pub_sd
 from .discovery import Group, _family_label, _reason, _scope, _slug
-from .analyses import _family_sd
+from .analyses import _family_sd, _widest_per_family
 from .tables import Table
 from .marks import _case_of_group, _norm_case
 
@@ -133,11 +133,7 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
             p = F.save(_slug(f"sd_vs_rho_theta{theta:g}_{arr}"), mk, groups=shown)
             if p:
                 tables["c_d"].figures.append(p)
-    pooled = {}
-    for key, e in quad.items():
-        if e["family"] not in pooled or len(e["groups"]) > len(pooled[e["family"]]["groups"]):
-            pooled[e["family"]] = e
-    for fam, e in pooled.items():
+    for fam, e in _widest_per_family(quad).items():
         r = e.get("per-species", {})
         if "fit" in r:
             p = F.save(_slug(f"vseg_quadratic_{_family_label(fam)}"),
