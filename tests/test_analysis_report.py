@@ -516,6 +516,10 @@ def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
             assert ratio in r["notes"], r["notes"]
         assert "binary mixtures at rho = 1.5, 2, 3" in r["notes"]
         assert "closure volume-mean" in r["notes"]
+        # the study's own closure is tried too and its outcome named (these pair laws are
+        # flux-consistent pair by pair, so it has a solution; the solver's tests cover the
+        # per-species fits for which it has none)
+        assert "the study's closure (drop-last) would give RMSD light " in r["notes"], r["notes"]
     # The recovery is not automatic: the rho = 3 law for every pair misses the profile.
     from analysis import continuum
     wrong = np.where(rho[:, None] < rho[None, :], 1, 0)

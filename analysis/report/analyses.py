@@ -728,6 +728,25 @@ def _pair_quadratic_parameters(g: Group, quad: Dict):
     return A, B, src
 
 
+def _study_closure_outcome(g: Group, kw: Dict, A, B, window: xr.Dataset, H: float) -> str:
+    """What the study's N-species closure (species 1..N-1 from their own fluxes, the last from
+    f_N = 1 - sum of the others) gives with these pair parameters: its RMSD per species, or why
+    it has no solution."""
+    last = g.species[-1]
+    try:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            p = continuum.quadratic_profile(**kw, A=A, B=B, closure="drop-last")
+            r = compare.rmsd(p, window, height=H)
+    except continuum.ConvergenceError:
+        return (f"the study's closure (drop-last: f_{last} = 1 - the others) has no solution "
+                f"with these fits: {last} is driven through zero inside the layer")
+    except Exception as e:  # noqa: BLE001
+        return f"the study's closure (drop-last) failed: {_reason(e)}"
+    return ("the study's closure (drop-last) would give RMSD "
+            + ", ".join(f"{s} {float(r.sel(species=s)):.3g}" for s in g.species))
+
+
 def _mono_window(r: Run) -> Tuple[xr.Dataset, bool, str]:
     """A monodisperse run's steady windows: from the start of the plateau on which the runner
     called it steady; else its last third, flagged."""
@@ -889,10 +908,13 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
                 # do not balance the species' fluxes, and the study's closure (the last
                 # species from 1 - sum of the others) then drives that species through zero
                 # inside the layer (3 of the 4 ternary compositions with our fits): the fluxes
-                # are referenced to the volume mean instead.
+                # are referenced to the volume mean instead. The study's closure is still tried,
+                # so that a reader sees what it gives (or that it has no solution) with our fits.
                 jobs["quadratic"] = (continuum.quadratic_profile,
                                      {"A": A, "B": B, "closure": "volume-mean"},
-                                     qsrc + "; closure volume-mean", "out-of-sample")
+                                     qsrc + "; closure volume-mean; "
+                                     + _study_closure_outcome(g, kw, A, B, st["window"], H),
+                                     "out-of-sample")
             else:
                 res["reason"]["quadratic"] = qsrc
         jobs["particle-force"] = (continuum.particle_force_profile,
