@@ -49,6 +49,8 @@ def test_value_outside_two_spreads_differs_with_x_and_y():
     # no spread known: reproduced only if equal
     assert marks.mark(1.01, 1.0, None)["text"] == "differs by +1 % (spread unknown)"
     assert marks.mark(1.0, 1.0, None)["mark"] == "reproduced"
+    # a sub-percent difference beyond a tiny spread keeps its figures (never "-0 %", "0.0 %")
+    assert marks.mark(0.9998, 1.0, 1e-5)["text"] == "differs by -0.02 % (spread 0.001 %)"
     assert marks.mark(None, 1.0, 0.1)["mark"] == "not run"
     assert marks.mark(1.0, None, 0.1) is None
 

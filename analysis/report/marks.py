@@ -300,7 +300,10 @@ def mark(ours: Optional[float], published: Optional[float], spread: Optional[flo
     if ok:
         text = "reproduced"
     else:
-        xs = f"{x:+.0f} %" if x is not None else f"{diff:+.3g} (published 0)"
+        if x is None:
+            xs = f"{diff:+.3g} (published 0)"
+        else:  # below 1 % two figures, so that a tiny spread never reads "differs by -0 %"
+            xs = f"{x:+.0f} %" if abs(x) >= 1 else f"{x:+.2g} %"
         ys = "spread unknown" if y is None else f"spread {_pct(y)} %"
         text = f"differs by {xs} ({ys})"
     if flag:
@@ -311,6 +314,8 @@ def mark(ours: Optional[float], published: Optional[float], spread: Optional[flo
 
 
 def _pct(v: float) -> str:
+    if abs(v) < 0.1:
+        return f"{v:.2g}"
     return f"{v:.1f}" if abs(v) < 10 else f"{v:.0f}"
 
 
