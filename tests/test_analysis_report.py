@@ -519,7 +519,9 @@ def test_ternary_quadratic_prediction_assembles_each_pairs_binary_fit(tmp_path):
         # the study's own closure is tried too and its outcome named (these pair laws are
         # flux-consistent pair by pair, so it has a solution; the solver's tests cover the
         # per-species fits for which it has none)
-        assert "the study's closure (drop-last) would give RMSD light " in r["notes"], r["notes"]
+        assert ("the study's closure (drop-last: f_heavy = 1 - the others) with these fits: "
+                "RMSD light ") in r["notes"], r["notes"]
+        assert "with our flux-consistent pair fits: RMSD light " in r["notes"], r["notes"]
     # The recovery is not automatic: the rho = 3 law for every pair misses the profile.
     from analysis import continuum
     wrong = np.where(rho[:, None] < rho[None, :], 1, 0)

@@ -686,7 +686,7 @@ def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
 
 
 
-def _pair_quadratic_parameters(g: Group, quad: Dict):
+def _pair_quadratic_parameters(g: Group, quad: Dict, mode: str = "per-species"):
     """A_ij, B_ij (N x N) of an N-species group from the binary fits of each pair's density
     ratio (the study's way for its ternary mixtures: 'A_ij and B_ij for the specific
     combinations of density ratios corresponding to the binary mixture of the same density
@@ -698,7 +698,7 @@ def _pair_quadratic_parameters(g: Group, quad: Dict):
     n = rho.size
     A, B = np.zeros((n, n)), np.zeros((n, n))
     used: Dict[str, str] = {}
-    fitted = _widest_per_family({k: e for k, e in quad.items() if "A_LH" in e["per-species"]})
+    fitted = _widest_per_family({k: e for k, e in quad.items() if "A_LH" in e.get(mode, {})})
     for i in range(n):
         for j in range(n):
             if i == j:
@@ -709,8 +709,10 @@ def _pair_quadratic_parameters(g: Group, quad: Dict):
             label = _ratio_label(np.array([rho[i], rho[j]]))
             pooled = fitted.get((label, g.theta, "mixed"))
             if pooled is not None:
-                q = pooled["per-species"]
+                q = pooled[mode]
                 used[label] = f"rho={label} (ours, {_scope(pooled['groups'])})"
+            elif mode != "per-species":  # the study tabulates per-species fits only
+                return None, None, f"no {mode} binary fit at rho = {label} of ours"
             else:
                 pub = [r for r in PUBLISHED["quadratic"]["rows"]
                        if r["rho"] == float(label) and r["theta"] == g.theta]
@@ -723,28 +725,37 @@ def _pair_quadratic_parameters(g: Group, quad: Dict):
             # the lighter species of the pair takes the light species' law
             key = "LH" if rho[i] < rho[j] else "HL"
             A[i, j], B[i, j] = float(q[f"A_{key}"]), float(q[f"B_{key}"])
-    src = "A_ij, B_ij of each pair's binary fit (per-species): " + "; ".join(
+    src = f"A_ij, B_ij of each pair's binary fit ({mode}): " + "; ".join(
         used[k] for k in sorted(used, key=float))
     return A, B, src
 
 
-def _study_closure_outcome(g: Group, kw: Dict, A, B, window: xr.Dataset, H: float) -> str:
+def _study_closure_outcome(g: Group, kw: Dict, A, B, quad: Dict, window: xr.Dataset,
+                           H: float) -> str:
     """What the study's N-species closure (species 1..N-1 from their own fluxes, the last from
-    f_N = 1 - sum of the others) gives with these pair parameters: its RMSD per species, or why
-    it has no solution."""
+    f_N = 1 - sum of the others) gives with the per-species pair parameters (A, B), and with
+    our flux-consistent pair fits where every pair has one: the RMSD per species, or why there
+    is no solution."""
     last = g.species[-1]
-    try:
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
-            warnings.simplefilter("ignore")
-            p = continuum.quadratic_profile(**kw, A=A, B=B, closure="drop-last")
-            r = compare.rmsd(p, window, height=H)
-    except continuum.ConvergenceError:
-        return (f"the study's closure (drop-last: f_{last} = 1 - the others) has no solution "
-                f"with these fits: {last} is driven through zero inside the layer")
-    except Exception as e:  # noqa: BLE001
-        return f"the study's closure (drop-last) failed: {_reason(e)}"
-    return ("the study's closure (drop-last) would give RMSD "
-            + ", ".join(f"{s} {float(r.sel(species=s)):.3g}" for s in g.species))
+
+    def outcome(A_, B_):
+        try:
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore")
+                p = continuum.quadratic_profile(**kw, A=A_, B=B_, closure="drop-last")
+                r = compare.rmsd(p, window, height=H)
+        except continuum.ConvergenceError:
+            return f"no solution ({last} is driven through zero inside the layer)"
+        except Exception as e:  # noqa: BLE001
+            return f"failed ({_reason(e)})"
+        return "RMSD " + ", ".join(f"{s} {float(r.sel(species=s)):.3g}" for s in g.species)
+
+    text = (f"the study's closure (drop-last: f_{last} = 1 - the others) with these fits: "
+            + outcome(A, B))
+    Ac, Bc, _ = _pair_quadratic_parameters(g, quad, mode="consistent")
+    if Ac is not None:
+        text += "; with our flux-consistent pair fits: " + outcome(Ac, Bc)
+    return text
 
 
 def _mono_window(r: Run) -> Tuple[xr.Dataset, bool, str]:
@@ -913,7 +924,8 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
                 jobs["quadratic"] = (continuum.quadratic_profile,
                                      {"A": A, "B": B, "closure": "volume-mean"},
                                      qsrc + "; closure volume-mean; "
-                                     + _study_closure_outcome(g, kw, A, B, st["window"], H),
+                                     + _study_closure_outcome(g, kw, A, B, quad, st["window"],
+                                                              H),
                                      "out-of-sample")
             else:
                 res["reason"]["quadratic"] = qsrc
