@@ -604,3 +604,43 @@ def test_runs_kept_without_the_sweep_input_are_compared_through_their_config(tmp
     err = capsys.readouterr().err
     assert "2 run directories hold results of a different config" in err
     assert "theta20 (scene.n_particles)" in err
+
+
+def test_several_sweep_files_make_one_queue(tmp_path, monkeypatch, capsys):
+    """Two sweep files in one invocation: one queue in file order on one pool, so the second
+    file's runs start while the first file's long run still computes (not after it); each file
+    keeps its own root and index; one root for two files, or --root with two, is refused."""
+    monkeypatch.setattr(sweep_cli, "have_dask", lambda: False)
+    paths = []
+    for name, grid, plan in (
+            ("a", 'product = {"scene.theta" = [25.0]}',
+             {"default": {"steps": 8, "sleep": 0.25}}),
+            ("b", 'product = {"scene.theta" = [20.0, 29.0]}',
+             {"default": {"steps": 1, "sleep": 0.05}})):
+        root = tmp_path / f"out_{name}"
+        root.mkdir()
+        (root / "fake_plan.json").write_text(json.dumps(plan))
+        body = THREE.split("[[grid]]")[0] + "[[grid]]\n" + grid + "\n"
+        p = tmp_path / f"{name}.toml"
+        p.write_text(f'root = "{root}"\n' + textwrap.dedent(body))
+        paths.append(str(p))
+    assert sw.main(paths + ["--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"1 runs under {tmp_path / 'out_a'}" in out and f"2 runs under {tmp_path / 'out_b'}" in out
+    assert sw.main(paths + ["--runner", FAKE_RUNNER, "--threads-per-run", "1", "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "3 runs in 2 sweep files, 0 already finished, 3 to run" in out
+    a, b = _index(tmp_path / "out_a"), _index(tmp_path / "out_b")
+    assert list(a) == ["theta25"] and list(b) == ["theta20", "theta29"]
+    assert all(e["status"] == "finished" for e in [*a.values(), *b.values()])
+    done = lambda root, n: os.path.getmtime(root / n / "profiles.nc")
+    assert max(done(tmp_path / "out_b", n) for n in b) < done(tmp_path / "out_a", "theta25")
+    assert sw.main(paths + ["--runner", FAKE_RUNNER, "--quiet"]) == 0  # all finished: skipped
+    assert all(len(_starts(tmp_path / "out_b", n)) == 1 for n in b)
+    # refused before anything runs
+    assert sw.main(paths + ["--root", str(tmp_path / "elsewhere")]) == 2
+    assert "--root needs a single sweep file" in capsys.readouterr().err
+    same = tmp_path / "same.toml"
+    same.write_text(open(paths[1]).read())
+    assert sw.main([paths[1], str(same), "--runner", FAKE_RUNNER, "--quiet"]) == 2
+    assert "give the sweeps other roots" in capsys.readouterr().err

@@ -1,6 +1,6 @@
 """Parameter sweeps: expand a grid of configs and run each one as its own process.
 
-``python -m taichi_chute.sweep SWEEP.toml [--dry-run] [--scheduler ADDRESS] [--workers N]
+``python -m taichi_chute.sweep SWEEP.toml [SWEEP2.toml ...] [--dry-run] [--scheduler ADDRESS] [--workers N]
 [--threads-per-run N] [--retries N] [--set key=value ...] [--root DIR] [--quiet]``
 
 A sweep file::
@@ -34,7 +34,9 @@ refused, with two exceptions: a longer ``time.duration`` (a slow case that needs
 a lifted ``time.stop_at_steady`` resume unfinished runs under the new config and continue
 finished ones that the new config carries further from their final checkpoint ("extend"); runs
 that stopped at a steady state that still stops them stay finished.
-``ROOT/index.json`` and ``ROOT/index.csv`` list
+Several sweep files make one queue in the order given (each keeps its own root and index):
+the runs of the next file start as soon as a worker is free, not after the last run of the
+previous one. ``ROOT/index.json`` and ``ROOT/index.csv`` list
 every run (parameters, output file, status, wall time, attempts, error) and are rewritten
 atomically as runs complete. Exit status: 0 when every run finished, 1 when some failed, 2 on a
 bad sweep file or config.

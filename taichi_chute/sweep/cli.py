@@ -24,7 +24,10 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m taichi_chute.sweep",
         description="Run a parameter grid of taichi-chute configs; skips finished runs and "
                     "resumes interrupted ones.")
-    ap.add_argument("sweep", help="sweep TOML file")
+    ap.add_argument("sweep", nargs="+", metavar="SWEEP",
+                    help="sweep TOML file; several files make one queue in the order given "
+                         "(each keeps its own root and index), so that no worker idles at "
+                         "the end of one while the next has runs left")
     ap.add_argument("--dry-run", action="store_true",
                     help="print the expanded grid (name, state, parameters) and exit")
     ap.add_argument("--scheduler", metavar="ADDRESS",
@@ -42,7 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="KEY=VALUE", help="override a config key in every run "
                                               "(not one the grid varies)")
-    ap.add_argument("--root", help="output root (default: the sweep file's root)")
+    ap.add_argument("--root", help="output root (default: the sweep file's root; one sweep "
+                                   "file only)")
     ap.add_argument("--executor", choices=("auto", "dask", "pool"), default="auto",
                     help="auto: Dask for --scheduler, else the local pool (an embedded Dask "
                          "cluster costs ~9 %% of a core per sweep in heartbeats; "
@@ -63,25 +67,32 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if args.retries < 0:
         print("sweep: --retries must be >= 0", file=sys.stderr)
         return 2
+    if args.root and len(args.sweep) > 1:
+        print(f"sweep: --root needs a single sweep file, got {len(args.sweep)} (each file "
+              "names its own root)", file=sys.stderr)
+        return 2
     try:
-        sweep = load_sweep(args.sweep, cli_overrides=args.overrides, root=args.root,
-                           threads_per_run=args.threads_per_run)
-        states = plan(sweep)
+        sweeps = [load_sweep(path, cli_overrides=args.overrides, root=args.root,
+                             threads_per_run=args.threads_per_run) for path in args.sweep]
+        states = [plan(s) for s in sweeps]
     except ConfigError as exc:
         print(f"sweep: {exc}", file=sys.stderr)
         return 2
     if args.dry_run:
-        print_grid(sweep, states)
+        for s, st in zip(sweeps, states):
+            print_grid(s, st)
         return 0
 
     cores = available_cores()
-    threads = sweep.threads_per_run
+    declared = [s.threads_per_run for s in sweeps if s.threads_per_run is not None]
+    threads = max(declared) if declared else None
     if threads is None:
-        given = [r.config.engine.threads for r in sweep.runs if r.config.engine.threads]
+        given = [r.config.engine.threads for s in sweeps for r in s.runs
+                 if r.config.engine.threads]
         threads = max(given) if given else cores
     workers = args.workers or max(1, cores // threads)
     # idle workers would only add start-up time
-    workers = max(1, min(workers, sum(st != "finished" for st in states.values())))
+    workers = max(1, min(workers, sum(v != "finished" for st in states for v in st.values())))
     if not args.scheduler and workers * threads > cores:
         # the engine's thread teams spin at barriers: a descheduled partner stalls its team
         print(f"sweep: warning: {workers} runs x {threads} threads on {cores} cores; runs "
@@ -114,8 +125,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # scancel sends SIGTERM
     try:
-        index = execute(sweep, executor=make_executor, retries=args.retries, runner=runner,
-                        quiet=args.quiet)
+        indexes = execute(sweeps, executor=make_executor, retries=args.retries,
+                          runner=runner, quiet=args.quiet)
     except (KeyboardInterrupt, _Interrupted) as exc:
         print(f"sweep: interrupted ({type(exc).__name__}); rerun the same command to resume",
               file=sys.stderr)
@@ -127,14 +138,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for ex in made:
             ex.close()
         signal.signal(signal.SIGTERM, old_term)
-    failed = {n: e for n, e in index.runs.items() if e["status"] != "finished"}
-    n = len(index.runs)
+    failed = [(name, e) for index in indexes for name, e in index.runs.items()
+              if e["status"] != "finished"]
+    n = sum(len(index.runs) for index in indexes)
+    where = ", ".join(index.path_json for index in indexes)
     if failed:
-        print(f"sweep: {len(failed)} of {n} runs failed (index: {index.path_json})",
-              file=sys.stderr)
-        for name, e in failed.items():
+        print(f"sweep: {len(failed)} of {n} runs failed (index: {where})", file=sys.stderr)
+        for name, e in failed:
             print(f"  {name}: {e['error']}", file=sys.stderr)
         return 1
     if not args.quiet:
-        print(f"sweep: all {n} runs finished (index: {index.path_json})")
+        print(f"sweep: all {n} runs finished (index: {where})")
     return 0

@@ -182,59 +182,86 @@ def print_grid(sweep: Sweep, states: Mapping[str, str], out=None) -> None:
               f"{counts['new']} new", file=out)
 
 
-def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = None,
-            quiet: bool = False, env: Optional[Dict[str, str]] = None) -> Index:
-    """Run every unfinished run of ``sweep``; returns the final index. ``executor`` is a
+def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = None,
+            quiet: bool = False, env: Optional[Dict[str, str]] = None):
+    """Run every unfinished run of ``sweep`` (a Sweep, or a sequence of them: one queue in file
+    order on one executor, so that no worker idles at the end of one file while the next has
+    runs left); returns the final Index (a list of them for a sequence). ``executor`` is a
     PoolExecutor / DaskExecutor or a callable making one, called only when something is left
     to run (a cluster takes seconds to start)."""
-    states = plan(sweep)
-    index = Index(sweep)
-    todo = []
-    for r in sweep.runs:
-        e = index.runs[r.name]
-        if states[r.name] == "finished":
-            st = read_status(r.directory) or {}
-            e.update(status="finished", wall_time=st.get("wall_time"), error=None)
-            continue
-        e["status"] = "queued"
-        os.makedirs(r.directory, exist_ok=True)
-        inp = os.path.join(r.directory, INPUT_NAME)
-        text = config_to_toml(r.config)
-        old = None
-        with contextlib.suppress(OSError):
-            with open(inp, encoding="utf-8") as fh:
-                old = fh.read()
-        if old != text:
-            write_text_atomic(inp, text)
-        todo.append(r)
-    index.write()
+    single = isinstance(sweep, Sweep)
+    sweeps = [sweep] if single else list(sweep)
+    seen: Dict[str, str] = {}
+    for s in sweeps:
+        for r in s.runs:
+            if r.directory in seen:
+                raise SweepError(f"{s.path or s.root}",
+                                 f"run {r.name} writes into {r.directory}, as a run of "
+                                 f"{seen[r.directory]} does: give the sweeps other roots")
+            seen[r.directory] = s.path or s.root
+    # every sweep is planned before anything runs: a stale root in the last file stops all
+    states: Dict[str, str] = {}
+    for s in sweeps:
+        for name, st in plan(s).items():
+            states[os.path.join(s.root, name)] = st
+    indexes = [Index(s) for s in sweeps]
+    index_of: Dict[str, Index] = {}
+    todo: List[RunSpec] = []
+    for s, index in zip(sweeps, indexes):
+        for r in s.runs:
+            index_of[r.directory] = index
+            e = index.runs[r.name]
+            if states[r.directory] == "finished":
+                st = read_status(r.directory) or {}
+                e.update(status="finished", wall_time=st.get("wall_time"), error=None)
+                continue
+            e["status"] = "queued"
+            os.makedirs(r.directory, exist_ok=True)
+            inp = os.path.join(r.directory, INPUT_NAME)
+            text = config_to_toml(r.config)
+            old = None
+            with contextlib.suppress(OSError):
+                with open(inp, encoding="utf-8") as fh:
+                    old = fh.read()
+            if old != text:
+                write_text_atomic(inp, text)
+            todo.append(r)
+
+    def write_all():
+        for index in indexes:
+            index.write()
+
+    write_all()
+    result = indexes[0] if single else indexes
     total, n_done = len(todo), 0
     say = (lambda *a: None) if quiet else (lambda msg: print(f"sweep: {msg}", flush=True))
-    n_skip = len(sweep.runs) - total
+    n_runs = sum(len(s.runs) for s in sweeps)
+    n_skip = n_runs - total
+    files = "" if single else f" in {len(sweeps)} sweep files"
     if not todo:
-        say(f"{len(sweep.runs)} runs, all finished already")
-        return index
+        say(f"{n_runs} runs{files}, all finished already")
+        return result
     try:
         if callable(executor) and not hasattr(executor, "submit"):
             executor = executor()
     except BaseException as exc:
-        _mark_interrupted(index, [r.name for r in todo], exc)
+        _mark_interrupted(index_of, todo, exc)
         raise
-    say(f"{len(sweep.runs)} runs, {n_skip} already finished, {total} to run on "
+    say(f"{n_runs} runs{files}, {n_skip} already finished, {total} to run on "
         f"{executor.describe()}")
-    attempts_now = {r.name: 0 for r in todo}
-    unstarted = {r.name: 0 for r in todo}
+    attempts_now = {r.directory: 0 for r in todo}
+    unstarted = {r.directory: 0 for r in todo}
     futures = {}
 
     def submit(r: RunSpec, count: bool = True):
+        e = index_of[r.directory].runs[r.name]
         if count:
-            attempts_now[r.name] += 1
-            index.runs[r.name]["attempts"] += 1
-        e = index.runs[r.name]
+            attempts_now[r.directory] += 1
+            e["attempts"] += 1
         task = {"name": r.name, "directory": r.directory,
                 "config": os.path.join(r.directory, INPUT_NAME), "runner": runner,
                 "attempt": e["attempts"], "env": env, "token": uuid.uuid4().hex,
-                "extend": states[r.name] == "extend"}
+                "extend": states[r.directory] == "extend"}
         futures[executor.submit(run_one, task)] = (r, task["token"])
 
     def started(r: RunSpec, token: str) -> bool:
@@ -246,17 +273,18 @@ def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[s
 
     for r in todo:
         submit(r)
-    index.write()  # the attempt counts, should the sweep itself be killed
+    write_all()  # the attempt counts, should the sweep itself be killed
     try:
         while futures:
             for fut in executor.wait_any(list(futures)):
                 r, token = futures.pop(fut)
+                index = index_of[r.directory]
                 e = index.runs[r.name]
                 try:
                     res = fut.result()
                 except Exception as exc:  # the worker died, or the cluster went away
-                    if not started(r, token) and unstarted[r.name] < MAX_UNSTARTED_LOSSES:
-                        unstarted[r.name] += 1
+                    if not started(r, token) and unstarted[r.directory] < MAX_UNSTARTED_LOSSES:
+                        unstarted[r.directory] += 1
                         say(f"{r.name} was queued on a worker that died; resubmitted")
                         submit(r, count=False)
                         continue
@@ -275,9 +303,9 @@ def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[s
                     say(f"[{n_done}/{total}] {r.name} finished"
                         + (f" in {e['wall_time']:.1f} s" if e["wall_time"] else ""))
                 elif (res.get("returncode") != CONFIG_ERROR_EXIT
-                      and attempts_now[r.name] <= retries):
+                      and attempts_now[r.directory] <= retries):
                     e["status"] = "retrying"
-                    say(f"{r.name} failed ({e['error']}); retry {attempts_now[r.name]} of "
+                    say(f"{r.name} failed ({e['error']}); retry {attempts_now[r.directory]} of "
                         f"{retries}")
                     submit(r)
                 else:
@@ -286,13 +314,18 @@ def execute(sweep: Sweep, *, executor, retries: int = 1, runner: Optional[List[s
                     say(f"[{n_done}/{total}] {r.name} FAILED: {e['error']} (log: {e['log']})")
                 index.write()
     except BaseException as exc:
-        _mark_interrupted(index, [r.name for r, _ in futures.values()], exc)
+        _mark_interrupted(index_of, [r for r, _ in futures.values()], exc)
         raise
-    return index
+    return result
 
 
-def _mark_interrupted(index: Index, names, exc: BaseException) -> None:
+def _mark_interrupted(index_of: Mapping[str, Index], runs, exc: BaseException) -> None:
     why = str(exc) or type(exc).__name__
-    for name in names:
-        index.runs[name].update(status="interrupted", error=f"sweep interrupted ({why})")
-    index.write()
+    touched = []
+    for r in runs:
+        index = index_of[r.directory]
+        index.runs[r.name].update(status="interrupted", error=f"sweep interrupted ({why})")
+        if index not in touched:
+            touched.append(index)
+    for index in touched:
+        index.write()
