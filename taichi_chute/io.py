@@ -247,11 +247,14 @@ def _fsync_file(path: str) -> None:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str) -> Iterator[str]:
+def atomic_path(path: str, unique: bool = False) -> Iterator[str]:
     """Yield ``path + '.tmp'`` to write; on success fsync it and rename it over ``path``; on
-    error remove it, leaving ``path`` untouched."""
+    error remove it, leaving ``path`` untouched. ``unique``: ``PATH.PID.tmp`` instead, for a
+    file that two processes may write at once (two sweeps over a shared file system), so that
+    neither renames the other's half-written temporary; a run's own files keep one name, which
+    the next write replaces should a kill leave it behind."""
     path = os.fspath(path)
-    tmp = path + ".tmp"
+    tmp = f"{path}.{os.getpid()}.tmp" if unique else path + ".tmp"
     try:
         yield tmp
         _fsync_file(tmp)
@@ -263,14 +266,14 @@ def atomic_path(path: str) -> Iterator[str]:
     _fsync_dir(os.path.dirname(os.path.abspath(path)))
 
 
-def write_bytes_atomic(path: str, data: bytes) -> None:
-    with atomic_path(path) as tmp:
+def write_bytes_atomic(path: str, data: bytes, unique: bool = False) -> None:
+    with atomic_path(path, unique=unique) as tmp:
         with open(tmp, "wb") as fh:
             fh.write(data)
 
 
-def write_text_atomic(path: str, text: str) -> None:
-    write_bytes_atomic(path, text.encode("utf-8"))
+def write_text_atomic(path: str, text: str, unique: bool = False) -> None:
+    write_bytes_atomic(path, text.encode("utf-8"), unique=unique)
 
 
 def write_dataset_atomic(ds: xr.Dataset, path: str) -> None:

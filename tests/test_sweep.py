@@ -10,6 +10,7 @@ import os
 import shlex
 import signal
 import subprocess
+import re
 import sys
 import textwrap
 import time
@@ -644,3 +645,24 @@ def test_several_sweep_files_make_one_queue(tmp_path, monkeypatch, capsys):
     same.write_text(open(paths[1]).read())
     assert sw.main([paths[1], str(same), "--runner", FAKE_RUNNER, "--quiet"]) == 2
     assert "give the sweeps other roots" in capsys.readouterr().err
+
+
+def test_two_sweep_processes_on_one_file_share_its_runs(tmp_path):
+    """The same sweep started twice (two machines over a shared file system): a run the other
+    process holds is passed over and come back to, so the processes split the runs between
+    them instead of one waiting behind the other, and every run computes once."""
+    grid = 'product = {"scene.theta" = [20.0, 21.0, 22.0, 23.0, 24.0, 25.0]}'
+    body = THREE.split("[[grid]]")[0] + "[[grid]]\n" + grid + "\n"
+    path, root = _write_sweep(tmp_path, body, plan={"default": {"steps": 4, "sleep": 0.25}})
+    cmd = [sys.executable, "-m", "taichi_chute.sweep", path, "--runner", FAKE_RUNNER,
+           "--threads-per-run", "1", "--workers", "1", "--executor", "pool"]
+    procs = [subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], outs
+    names = [f"theta{t}" for t in range(20, 26)]
+    assert all(len(_starts(root, n)) == 1 for n in names)  # each computed once
+    ran = [{n for n in names if re.search(rf"\] {n} finished in [0-9.]+ s$", out, re.M)}
+           for out, _ in outs]
+    assert ran[0] and ran[1] and not ran[0] & ran[1] and ran[0] | ran[1] == set(names), outs
+    assert all(e["status"] == "finished" for e in _index(root).values())

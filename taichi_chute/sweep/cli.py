@@ -125,8 +125,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt)  # scancel sends SIGTERM
     try:
-        indexes = execute(sweeps, executor=make_executor, retries=args.retries,
-                          runner=runner, quiet=args.quiet)
+        indexes = execute(sweeps[0] if len(sweeps) == 1 else sweeps, executor=make_executor,
+                          retries=args.retries, runner=runner, quiet=args.quiet)
+        if len(sweeps) == 1:
+            indexes = [indexes]
     except (KeyboardInterrupt, _Interrupted) as exc:
         print(f"sweep: interrupted ({type(exc).__name__}); rerun the same command to resume",
               file=sys.stderr)

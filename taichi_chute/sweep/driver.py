@@ -224,7 +224,7 @@ def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = 
                 with open(inp, encoding="utf-8") as fh:
                     old = fh.read()
             if old != text:
-                write_text_atomic(inp, text)
+                write_text_atomic(inp, text, unique=True)  # a second sweep may write it too
             todo.append(r)
 
     def write_all():
@@ -253,7 +253,7 @@ def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = 
     unstarted = {r.directory: 0 for r in todo}
     futures = {}
 
-    def submit(r: RunSpec, count: bool = True):
+    def submit(r: RunSpec, count: bool = True, defer: bool = False):
         e = index_of[r.directory].runs[r.name]
         if count:
             attempts_now[r.directory] += 1
@@ -261,7 +261,7 @@ def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = 
         task = {"name": r.name, "directory": r.directory,
                 "config": os.path.join(r.directory, INPUT_NAME), "runner": runner,
                 "attempt": e["attempts"], "env": env, "token": uuid.uuid4().hex,
-                "extend": states[r.directory] == "extend"}
+                "extend": states[r.directory] == "extend", "defer_if_busy": defer}
         futures[executor.submit(run_one, task)] = (r, task["token"])
 
     def started(r: RunSpec, token: str) -> bool:
@@ -271,8 +271,11 @@ def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = 
         except OSError:
             return False
 
+    # First pass: a run whose lock another sweep process holds (the same file started on a
+    # second machine over a shared file system) is passed over, so the two processes share the
+    # queue instead of one waiting behind the other; the second pass waits for it.
     for r in todo:
-        submit(r)
+        submit(r, defer=True)
     write_all()  # the attempt counts, should the sweep itself be killed
     try:
         while futures:
@@ -292,6 +295,13 @@ def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = 
                     res = {"returncode": None, "error": f"worker lost: {type(exc).__name__}"
                                                         + (f": {msg}" if msg else ""),
                            "wall_time": None, "host": None, "skipped": False}
+                if res.get("busy"):
+                    e["status"] = "running elsewhere"
+                    say(f"{r.name} is running in another sweep process; back to it after the "
+                        "others")
+                    submit(r, count=False)
+                    index.write()
+                    continue
                 ok = res.get("error") is None and res.get("returncode") == 0
                 e.update(returncode=res.get("returncode"), host=res.get("host"),
                          wall_time=res.get("wall_time"), error=res.get("error"))
@@ -301,7 +311,8 @@ def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = 
                     e["status"] = "finished"
                     n_done += 1
                     say(f"[{n_done}/{total}] {r.name} finished"
-                        + (f" in {e['wall_time']:.1f} s" if e["wall_time"] else ""))
+                        + (f" in {e['wall_time']:.1f} s" if e["wall_time"] else "")
+                        + (" (by another process)" if res.get("skipped") else ""))
                 elif (res.get("returncode") != CONFIG_ERROR_EXIT
                       and attempts_now[r.directory] <= retries):
                     e["status"] = "retrying"

@@ -1,5 +1,7 @@
 """``ROOT/index.json`` and ``ROOT/index.csv``: every run of a sweep with its parameters, output
-file, status, wall time, attempts and error, rewritten atomically as runs complete."""
+file, status, wall time, attempts and error, rewritten atomically as runs complete (by each
+sweep process over the root, with its own view: a run another process computes reads "running
+elsewhere" until this one sees it finished)."""
 from __future__ import annotations
 
 import csv
@@ -56,7 +58,8 @@ class Index:
         doc = {"sweep": os.path.abspath(self.sweep.path) if self.sweep.path else None,
                "root": self.sweep.root, "updated": _now(), "counts": counts,
                "runs": self.runs}
-        write_text_atomic(self.path_json, json.dumps(doc, indent=2, default=str) + "\n")
+        write_text_atomic(self.path_json, json.dumps(doc, indent=2, default=str) + "\n",
+                          unique=True)
         keys: List[str] = []
         for e in self.runs.values():
             keys += [k for k in e["parameters"] if k not in keys]
@@ -68,7 +71,7 @@ class Index:
             w.writerow([name, e["status"], "" if e["wall_time"] is None else e["wall_time"],
                         e["attempts"], e["output"], e["error"] or ""] +
                        [_csv_value(e["parameters"].get(k, "")) for k in keys])
-        write_text_atomic(self.path_csv, buf.getvalue())
+        write_text_atomic(self.path_csv, buf.getvalue(), unique=True)
 
 
 def _csv_value(v):

@@ -92,7 +92,9 @@ def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
 
     Holds ``DIR/.sweep.lock`` for the run's lifetime (the subprocess inherits it), so a second
     sweep, or a retry racing a run orphaned by a lost client, waits instead of writing into the
-    same directory."""
+    same directory. With ``task["defer_if_busy"]`` a held lock returns at once with
+    ``busy=True`` instead (another sweep process is computing this run: the caller does other
+    runs first and comes back)."""
     import fcntl
 
     d = task["directory"]
@@ -102,12 +104,15 @@ def run_one(task: Dict[str, Any]) -> Dict[str, Any]:
     log = os.path.join(d, LOG_NAME)
     res: Dict[str, Any] = {"name": task["name"], "host": socket.gethostname(),
                            "returncode": None, "status": None, "resumed": False,
-                           "skipped": False, "error": None, "wall_time": None}
+                           "skipped": False, "busy": False, "error": None, "wall_time": None}
     fd = os.open(os.path.join(d, LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            if task.get("defer_if_busy"):
+                res["busy"] = True
+                return res
             fcntl.flock(fd, fcntl.LOCK_EX)
         if task.get("token"):
             write_text_atomic(os.path.join(d, ATTEMPT_NAME), task["token"])
