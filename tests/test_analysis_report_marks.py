@@ -324,3 +324,16 @@ def test_report_header_states_depth_contacts_and_bound(replicated):
     cover = {c["item"]: c for c in doc["coverage"]}
     assert cover["Table 1"]["cases_run"] == 2
     assert cover["Table 1"]["status"].startswith("partial (2 of 3 cases run)")
+
+
+def test_a_pooled_s_d_outside_its_compositions_own_range_is_explained():
+    """One proportional law per composition puts the pooled slope between the compositions'
+    own; a pooled value outside that range gets a note naming the range, one inside none."""
+    from analysis.report.tables import _outside_own_range
+    own = [{"S": {"light": 0.0141, "heavy": -0.0056}}, {"S": {"light": 0.0086, "heavy": -0.0216}}]
+    notes = _outside_own_range({"S": {"light": 0.0176, "heavy": -0.0175}}, own, ("light", "heavy"))
+    assert len(notes) == 1
+    assert notes[0].startswith("|S_D| of light pooled (0.0176) is above every composition's own "
+                               "(0.0086..0.0141)")
+    assert _outside_own_range({"S": {"light": 0.012, "heavy": -0.01}}, own, ("light", "heavy")) == []
+    assert _outside_own_range({"S": {"light": 0.5, "heavy": 0.5}}, own[:1], ("light",)) == []

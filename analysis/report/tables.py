@@ -193,6 +193,10 @@ def table_segregation_length(sd: Dict, groups: List[Group],
     T.notes.append("Study: " + PUBLISHED["segregation_length"]["where"] + ".")
     have_pub = False
     best = _family_sd(sd)
+    own: Dict[Tuple, List[Dict]] = {}  # family -> its single-composition entries' by_tf
+    for entry in sd.values():
+        if len(entry["groups"]) == 1:
+            own.setdefault(entry["family"], []).append(entry["by_tf"])
     for key, entry in sd.items():
         fam, unit = entry["family"], entry["groups"]
         # The study's Table 2 pools compositions: compare only the widest pooling.
@@ -207,10 +211,14 @@ def table_segregation_length(sd: Dict, groups: List[Group],
                 T.unavailable(r["reason"], **base)
                 continue
             L, Hh = unit[0].light, unit[0].heavy
+            notes = list(r["notes"])
+            if len(unit) > 1:
+                notes += _outside_own_range(r, [o[tf] for o in own.get(fam, [])
+                                                if "S" in o.get(tf, {})], (L, Hh))
             T.rows.append({**base, "S_D_light": _val(r["S"][L], r["se"][L]),
                            "S_D_heavy": _val(r["S"][Hh], r["se"][Hh]),
                            "S_D_mean": _val(r["mean"], r["mean_se"]),
-                           "n_samples": r["n_samples"], "notes": "; ".join(r["notes"])})
+                           "n_samples": r["n_samples"], "notes": "; ".join(notes)})
     if not have_pub:
         P = PUBLISHED["segregation_length"]
         for row in P["rows"]:
@@ -222,6 +230,25 @@ def table_segregation_length(sd: Dict, groups: List[Group],
         T.notes.append("No binary runs: S_D is defined here for binary mixtures only.")
     return T
 
+
+
+def _outside_own_range(pooled: Dict, own: List[Dict], species) -> List[str]:
+    """Notes for a pooled S_D outside the range of its compositions' own: with one proportional
+    law per composition the pooled slope would lie between them, so it says that v_seg/shear
+    rate at a given f_j differs between compositions (the pool's high-f_j bins come from other
+    compositions than its low-f_j bins)."""
+    if len(own) < 2:
+        return []
+    out = []
+    for s in species:
+        vals = [abs(o["S"][s]) for o in own]
+        v = abs(pooled["S"][s])
+        if v > max(vals) or v < min(vals):
+            out.append(f"|S_D| of {s} pooled ({v:.3g}) is {'above' if v > max(vals) else 'below'}"
+                       f" every composition's own ({min(vals):.3g}..{max(vals):.3g}): "
+                       "v_seg/shear_rate at one f_j differs between compositions, and the "
+                       "pool's bins at high and low f_j come from different ones")
+    return out
 
 
 #: The compositions cell of the C_D rows fitted to each ratio's pooled S_D (the study's C_D).
