@@ -337,3 +337,44 @@ def test_a_pooled_s_d_outside_its_compositions_own_range_is_explained():
                                "(0.0086..0.0141)")
     assert _outside_own_range({"S": {"light": 0.012, "heavy": -0.01}}, own, ("light", "heavy")) == []
     assert _outside_own_range({"S": {"light": 0.5, "heavy": 0.5}}, own[:1], ("light",)) == []
+
+
+def test_the_studys_rmsd_statements_are_checked_on_ours():
+    """Fig. 10's trends (linear RMSD falls with f_L, quadratic rises) per family over the
+    study's compositions, and 'particle force smallest' over every case, each species of an
+    N-species group; a case without all three models does not count."""
+    from types import SimpleNamespace as NS
+    from analysis.report.tables import rmsd_claims
+
+    def grp(ratio, fL, species=("light", "heavy"), theta=25.0, arr="mixed"):
+        return NS(ratio=ratio, f_light=fL, theta=theta, arrangement=arr, binary=len(species) == 2,
+                  light=species[0], species=list(species), label=f"rho={ratio} f_L={fL:g}")
+
+    def res(g, lin, quad, pf, sample="out-of-sample"):
+        vals = {"linear": lin, "quadratic": quad, "particle-force": pf}
+        return {"group": g, "rmsd": {m: {s: v[k] if isinstance(v, tuple) else v
+                                         for k, s in enumerate(g.species)}
+                                     for m, v in vals.items()},
+                "sample": {"quadratic": sample}}
+
+    pred = {f"r3_{f}": res(grp("3", f), lin, quad, pf) for f, lin, quad, pf in
+            ((0.2, 0.13, 0.01, 0.005), (0.5, 0.09, 0.02, 0.006), (0.8, 0.06, 0.03, 0.007))}
+    pred["r5_0.2"] = res(grp("5", 0.2), 0.05, 0.06, 0.02)
+    pred["r5_0.5"] = res(grp("5", 0.5), 0.07, 0.01, 0.02, sample="in-sample")
+    pred["r5_0.4"] = res(grp("5", 0.4), 0.5, 0.5, 0.5)  # not one of Fig. 10's compositions
+    pred["tern"] = res(grp("3:2:1", 0.33, ("light", "medium", "heavy")),
+                       (0.1, 0.1, 0.1), (0.05, 0.05, 0.05), (0.01, 0.06, 0.01))
+    del pred["tern"]["rmsd"]["linear"]["heavy"], pred["r5_0.4"]["rmsd"]["quadratic"]
+    pred["tern"]["rmsd"]["linear"]["heavy"] = 0.1
+    notes = rmsd_claims(pred)
+    assert ("Study: linear-model RMSD falls with f_L. rho = 3, f_L = 0.2, 0.5, 0.8: 0.13, 0.09, "
+            "0.06: holds") in notes
+    assert ("Study: quadratic-model RMSD rises with f_L. rho = 3, f_L = 0.2, 0.5, 0.8: 0.01, "
+            "0.02, 0.03: holds") in notes
+    assert ("Study: linear-model RMSD falls with f_L. rho = 5, f_L = 0.2, 0.5: 0.05, 0.07: does "
+            "not hold (only 2 of Fig. 10's 3 compositions run)") in notes
+    pf = [n for n in notes if n.startswith("Study: particle force")]
+    assert len(pf) == 1 and "Ours: in 6 of 8 mixed-start cases" in pf[0], pf
+    assert "rho=5 f_L=0.5 (particle force 0.02, linear 0.07, quadratic 0.01, in-sample)" in pf[0]
+    assert "rho=3:2:1 f_L=0.33 medium (particle force 0.06" in pf[0]
+    assert "f_L=0.4" not in pf[0]

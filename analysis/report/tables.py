@@ -518,7 +518,66 @@ def table_rmsd(pred: Dict) -> Table:
             T.rows.append(row)
     if not T.rows:
         T.unavailable("no mixture runs with a steady profile")
+    T.notes += rmsd_claims(pred)
     return T
+
+
+#: Fig. 10's compositions, at which the study states its RMSD trends.
+FIG10_F_L = (0.2, 0.5, 0.8)
+
+
+def rmsd_claims(pred: Dict) -> List[str]:
+    """The study's qualitative RMSD statements checked on our predictions: for each binary
+    family at 25 deg, mixed start, over Fig. 10's compositions, whether the linear model's
+    light-species RMSD falls with f_L and the quadratic model's rises, and, over every binary
+    and every N-species group (each species), whether the particle force-based RMSD is the
+    smallest of the three. Only groups with all three models' RMSD count."""
+    out: List[str] = []
+    fams: Dict[str, List] = {}
+    pf_best, pf_n, worst = 0, 0, []
+    for r in pred.values():
+        g = r["group"]
+        if g.arrangement != "mixed" or not all(m in r["rmsd"] for m in continuum_models()):
+            continue
+        for s in ([g.light] if g.binary else g.species):
+            lin, quad, pf = (r["rmsd"][m][s] for m in continuum_models())
+            pf_n += 1
+            if pf < min(lin, quad):
+                pf_best += 1
+            else:
+                ins = r.get("sample", {}).get("quadratic") == "in-sample"
+                worst.append(f"{g.label}{'' if g.binary else ' ' + s} (particle force "
+                             f"{pf:.3g}, linear {lin:.3g}, quadratic {quad:.3g}"
+                             + (", in-sample" if ins else "") + ")")
+        if (g.binary and g.theta == PUBLISHED["rmsd"]["theta"]
+                and any(abs(g.f_light - f) < 1e-6 for f in FIG10_F_L)):
+            s = g.light
+            fams.setdefault(g.ratio, []).append(
+                (g.f_light, r["rmsd"]["linear"][s], r["rmsd"]["quadratic"][s]))
+    for ratio, rows in sorted(fams.items(), key=lambda kv: float(kv[0])):
+        if len(rows) < 2:
+            continue
+        rows.sort()
+        f = ", ".join(f"{x[0]:g}" for x in rows)
+        for k, model, want in ((1, "linear", "falls"), (2, "quadratic", "rises")):
+            v = [x[k] for x in rows]
+            ok = all(b < a for a, b in zip(v, v[1:])) if want == "falls" else \
+                all(b > a for a, b in zip(v, v[1:]))
+            out.append(f"Study: {model}-model RMSD {want} with f_L. rho = {ratio}, f_L = {f}: "
+                       f"{', '.join(f'{x:.3g}' for x in v)}: "
+                       + ("holds" if ok else "does not hold")
+                       + ("" if len(rows) == len(FIG10_F_L) else
+                          f" (only {len(rows)} of Fig. 10's {len(FIG10_F_L)} compositions run)"))
+    if pf_n:
+        out.append(f"Study: particle force-based RMSD the smallest of the three models in every "
+                   f"case (binary: the light species; N species: each species). Ours: in "
+                   f"{pf_best} of {pf_n} mixed-start cases"
+                   + (": not in " + "; ".join(worst) if worst else ""))
+    return out
+
+
+def continuum_models() -> Tuple[str, str, str]:
+    return ("linear", "quadratic", "particle-force")
 
 
 
