@@ -202,8 +202,9 @@ def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = 
     # every sweep is planned before anything runs: a stale root in the last file stops all
     states: Dict[str, str] = {}
     for s in sweeps:
-        for name, st in plan(s).items():
-            states[os.path.join(s.root, name)] = st
+        planned = plan(s)
+        for r in s.runs:
+            states[r.directory] = planned[r.name]
     indexes = [Index(s) for s in sweeps]
     index_of: Dict[str, Index] = {}
     todo: List[RunSpec] = []
