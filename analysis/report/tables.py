@@ -7,6 +7,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from ..continuum import MODELS
 from .published import NA, PUBLISHED, _pub_quad, _pub_rmsd, _pub_sd, _pub_timescale
 from .discovery import Group, _family_label, _scope
 from .analyses import SHORT_MSD_LAG, Options, _family_sd
@@ -537,10 +538,10 @@ def rmsd_claims(pred: Dict) -> List[str]:
     pf_best, pf_n, worst = 0, 0, []
     for r in pred.values():
         g = r["group"]
-        if g.arrangement != "mixed" or not all(m in r["rmsd"] for m in continuum_models()):
+        if g.arrangement != "mixed" or not all(m in r["rmsd"] for m in MODELS):
             continue
         for s in ([g.light] if g.binary else g.species):
-            lin, quad, pf = (r["rmsd"][m][s] for m in continuum_models())
+            lin, quad, pf = (r["rmsd"][m][s] for m in MODELS)
             pf_n += 1
             if pf < min(lin, quad):
                 pf_best += 1
@@ -574,10 +575,6 @@ def rmsd_claims(pred: Dict) -> List[str]:
                    f"{pf_best} of {pf_n} mixed-start cases"
                    + (": not in " + "; ".join(worst) if worst else ""))
     return out
-
-
-def continuum_models() -> Tuple[str, str, str]:
-    return ("linear", "quadratic", "particle-force")
 
 
 
