@@ -164,6 +164,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         f"{cfg.engine.precision}, output -> {os.path.abspath(out)}"
         + (f" (resumed at step {sim.step_count})" if resumed else ""))
     progress = Progress(sim, total_steps, quiet)
+    time_at_start = sim.time
     last_ck = sim.step_count
     # snapshots every snap_samples samples of the flow phase (the interval is validated to be a
     # multiple of sample_interval), numbered by flow time / interval so a resumed run rewrites
@@ -186,8 +187,15 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
             "steady": steady.to_dict(),
             "wall_time": wall_before + _time.perf_counter() - wall0})
         last_ck = sim.step_count
+        # progress for whoever watches a long run (the sweep's --dry-run): wall time so far,
+        # this invocation's rate, and the steady-state rule's projection on the record so far
+        elapsed = _time.perf_counter() - wall0
+        advanced = sim.time - time_at_start
         tio.write_status(out, "running", step=sim.step_count, windows=windows_done,
-                         time=sim.time)
+                         time=sim.time, flow_time=sim.flow_time,
+                         wall_time_so_far=wall_before + elapsed,
+                         wall_per_time_unit=elapsed / advanced if advanced > 0 else None,
+                         **steady.projection())
 
     # ---- settle at theta = 0
     while sim.step_count < settle_steps:

@@ -56,18 +56,20 @@ class SteadyStateDetector:
                 self.steady_time = float(t)
         return self.steady_time
 
-    def _relaxed(self) -> bool:
-        """Has the flow run ``relaxation_times`` fitted separation times?"""
+    def _separation(self):
+        """(t, s): the separation of the first and last species' centres of mass over the whole
+        record, or None with fewer than two species or four windows."""
         com = np.array(self.com, float)
-        if self.relaxation_times <= 0 or com.ndim != 2 or com.shape[1] < 2 or len(com) < 4:
-            return True
+        if com.ndim != 2 or com.shape[1] < 2 or len(com) < 4:
+            return None
+        return np.asarray(self.t, float), com[:, 0] - com[:, -1]
+
+    @staticmethod
+    def _fit_tau(t, s) -> float | None:
+        """tau of s(t) = s_inf + (s_0 - s_inf) exp(-(t - t_0)/tau); None where none fits."""
         from scipy.optimize import curve_fit
 
-        t = np.asarray(self.t, float)
-        s = com[:, 0] - com[:, -1]
         span = t[-1] - t[0]
-        if abs(s[-1] - s[0]) < self.com_atol:
-            return True  # nothing separates (or mixes) beyond the plateau tolerance
 
         def model(x, s_inf, amp, tau):
             return s_inf + amp * np.exp(-(x - t[0]) / tau)
@@ -78,9 +80,43 @@ class SteadyStateDetector:
                                        bounds=([-np.inf, -np.inf, 1e-3 * span],
                                                [np.inf, np.inf, 1e3 * span]), maxfev=2000)
         except (RuntimeError, ValueError):
+            return None
+        return float(tau)
+
+    def _relaxed(self) -> bool:
+        """Has the flow run ``relaxation_times`` fitted separation times?"""
+        sep = self._separation()
+        if self.relaxation_times <= 0 or sep is None:
+            return True
+        t, s = sep
+        if abs(s[-1] - s[0]) < self.com_atol:
+            return True  # nothing separates (or mixes) beyond the plateau tolerance
+        tau = self._fit_tau(t, s)
+        if tau is None:
             return False  # no exponential fits yet: keep running (the duration caps the run)
-        self.relaxation_time = float(tau)
+        self.relaxation_time = tau
         return t[-1] >= self.relaxation_times * tau
+
+    def projection(self) -> dict:
+        """Where the run is headed, on the record so far, for progress reports (changes nothing):
+        ``relaxation_time``, the separation's tau fitted now, and ``steady_not_before``, the
+        earliest flow time the relaxation rule allows on that fit (``relaxation_times`` tau; the
+        plateau must hold there too, so steady state comes then or later). Once steady, the
+        steady time. None where the rule cannot tell: one species, a mixture that does not
+        separate (judged on the plateau alone), or no exponential fitting yet."""
+        if self.steady_time is not None:
+            return {"relaxation_time": self.relaxation_time,
+                    "steady_not_before": self.steady_time}
+        sep = self._separation()
+        none = {"relaxation_time": None, "steady_not_before": None}
+        if self.relaxation_times <= 0 or sep is None:
+            return none
+        t, s = sep
+        if abs(s[-1] - s[0]) < self.com_atol:
+            return none
+        tau = self._fit_tau(t, s)
+        return {"relaxation_time": tau,
+                "steady_not_before": None if tau is None else self.relaxation_times * tau}
 
     def _check_acceleration(self):
         """Flag an accelerating (unsteady) flow: kinetic energy rising window after window by
@@ -119,3 +155,12 @@ class SteadyStateDetector:
         for t, ke, com in zip(d["t"], d["ke"], d["com"]):
             s.update(t, ke, com if len(com) else None)
         return s
+
+
+def project(t, com, relaxation_times: float = 4.0, com_atol: float = 0.05) -> dict:
+    """``SteadyStateDetector.projection`` of a record given as window end times and centres of
+    mass (time, species): e.g. read back from a Dataset whose runner wrote no projection."""
+    det = SteadyStateDetector(relaxation_times=relaxation_times, com_atol=com_atol)
+    det.t = [float(x) for x in np.ravel(t)]
+    det.com = [[float(c) for c in row] for row in np.atleast_2d(np.asarray(com, float))]
+    return det.projection()

@@ -219,6 +219,12 @@ def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
     proc.wait()
     with xr.open_dataset(killed / "profiles.nc") as ds:
         assert 1 <= ds.sizes["time"] < 4
+    # the killed run's last checkpoint left its progress for the sweep's --dry-run
+    st = json.loads((killed / "status.json").read_text())
+    assert st["state"] == "running"
+    assert 0.0 <= st["flow_time"] < st["time"] and st["wall_time_so_far"] > 0
+    assert st["wall_per_time_unit"] > 0
+    assert "steady_not_before" in st and "relaxation_time" in st
     p = _run([*TINY, "--quiet", "--resume", "--output", str(killed)], cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     a = xr.open_dataset(ref / "profiles.nc")

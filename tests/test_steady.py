@@ -84,3 +84,38 @@ def test_the_29_degree_study_run_was_stopped_too_early_by_the_plateau_alone():
     assert det.steady_time == pytest.approx(2917.7, abs=1.0)
     assert 450.0 < det.relaxation_time < 800.0
     assert det.steady_time >= 4.0 * det.relaxation_time
+
+
+def test_the_projection_says_when_the_rule_can_first_call_a_separating_run_steady():
+    """Halfway through a tau = 800 relaxation the projection's tau is the fitted one and its
+    earliest steady time 4 tau; the detector calls it steady no earlier than that, and asking
+    changes nothing the detector decides."""
+    tau = 800.0
+    det, probe = SteadyStateDetector(), SteadyStateDetector()
+    projections = []
+    for t in np.arange(WINDOW, 6000.0 + WINDOW / 2, WINDOW):
+        sep = 1.5 * (1.0 - np.exp(-t / tau))
+        for d in (det, probe):
+            d.update(t, 9.0e4, np.array([12.0 + sep, 12.0 - sep]))
+        projections.append((t, probe.projection()))
+    half = dict(projections)[1600.0]
+    assert half["relaxation_time"] == pytest.approx(tau, rel=0.02)
+    assert half["steady_not_before"] == pytest.approx(4 * tau, rel=0.02)
+    assert probe.steady_time == det.steady_time  # asking is free of side effects
+    assert det.steady_time >= half["steady_not_before"] - WINDOW
+    assert probe.projection()["steady_not_before"] == det.steady_time  # once steady: when
+
+
+def test_no_projection_where_the_plateau_alone_decides():
+    """One species, a mixture that does not separate, or too short a record: no projection."""
+    from taichi_chute.steady import project
+
+    t = np.arange(1, 50) * WINDOW
+    none = {"relaxation_time": None, "steady_not_before": None}
+    assert project(t, np.full((t.size, 1), 12.0)) == none
+    assert project(t, np.column_stack([np.full(t.size, 12.0), np.full(t.size, 12.01)])) == none
+    assert project(t[:3], np.array([[12.0, 12.0], [12.5, 11.5], [12.8, 11.2]])) == none
+    sep = 1.5 * (1.0 - np.exp(-t / 300.0))
+    p = project(t, np.column_stack([12.0 + sep, 12.0 - sep]))
+    assert p["relaxation_time"] == pytest.approx(300.0, rel=0.02)
+    assert p["steady_not_before"] == pytest.approx(1200.0, rel=0.02)

@@ -496,6 +496,40 @@ def test_dry_run_shows_each_runs_progress_and_whether_it_runs_now(tmp_path, caps
     assert "running now" not in lines()["theta25"]
 
 
+def test_dry_run_projects_when_an_unfinished_run_can_be_steady(tmp_path, capsys):
+    """An unfinished run's line carries the steady-state rule's projection and, with the run's
+    rate, the wall time to it and to the cap: from the runner's status, or, where an older runner
+    wrote none, from the run's Dataset so far."""
+    import numpy as np
+    import xarray as xr
+    from taichi_chute.io import run_paths
+    body = THREE.replace("duration = 0.1", "duration = 3000.0")
+    path, root = _write_sweep(tmp_path, body)
+    for name in NAMES[:2]:
+        (root / name).mkdir(parents=True)
+        open(run_paths(str(root / name)).checkpoint, "wb").close()
+    (root / "theta20" / "status.json").write_text(json.dumps(
+        {"state": "running", "time": 1010.0, "flow_time": 1000.0, "wall_per_time_unit": 1.8,
+         "relaxation_time": 600.0, "steady_not_before": 2400.0}))
+    # theta25: an older runner's status, and its Dataset: tau = 500 so far
+    (root / "theta25" / "status.json").write_text(json.dumps({"state": "running", "time": 1000.0}))
+    t1 = np.arange(1, 51) * 20.0
+    sep = 1.5 * (1.0 - np.exp(-t1 / 500.0))
+    xr.Dataset({"center_of_mass_y": (("time", "species"), np.column_stack([12 + sep, 12 - sep])),
+                "time_bounds": (("time", "bnds"), np.column_stack([t1 - 20.0, t1]))},
+               coords={"time": t1 - 10.0, "species": ["light", "heavy"]}
+               ).to_netcdf(run_paths(str(root / "theta25")).profiles)
+    assert sw.main([path, "--dry-run"]) == 0
+    out = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()}
+    assert ("t = 1000 of 3000 (33 %), separation tau ~ 600 from the tilt: steady not before "
+            "t ~ 2400, 1.8 s wall per time unit, ~0.7 h to t ~ 2400, ~1 h to the cap"
+            in out["theta20"])
+    tau = float(out["theta25"].split("separation tau ~ ")[1].split()[0])
+    assert tau == pytest.approx(500.0, rel=0.02)
+    assert "steady not before t ~ 2" in out["theta25"]  # 4 tau ~ 2000
+    assert "wall per time unit" not in out["theta25"]  # no rate from an older runner
+
+
 def test_a_longer_duration_extends_runs_that_ran_to_it_and_nothing_else(tmp_path, capsys):
     """time.duration is the one change a run survives: a finished run that ran to its old
     duration continues from its final checkpoint to the new one; a run that stopped at its

@@ -154,14 +154,61 @@ def run_progress(r: RunSpec, state: str) -> str:
             bits.append(f"{st['wall_time']:.0f} s wall")
         return ", ".join(bits)
     bits = []
-    if st.get("time") is not None:
-        dur = float(r.config.time.duration)
-        bits.append(f"t = {st['time']:.4g} of {dur:g} ({100 * st['time'] / dur:.0f} %)")
+    # time.duration counts flow time (after the tilt); an older runner wrote only the time
+    # since settling began, a few time units more
+    now = st.get("flow_time", st.get("time"))
+    dur = float(r.config.time.duration)
+    if now is not None:
+        bits.append(f"t = {now:.4g} of {dur:g} ({100 * now / dur:.0f} %)")
+    bits.extend(_outlook(r, st, now, dur))
     if st.get("updated"):
         bits.append(f"updated {st['updated']}")
     if _held_by_a_run(r.directory):
         bits.append("running now")
     return ", ".join(bits)
+
+
+def _outlook(r: RunSpec, st: Mapping[str, Any], now: Optional[float], dur: float) -> List[str]:
+    """The steady-state rule's projection for an unfinished run (from its status, or from its
+    Dataset where an older runner wrote none) and, with the run's own rate, the wall time to
+    it and to the cap."""
+    if "steady_not_before" in st:
+        tau, ready = st.get("relaxation_time"), st.get("steady_not_before")
+    else:
+        tau, ready = _projection_from_profiles(r.directory)
+    out = []
+    if ready is not None and tau is not None:
+        out.append(f"separation tau ~ {tau:.4g} from the tilt: steady not before t ~ {ready:.4g}"
+                   + ("" if ready < dur else " (after the cap)"))
+    rate = st.get("wall_per_time_unit")
+    if rate and now is not None:
+        eta = [f"{rate:.3g} s wall per time unit"]
+        if ready is not None and now < ready < dur:
+            eta.append(f"~{(ready - now) * rate / 3600:.2g} h to t ~ {ready:.4g}")
+        eta.append(f"~{max(dur - now, 0.0) * rate / 3600:.2g} h to the cap")
+        out.append(", ".join(eta))
+    return out
+
+
+def _projection_from_profiles(directory: str):
+    """(tau, steady_not_before) from a run's Dataset so far; (None, None) without one."""
+    from ..steady import project
+
+    path = run_paths(directory).profiles
+    if not os.path.exists(path):
+        return None, None
+    try:
+        import xarray as xr
+
+        with xr.open_dataset(path) as ds:
+            if "center_of_mass_y" not in ds or ds.sizes.get("time", 0) < 4:
+                return None, None
+            t = ds.time_bounds.values[:, 1] if "time_bounds" in ds else ds.time.values
+            com = ds.center_of_mass_y.transpose("time", ...).values
+    except (OSError, ValueError, KeyError):
+        return None, None  # a file being replaced or from another tool: no projection
+    p = project(t, com)
+    return p["relaxation_time"], p["steady_not_before"]
 
 
 def print_grid(sweep: Sweep, states: Mapping[str, str], out=None) -> None:
