@@ -118,6 +118,14 @@ class SteadyStateDetector:
         return {"relaxation_time": tau,
                 "steady_not_before": None if tau is None else self.relaxation_times * tau}
 
+    @staticmethod
+    def constrained(projection: dict, now: float) -> bool:
+        """Whether a projection's tau is pinned by the record: a record shorter than half a
+        tau is close to a straight line, whose curvature alone sets tau (at 0.03 tau a run
+        that ends at 4 tau can fit a tau 100 times too long)."""
+        tau = projection.get("relaxation_time")
+        return tau is not None and now >= 0.5 * tau
+
     def _check_acceleration(self):
         """Flag an accelerating (unsteady) flow: kinetic energy rising window after window by
         more than the plateau tolerance each time, over the last three windows."""

@@ -528,6 +528,14 @@ def test_dry_run_projects_when_an_unfinished_run_can_be_steady(tmp_path, capsys)
     assert tau == pytest.approx(500.0, rel=0.02)
     assert "steady not before t ~ 2" in out["theta25"]  # 4 tau ~ 2000
     assert "wall per time unit" not in out["theta25"]  # no rate from an older runner
+    # early in a run the fit's tau is set by curvature alone: no projection is offered
+    (root / "theta20" / "status.json").write_text(json.dumps(
+        {"state": "running", "flow_time": 150.0, "wall_per_time_unit": 1.8,
+         "relaxation_time": 1.2e5, "steady_not_before": 4.8e5}))
+    assert sw.main([path, "--dry-run"]) == 0
+    line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("theta20")][0]
+    assert "too early to project the steady state (0.0013 of the fitted separation tau" in line
+    assert "steady not before" not in line and "~1.4 h to the cap" in line
 
 
 def test_a_longer_duration_extends_runs_that_ran_to_it_and_nothing_else(tmp_path, capsys):

@@ -11,6 +11,7 @@ from typing import Any, Dict, List, Mapping, Optional
 
 from ..config import Config, ConfigError, config_to_dict, config_to_toml
 from ..io import read_status, run_paths, write_text_atomic
+from ..steady import SteadyStateDetector, project
 from .expand import RunSpec, Sweep, SweepError, toml_literal
 from .index import Index
 from .worker import ATTEMPT_NAME, CONFIG_ERROR_EXIT, INPUT_NAME, LOCK_NAME, run_one
@@ -175,11 +176,17 @@ def _outlook(r: RunSpec, st: Mapping[str, Any], now: Optional[float], dur: float
     if "steady_not_before" in st:
         tau, ready = st.get("relaxation_time"), st.get("steady_not_before")
     else:
-        tau, ready = _projection_from_profiles(r.directory)
+        tau, ready, last = _projection_from_profiles(r.directory)
+        now = last if now is None else now
     out = []
-    if ready is not None and tau is not None:
-        out.append(f"separation tau ~ {tau:.4g} from the tilt: steady not before t ~ {ready:.4g}"
-                   + ("" if ready < dur else " (after the cap)"))
+    if tau is not None and ready is not None and now is not None:
+        if SteadyStateDetector.constrained({"relaxation_time": tau}, now):
+            out.append(f"separation tau ~ {tau:.4g} from the tilt: steady not before "
+                       f"t ~ {ready:.4g}" + ("" if ready < dur else " (after the cap)"))
+        else:
+            out.append(f"too early to project the steady state ({now / tau:.2g} of the "
+                       f"fitted separation tau so far)")
+            ready = None
     rate = st.get("wall_per_time_unit")
     if rate and now is not None:
         eta = [f"{rate:.3g} s wall per time unit"]
@@ -191,24 +198,23 @@ def _outlook(r: RunSpec, st: Mapping[str, Any], now: Optional[float], dur: float
 
 
 def _projection_from_profiles(directory: str):
-    """(tau, steady_not_before) from a run's Dataset so far; (None, None) without one."""
-    from ..steady import project
-
+    """(tau, steady_not_before, last window's end time) from a run's Dataset so far; Nones
+    without one."""
     path = run_paths(directory).profiles
     if not os.path.exists(path):
-        return None, None
+        return None, None, None
     try:
         import xarray as xr
 
         with xr.open_dataset(path) as ds:
             if "center_of_mass_y" not in ds or ds.sizes.get("time", 0) < 4:
-                return None, None
+                return None, None, None
             t = ds.time_bounds.values[:, 1] if "time_bounds" in ds else ds.time.values
             com = ds.center_of_mass_y.transpose("time", ...).values
     except (OSError, ValueError, KeyError):
-        return None, None  # a file being replaced or from another tool: no projection
+        return None, None, None  # a file being replaced or from another tool: no projection
     p = project(t, com)
-    return p["relaxation_time"], p["steady_not_before"]
+    return p["relaxation_time"], p["steady_not_before"], float(t[-1])
 
 
 def print_grid(sweep: Sweep, states: Mapping[str, str], out=None) -> None:
