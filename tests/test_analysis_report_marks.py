@@ -378,3 +378,21 @@ def test_the_studys_rmsd_statements_are_checked_on_ours():
     assert "rho=5 f_L=0.5 (particle force 0.02, linear 0.07, quadratic 0.01, in-sample)" in pf[0]
     assert "rho=3:2:1 f_L=0.33 medium (particle force 0.06" in pf[0]
     assert "f_L=0.4" not in pf[0]
+
+
+def test_a_pooled_quadratic_fit_short_of_the_studys_compositions_is_provisional():
+    """The study's rho = 1.5 runs span f_L = 0.2-0.8 (its Table 4); a pool of two of them is
+    set beside its Table 3 with the missing ones named, a complete pool without a note, and a
+    ratio whose compositions the study does not list one by one (rho = 5) without one too."""
+    from analysis.report.tables import _partial_pool_note
+    unit = [types.SimpleNamespace(f_light=f) for f in (0.2, 0.4)]
+    note = _partial_pool_note(("1.5", 25.0, "mixed"), unit)
+    assert note == ("partial pool: f_L = 0.2, 0.4 of the study's 0.2, 0.4, 0.5, 0.6, 0.8 at "
+                    "this rho and theta (no run yet at 0.5, 0.6, 0.8): its marks are "
+                    "provisional")
+    full = [types.SimpleNamespace(f_light=f) for f in (0.8, 0.6, 0.5, 0.4, 0.2)]
+    assert _partial_pool_note(("3", 29.0, "mixed"), full) is None
+    assert _partial_pool_note(("3", 29.0, "mixed"), full[:4]).endswith(
+        "(no run yet at 0.2): its marks are provisional")
+    assert _partial_pool_note(("5", 25.0, "mixed"), unit) is None
+    assert _partial_pool_note(("1.5", 25.0, "mixed"), unit[:1]) is None  # not a pool

@@ -181,6 +181,20 @@ def _pub_quad(fam, unit) -> Dict[str, float]:
 
 
 
+def study_compositions(rho: float, theta: float) -> list:
+    """The light fractions the study ran at this density ratio and angle, as far as its tables
+    list them one by one (Table 1, Table 4, the appendix D_avg table); empty where none does."""
+    out = set()
+    for key in ("timescale", "quadratic_heavy_by_composition", "mean_diffusivity"):
+        P = PUBLISHED[key]
+        for r in P["rows"]:
+            if float(r.get("rho", P.get("rho", -1))) == float(rho) and \
+                    float(r.get("theta", P.get("theta", -1))) == float(theta):
+                out.add(round(float(r["f_L"]), 6))
+    return sorted(out)
+
+
+
 def _pub_rmsd(g: Group) -> Optional[float]:
     P = PUBLISHED["rmsd"]
     if not (g.binary and g.theta == P["theta"] and g.arrangement == P["arrangement"]):

@@ -8,7 +8,8 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from ..continuum import MODELS
-from .published import NA, PUBLISHED, _pub_quad, _pub_rmsd, _pub_sd, _pub_timescale
+from .published import (NA, PUBLISHED, _pub_quad, _pub_rmsd, _pub_sd, _pub_timescale,
+                        study_compositions)
 from .discovery import Group, _family_label, _scope
 from .analyses import SHORT_MSD_LAG, Options, _family_sd
 
@@ -304,6 +305,22 @@ def table_cd(cd: Dict) -> Table:
 
 
 
+def _partial_pool_note(fam, unit) -> Optional[str]:
+    """For a pooled fit set beside the study's: the compositions the study ran at this rho and
+    theta that the pool lacks (the study's pool spans them; ours is provisional until then)."""
+    if len(unit) < 2:
+        return None
+    ours = sorted(round(float(g.f_light), 6) for g in unit)
+    theirs = study_compositions(float(fam[0]), fam[1])
+    missing = [f for f in theirs if not any(abs(f - o) < 1e-6 for o in ours)]
+    if not missing:
+        return None
+    return (f"partial pool: f_L = {', '.join(f'{f:g}' for f in ours)} of the study's "
+            f"{', '.join(f'{f:g}' for f in theirs)} at this rho and theta (no run yet at "
+            f"{', '.join(f'{f:g}' for f in missing)}): its marks are provisional")
+
+
+
 def table_quadratic(quad: Dict) -> Table:
     cols = [("family", "rho, theta, start"), ("scope", "compositions"), ("mode", "fit")]
     for k in ("A_LH", "B_LH", "A_HL", "B_HL"):
@@ -347,8 +364,10 @@ def table_quadratic(quad: Dict) -> Table:
             row["b"] = ", ".join(f"{c}: {bv:.3g} ({src.split(' (')[0]})"
                                  for c, (bv, src) in e["b"].items())
             row["dropped"] = _dropped_summary(r["dropped"]) or "none"
+            partial = _partial_pool_note(fam, unit) if pub and mode == "per-species" else None
             row["notes"] = "; ".join(e["notes"] + ([f"study: {pub['where']}"] if pub and
-                                                    mode == "per-species" else []))
+                                                    mode == "per-species" else [])
+                                     + ([partial] if partial else []))
             T.rows.append(row)
     for r in PUBLISHED["quadratic"]["rows"]:
         if (r["rho"], r["theta"]) not in covered:
