@@ -396,3 +396,18 @@ def test_a_pooled_quadratic_fit_short_of_the_studys_compositions_is_provisional(
         "(no run yet at 0.2): its marks are provisional")
     assert _partial_pool_note(("5", 25.0, "mixed"), unit) is None
     assert _partial_pool_note(("1.5", 25.0, "mixed"), unit[:1]) is None  # not a pool
+
+
+def test_table_4_compositions_without_a_run_are_listed_as_not_run():
+    """With no quadratic fits at all, the table still lists every published row: Table 3's
+    three pooled cases and Table 4's five compositions, each marked not run."""
+    from analysis.report.tables import table_quadratic
+    T = table_quadratic({})
+    marks.apply_marks({"quadratic": T}, lambda key, row: None)
+    t4 = [r for r in T.rows if r["scope"] and r["scope"].startswith("f_L=")]
+    assert [r["scope"] for r in t4] == ["f_L=0.2", "f_L=0.4", "f_L=0.5", "f_L=0.6", "f_L=0.8"]
+    assert all(r["mark_A_HL"]["mark"] == "not run" and r["mark_B_HL"]["mark"] == "not run"
+               for r in t4)
+    assert all(r["mark_A_LH"] is None for r in t4)  # Table 4 gives the heavy species only
+    assert t4[2]["pub_B_HL"] == -0.101
+    assert sum(r["scope"] == "pooled" for r in T.rows) == 3

@@ -344,12 +344,14 @@ def table_quadratic(quad: Dict) -> Table:
                    "how many samples the floor removed out of how many.")
     T.notes.append("Study: " + PUBLISHED["quadratic"]["where"] + "; per-composition heavy "
                    "species: " + PUBLISHED["quadratic_heavy_by_composition"]["where"] + ".")
-    covered = set()
+    covered, covered_single = set(), set()
     for key, e in quad.items():
         fam, unit = e["family"], e["groups"]
         pub = _pub_quad(fam, unit)
         if pub and len(unit) > 1:
             covered.add((float(fam[0]), fam[1]))
+        if pub and len(unit) == 1:
+            covered_single.add(round(float(unit[0].f_light), 6))
         for mode in ("per-species", "consistent"):
             r = e[mode]
             base = {"family": _family_label(fam), "scope": _scope(unit), "mode": mode}
@@ -375,6 +377,14 @@ def table_quadratic(quad: Dict) -> Table:
                           f"{r['theta']:g}, mixed", family=f"rho={r['rho']:g} "
                           f"theta={r['theta']:g} mixed", scope="pooled", mode="per-species",
                           **{f"pub_{k}": r[k] for k in ("A_LH", "B_LH", "A_HL", "B_HL")})
+    P4 = PUBLISHED["quadratic_heavy_by_composition"]
+    for r in P4["rows"]:
+        if round(float(r["f_L"]), 6) not in covered_single:
+            T.unavailable(f"no run at rho = {P4['rho']:g}, f_L = {r['f_L']:g}, theta = "
+                          f"{P4['theta']:g}, mixed (Table 4)",
+                          family=f"rho={P4['rho']:g} theta={P4['theta']:g} mixed",
+                          scope=f"f_L={r['f_L']:g}", mode="per-species",
+                          pub_A_HL=r["A_HL"], pub_B_HL=r["B_HL"])
     return T
 
 
