@@ -119,11 +119,10 @@ class SteadyStateDetector:
                 "steady_not_before": None if tau is None else self.relaxation_times * tau}
 
     @staticmethod
-    def constrained(projection: dict, now: float) -> bool:
-        """Whether a projection's tau is pinned by the record: a record shorter than half a
-        tau is close to a straight line, whose curvature alone sets tau (at 0.03 tau a run
-        that ends at 4 tau can fit a tau 100 times too long)."""
-        tau = projection.get("relaxation_time")
+    def constrained(tau: float | None, now: float) -> bool:
+        """Whether a fitted separation tau is pinned by a record reaching ``now``: a record
+        shorter than half a tau is close to a straight line, whose curvature alone sets tau
+        (at 0.03 tau a run that ends at 4 tau can fit a tau 100 times too long)."""
         return tau is not None and now >= 0.5 * tau
 
     def _check_acceleration(self):

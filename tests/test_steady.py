@@ -105,8 +105,8 @@ def test_the_projection_says_when_the_rule_can_first_call_a_separating_run_stead
     assert det.steady_time >= half["steady_not_before"] - WINDOW
     assert probe.projection()["steady_not_before"] == det.steady_time  # once steady: when
     early = dict(projections)[80.0]  # 0.1 tau: an almost straight record, tau not pinned
-    assert not SteadyStateDetector.constrained(early, 80.0)
-    assert SteadyStateDetector.constrained(half, 1600.0)
+    assert not SteadyStateDetector.constrained(early["relaxation_time"], 80.0)
+    assert SteadyStateDetector.constrained(half["relaxation_time"], 1600.0)
 
 
 def test_no_projection_where_the_plateau_alone_decides():

@@ -180,7 +180,7 @@ def _outlook(r: RunSpec, st: Mapping[str, Any], now: Optional[float], dur: float
         now = last if now is None else now
     out = []
     if tau is not None and ready is not None and now is not None:
-        if SteadyStateDetector.constrained({"relaxation_time": tau}, now):
+        if SteadyStateDetector.constrained(tau, now):
             out.append(f"separation tau ~ {tau:.4g} from the tilt: steady not before "
                        f"t ~ {ready:.4g}" + ("" if ready < dur else " (after the cap)"))
         else:
