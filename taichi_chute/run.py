@@ -158,7 +158,9 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         resumed = True
     else:
         writer = tio.ProfileWriter(paths.profiles, attrs=attrs, variables=variables, **coords)
-    tio.write_status(out, "running", step=sim.step_count, windows=windows_done)
+    tio.write_status(out, "running", step=sim.step_count, windows=windows_done, time=sim.time,
+                     flow_time=sim.flow_time, wall_time_so_far=wall_before,
+                     **steady.projection())
     log(f"taichi-chute: {sim.n_particles} particles + {sim.engine.n_base} base, "
         f"{len(sim.species_names)} species, dt={dt:.4g}, {cfg.engine.arch}/"
         f"{cfg.engine.precision}, output -> {os.path.abspath(out)}"
