@@ -121,9 +121,11 @@ class SteadyStateDetector:
     @staticmethod
     def constrained(tau: float | None, now: float) -> bool:
         """Whether a fitted separation tau is pinned by a record reaching ``now``: a record
-        shorter than half a tau is close to a straight line, whose curvature alone sets tau
-        (at 0.03 tau a run that ends at 4 tau can fit a tau 100 times too long)."""
-        return tau is not None and now >= 0.5 * tau
+        shorter than one tau is close to a straight line, whose curvature alone sets tau (at
+        0.03 tau a run that ends at 4 tau can fit a tau 100 times too long), or still holds the
+        bed's dilation after the tilt, which no exponential from the tilt follows (a rho = 1.5
+        run fitted tau = 790 at t = 500, 0.63 of it, for a tau near 2000)."""
+        return tau is not None and now >= tau
 
     def _check_acceleration(self):
         """Flag an accelerating (unsteady) flow: kinetic energy rising window after window by

@@ -107,6 +107,9 @@ def test_the_projection_says_when_the_rule_can_first_call_a_separating_run_stead
     early = dict(projections)[80.0]  # 0.1 tau: an almost straight record, tau not pinned
     assert not SteadyStateDetector.constrained(early["relaxation_time"], 80.0)
     assert SteadyStateDetector.constrained(half["relaxation_time"], 1600.0)
+    # one fitted tau of record pins it; less (still near the tilt's dilation) does not
+    assert not SteadyStateDetector.constrained(800.0, 700.0)
+    assert SteadyStateDetector.constrained(800.0, 800.0)
 
 
 def test_no_projection_where_the_plateau_alone_decides():
