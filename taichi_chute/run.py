@@ -158,15 +158,25 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         resumed = True
     else:
         writer = tio.ProfileWriter(paths.profiles, attrs=attrs, variables=variables, **coords)
-    tio.write_status(out, "running", step=sim.step_count, windows=windows_done, time=sim.time,
-                     flow_time=sim.flow_time, wall_time_so_far=wall_before,
-                     **steady.projection())
+    time_at_start = sim.time
+
+    def write_running():
+        # progress for whoever watches a long run (the sweep's --dry-run): wall time so far,
+        # this invocation's rate, and the steady-state rule's projection on the record so far
+        elapsed = _time.perf_counter() - wall0
+        advanced = sim.time - time_at_start
+        tio.write_status(out, "running", step=sim.step_count, windows=windows_done,
+                         time=sim.time, flow_time=sim.flow_time,
+                         wall_time_so_far=wall_before + elapsed,
+                         wall_per_time_unit=elapsed / advanced if advanced > 0 else None,
+                         **steady.projection())
+
+    write_running()
     log(f"taichi-chute: {sim.n_particles} particles + {sim.engine.n_base} base, "
         f"{len(sim.species_names)} species, dt={dt:.4g}, {cfg.engine.arch}/"
         f"{cfg.engine.precision}, output -> {os.path.abspath(out)}"
         + (f" (resumed at step {sim.step_count})" if resumed else ""))
     progress = Progress(sim, total_steps, quiet)
-    time_at_start = sim.time
     last_ck = sim.step_count
     # snapshots every snap_samples samples of the flow phase (the interval is validated to be a
     # multiple of sample_interval), numbered by flow time / interval so a resumed run rewrites
@@ -189,15 +199,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
             "steady": steady.to_dict(),
             "wall_time": wall_before + _time.perf_counter() - wall0})
         last_ck = sim.step_count
-        # progress for whoever watches a long run (the sweep's --dry-run): wall time so far,
-        # this invocation's rate, and the steady-state rule's projection on the record so far
-        elapsed = _time.perf_counter() - wall0
-        advanced = sim.time - time_at_start
-        tio.write_status(out, "running", step=sim.step_count, windows=windows_done,
-                         time=sim.time, flow_time=sim.flow_time,
-                         wall_time_so_far=wall_before + elapsed,
-                         wall_per_time_unit=elapsed / advanced if advanced > 0 else None,
-                         **steady.projection())
+        write_running()
 
     # ---- settle at theta = 0
     while sim.step_count < settle_steps:

@@ -83,19 +83,27 @@ class SteadyStateDetector:
             return None
         return float(tau)
 
-    def _relaxed(self) -> bool:
-        """Has the flow run ``relaxation_times`` fitted separation times?"""
+    def _separation_tau(self):
+        """``(judged, tau)`` of the separation on the record so far: judged False where the
+        plateau alone decides (the rule is off, one species, too few windows, or nothing
+        separates beyond the plateau tolerance); else tau, None where no exponential fits."""
         sep = self._separation()
         if self.relaxation_times <= 0 or sep is None:
-            return True
+            return False, None
         t, s = sep
         if abs(s[-1] - s[0]) < self.com_atol:
-            return True  # nothing separates (or mixes) beyond the plateau tolerance
-        tau = self._fit_tau(t, s)
+            return False, None  # nothing separates (or mixes) beyond the plateau tolerance
+        return True, self._fit_tau(t, s)
+
+    def _relaxed(self) -> bool:
+        """Has the flow run ``relaxation_times`` fitted separation times?"""
+        judged, tau = self._separation_tau()
+        if not judged:
+            return True
         if tau is None:
             return False  # no exponential fits yet: keep running (the duration caps the run)
         self.relaxation_time = tau
-        return t[-1] >= self.relaxation_times * tau
+        return self.t[-1] >= self.relaxation_times * tau
 
     def projection(self) -> dict:
         """Where the run is headed, on the record so far, for progress reports (changes nothing):
@@ -107,14 +115,7 @@ class SteadyStateDetector:
         if self.steady_time is not None:
             return {"relaxation_time": self.relaxation_time,
                     "steady_not_before": self.steady_time}
-        sep = self._separation()
-        none = {"relaxation_time": None, "steady_not_before": None}
-        if self.relaxation_times <= 0 or sep is None:
-            return none
-        t, s = sep
-        if abs(s[-1] - s[0]) < self.com_atol:
-            return none
-        tau = self._fit_tau(t, s)
+        _, tau = self._separation_tau()
         return {"relaxation_time": tau,
                 "steady_not_before": None if tau is None else self.relaxation_times * tau}
 
