@@ -192,6 +192,72 @@ def test_error_bound_absent_for_an_unmeasured_contact_set(bench_json):
     assert not marks.error_bound(cs, bench_json + ".missing")["matched"]
 
 
+def _head_on_restitution(k_n, m_eff, gamma_n):
+    """Outgoing over incoming normal speed of one head-on contact, integrated numerically."""
+    from scipy.integrate import solve_ivp
+    hit = lambda t, u: u[0] if t > 0 else 1.0  # the overlap closes again
+    hit.terminal, hit.direction = True, -1
+    sol = solve_ivp(lambda t, u: [u[1], -k_n / m_eff * u[0] - gamma_n * u[1]], (0, 1.0),
+                    [0.0, 1.0], events=hit, rtol=1e-10, atol=1e-12, max_step=1e-4)
+    return -sol.y_events[0][0][1], sol.t_events[0][0]
+
+
+def test_pair_material_matches_an_integrated_collision():
+    cs = marks.contact_set({"contact": {"k_n": 2e5, "gamma_n": 50.0}}, {})
+    rows = {r["pair"]: r for r in marks.pair_material(
+        cs, [{"name": "light", "density": 1.0}, {"name": "heavy", "density": 3.0}])}
+    assert list(rows) == ["light-light", "light-heavy", "heavy-heavy", "light-base",
+                          "heavy-base"]
+    assert rows["light-heavy"]["m_eff"] == pytest.approx(0.75)
+    assert rows["heavy-base"]["m_eff"] == pytest.approx(3.0)  # the flowing particle's mass
+    for r in rows.values():
+        e, t_c = _head_on_restitution(2e5, r["m_eff"], 50.0)
+        assert r["restitution"] == pytest.approx(e, rel=1e-4)
+        assert r["contact_time"] == pytest.approx(t_c, rel=1e-4)
+    # a fixed gamma_n: the heavier the pair, the less it restitutes
+    e = [rows[k]["restitution"] for k in ("light-light", "light-heavy", "heavy-heavy",
+                                          "heavy-base")]
+    assert e == sorted(e, reverse=True)
+    assert "light-light 0.883" in marks.describe_material(
+        cs, [{"name": "light", "density": 1.0}, {"name": "heavy", "density": 3.0}])
+
+
+def test_softening_keeps_every_restitution_and_stretches_contacts():
+    species = [{"name": "a", "density": 1.0}, {"name": "b", "density": 2.0},
+               {"name": "c", "density": 3.0}]
+    stiff = marks.pair_material(marks.contact_set({"contact": {"k_n": 2e5}}, {}), species)
+    soft = marks.pair_material(marks.contact_set({"contact": {"k_n": 2e5, "softening": 10.0}},
+                                                 {}), species)
+    assert len(stiff) == 3 * 4 // 2 + 3
+    for a, b in zip(stiff, soft):
+        assert b["restitution"] == pytest.approx(a["restitution"], rel=1e-12)
+        assert b["contact_time"] == pytest.approx(math.sqrt(10) * a["contact_time"], rel=1e-12)
+    # k_n lowered alone at the same gamma_n is another material
+    lowered = marks.pair_material(marks.contact_set({"contact": {"k_n": 2e4}}, {}), species)
+    assert lowered[0]["restitution"] < stiff[0]["restitution"] - 0.1
+    # the restitution convention gives every pair the same e
+    rest = marks.contact_set({"contact": {"damping": "restitution", "restitution": 0.7}}, {})
+    assert [r["restitution"] for r in marks.pair_material(rest, species)] == \
+        pytest.approx([0.7] * 9)
+    assert marks.pair_material(marks.contact_set({"contact": {"model": "hertz_mindlin"}}, {}),
+                               species) == []
+
+
+def test_contact_set_lists_only_defaults_its_damping_reads_and_compares_k_t():
+    gamma = marks.contact_set({"contact": {"k_n": 2e5, "damping": "gamma"}}, {})
+    assert "restitution" not in gamma["defaulted"] and "gamma_n" in gamma["defaulted"]
+    rest = marks.contact_set({"contact": {"k_n": 2e5, "damping": "restitution"}}, {})
+    assert "gamma_n" not in rest["defaulted"] and "restitution" in rest["defaulted"]
+    assert gamma["k_t"] == pytest.approx(2e5 * 2 / 7) and "k_t 2/7 k_n" in \
+        marks.describe_contacts(gamma)
+    stiff_t = marks.contact_set({"contact": {"k_n": 2e5, "damping": "gamma", "k_t": 2e5}}, {})
+    assert "k_t 200000" in marks.describe_contacts(stiff_t)
+    assert not marks.same_contacts(gamma, stiff_t)
+    written = marks.contact_set({"contact": {"k_n": 2e5, "damping": "gamma",
+                                             "k_t": 2e5 * 2 / 7}}, {})
+    assert marks.same_contacts(gamma, written)
+
+
 # ------------------------------------------------------------------------------ coverage
 def _group(rho, fL, theta=25.0):
     return types.SimpleNamespace(binary=True, ratio=f"{rho:g}", f_light=fL, theta=theta,
@@ -316,11 +382,16 @@ def test_report_header_states_depth_contacts_and_bound(replicated):
     (cs,) = h["contact_sets"]
     assert cs["contacts"]["k_n"] == 2e4 and cs["contacts"]["gamma_n"] == 50.0
     assert cs["contacts"]["preset"] == "custom" and len(cs["runs"]) == 3
+    # one species set (the replicates'), every pair's restitution stated
+    (mat,) = cs["material"]
+    assert [p["pair"] for p in mat["pairs"]][-1].endswith("-base")
+    assert all(0 < p["restitution"] < 1 for p in mat["pairs"])
     # the test config leaves steps_per_contact at the runner's 50: no bench_json setting has it
     assert cs["error_bound"]["matched"] is False
     md = (out / "report.md").read_text()
     assert md.index("## Header") < md.index("## Coverage") < md.index("## Runs")
     assert "no measured error bound for this contact set" in md
+    assert "**Restitution per pair**" in md and mat["text"] in md
     cover = {c["item"]: c for c in doc["coverage"]}
     assert cover["Table 1"]["cases_run"] == 2
     assert cover["Table 1"]["status"].startswith("partial (2 of 3 cases run)")

@@ -136,7 +136,64 @@ def contact_set(config: Dict[str, Any], attrs: Dict[str, Any]) -> Dict[str, Any]
     for k in ("k_n", "gamma_n", "restitution", "gamma_t", "friction", "softening",
               "steps_per_contact"):
         out[k] = float(out[k])
+    # k_t left out is the rule k_t = (2/7) k_n of the config's own k_n, not a fixed default
+    out["k_t"] = float(c["k_t"]) if c.get("k_t") is not None else 2.0 / 7.0 * out["k_n"]
+    out["k_t_rule"] = c.get("k_t") is None
+    # a key the damping convention does not read is no default anyone relied on
+    unread = "restitution" if out["damping"] == "gamma" else "gamma_n"
+    out["defaulted"] = [k for k in out["defaulted"] if k != unread]
     return out
+
+
+def pair_material(cs: Dict[str, Any], species: Sequence[Dict[str, Any]]) -> List[Dict[str, Any]]:
+    """Restitution and contact time of every species pair and of every species against the
+    fixed base, for the linear spring-dashpot F_n = k_n delta - m_eff gamma_n v_n (the engine's
+    convention, docs/physics.md): w = sqrt(k_n/m_eff - gamma_n^2/4), t_c = pi/w,
+    e = exp(-gamma_n pi/(2 w)); a base contact uses the flowing particle's mass. With a fixed
+    gamma_n the restitution falls with the pair's mass; softening s (k_n/s, gamma_n/sqrt(s))
+    keeps every e and multiplies every t_c by sqrt(s). Masses are in units of the lightest
+    particle (density x diameter^3). Empty for a law other than the linear one."""
+    if cs.get("model", "linear") != "linear" or not species:
+        return []
+    s = cs["softening"]
+    k_n = cs["k_n"] / s
+    names = [str(sp.get("name", f"species{i}")) for i, sp in enumerate(species)]
+    raw = np.array([float(sp.get("density", 1.0)) * float(sp.get("diameter", 1.0)) ** 3
+                    for sp in species])
+    mass = raw / raw.min()
+    pairs = [(f"{names[i]}-{names[j]}", mass[i] * mass[j] / (mass[i] + mass[j]))
+             for i in range(len(mass)) for j in range(i, len(mass))]
+    pairs += [(f"{names[i]}-base", mass[i]) for i in range(len(mass))]
+    out = []
+    for name, m_eff in pairs:
+        if cs["damping"] == "restitution":
+            e = cs["restitution"]
+            ln_e = math.log(e)
+            g = -2.0 * ln_e * math.sqrt(k_n / m_eff) / math.sqrt(math.pi ** 2 + ln_e ** 2)
+        else:
+            g = cs["gamma_n"] / math.sqrt(s)
+        w2 = k_n / m_eff - g * g / 4.0
+        if w2 <= 0:
+            out.append({"pair": name, "m_eff": float(m_eff), "restitution": 0.0,
+                        "contact_time": float("nan")})
+            continue
+        w = math.sqrt(w2)
+        out.append({"pair": name, "m_eff": float(m_eff),
+                    "restitution": math.exp(-g * math.pi / (2.0 * w)),
+                    "contact_time": math.pi / w})
+    return out
+
+
+def describe_material(cs: Dict[str, Any], species: Sequence[Dict[str, Any]]) -> str:
+    """One line: every pair's restitution (and the shortest contact time) of one species set."""
+    rows = pair_material(cs, species)
+    if not rows:
+        return ""
+    dens = ":".join(f"{float(sp.get('density', 1.0)):g}" for sp in species)
+    tc = min(r["contact_time"] for r in rows if np.isfinite(r["contact_time"]))
+    return (f"densities {dens}: e " + ", ".join(f"{r['pair']} {r['restitution']:.3f}"
+                                                for r in rows)
+            + f"; shortest contact {tc:.3g}")
 
 
 def effective_contacts(cs: Dict[str, Any]) -> Dict[str, Any]:
@@ -144,6 +201,7 @@ def effective_contacts(cs: Dict[str, Any]) -> Dict[str, Any]:
     rates by sqrt(s) (README, the fast preset), so two sets are the same when these are."""
     s = cs["softening"]
     eff = {"model": cs["model"], "damping": cs["damping"], "k_n": cs["k_n"] / s,
+           "k_t": cs.get("k_t", 2.0 / 7.0 * cs["k_n"]) / s,
            "gamma_t": cs["gamma_t"] / math.sqrt(s), "friction": cs["friction"],
            "steps_per_contact": cs["steps_per_contact"],
            "tangential_history": cs.get("tangential_history", "rotate")}
@@ -172,7 +230,9 @@ def describe_contacts(cs: Dict[str, Any]) -> str:
     damp = (f"restitution {cs['restitution']:g}" if cs["damping"] == "restitution"
             else f"gamma_n {cs['gamma_n']:g}")
     dt = "n/a" if cs.get("dt") is None else f"{cs['dt']:.4g}"
-    text = (f"{cs['model']}, k_n {cs['k_n']:g}, {damp}, gamma_t {cs['gamma_t']:g}, "
+    k_t = cs.get("k_t", 2.0 / 7.0 * cs["k_n"])
+    kt = "k_t 2/7 k_n" if cs.get("k_t_rule", True) else f"k_t {k_t:g}"
+    text = (f"{cs['model']}, k_n {cs['k_n']:g}, {kt}, {damp}, gamma_t {cs['gamma_t']:g}, "
             f"mu {cs['friction']:g}, softening {cs['softening']:g}, steps_per_contact "
             f"{cs['steps_per_contact']:g}, dt {dt}"
             + ("" if cs.get("tangential_history", "rotate") == "rotate"

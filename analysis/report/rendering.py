@@ -34,7 +34,8 @@ from .tables import (
 from .figures import _Figures, make_figures, make_study_figures
 from .marks import (
     MARK_RULE, apply_marks, contact_set, coverage, depth_flag, describe_bound, describe_contacts,
-    error_bound, replicate_values, same_contacts, surface_height
+    describe_material, error_bound, pair_material, replicate_values, same_contacts,
+    surface_height
 )
 
 
@@ -391,6 +392,16 @@ def _scene(r: Run) -> Dict[str, Any]:
 
 
 
+def _species_of(r: Run) -> List[Dict[str, Any]]:
+    """A run's species (name, density, diameter): its config's, else its Dataset's."""
+    cfg = _get(r.config, "scene", "species", default=None) or []
+    if len(cfg) == len(r.species):
+        return [{"name": str(sp.get("name", n)), "density": float(sp.get("density", 1.0)),
+                 "diameter": float(sp.get("diameter", 1.0))} for sp, n in zip(cfg, r.species)]
+    return [{"name": n, "density": float(rho), "diameter": 1.0}
+            for n, rho in zip(r.species, r.densities)]
+
+
 def _header(runs: List[Run], depth: Dict[int, Dict[str, float]],
             error_bounds: Optional[str]) -> Dict[str, Any]:
     """Depth, box, particle count and contact set(s) of the runs, with the measured error
@@ -407,6 +418,7 @@ def _header(runs: List[Run], depth: Dict[int, Dict[str, float]],
     sets: List[Dict[str, Any]] = []
     for r in runs:
         cs = contact_set(r.config, r.ds.attrs)
+        species = _species_of(r)
         for entry in sets:
             if same_contacts(entry["contacts"], cs):
                 entry["runs"].append(r.name)
@@ -414,11 +426,20 @@ def _header(runs: List[Run], depth: Dict[int, Dict[str, float]],
                     entry["dt"].add(float(f"{cs['dt']:.4g}"))
                 break
         else:
-            sets.append({"contacts": cs, "runs": [r.name],
-                         "dt": {float(f"{cs['dt']:.4g}")} if cs["dt"] is not None else set()})
+            entry = {"contacts": cs, "runs": [r.name], "species_sets": [],
+                     "dt": {float(f"{cs['dt']:.4g}")} if cs["dt"] is not None else set()}
+            sets.append(entry)
+        if species not in entry["species_sets"]:
+            entry["species_sets"].append(species)
     for entry in sets:
         entry["dt"] = sorted(entry["dt"])
         entry["description"] = describe_contacts(entry["contacts"])
+        # the material each run actually had: every pair's restitution follows from the
+        # contact set and the pair's masses, so it is stated per species set
+        entry["species_sets"].sort(key=lambda sp: (len(sp), [x["density"] for x in sp]))
+        entry["material"] = [{"species": sp, "pairs": pair_material(entry["contacts"], sp),
+                              "text": describe_material(entry["contacts"], sp)}
+                             for sp in entry["species_sets"]]
         entry["error_bound"] = error_bound(entry["contacts"], error_bounds)
         entry["error_bound_text"] = describe_bound(entry["error_bound"])
     flags = sorted({depth_flag(float(h)) for h in H[ok]} - {""})
@@ -463,6 +484,12 @@ def _header_md(h: Dict[str, Any]) -> List[str]:
         md.append(f"- **Contact set{tag}** ({len(cs['runs'])} run(s)"
                   + (": " + ", ".join(cs["runs"]) if len(h["contact_sets"]) > 1 else "")
                   + f"): {desc}.")
+        mats = [m["text"] for m in cs.get("material", []) if m["text"]]
+        if mats:
+            md.append(f"  - **Restitution per pair{tag}** (the contact set at each run's "
+                      "masses; -m_eff gamma_n v_n damping: heavier pairs restitute less; a "
+                      "base contact uses the flowing particle's mass): " + "; ".join(mats)
+                      + ".")
         md.append(f"  - **Measured error bound{tag}**: {cs['error_bound_text']}.")
     md.append(f"- Replicates: {h['replicates']}.")
     return md
