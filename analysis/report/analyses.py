@@ -205,11 +205,59 @@ def analyse_steady(group: Group) -> None:
         sel[n - k:] = True
         flags.append(f"NOT STEADY: last {k} windows used")
     window = ds.isel(time=np.flatnonzero(sel))
+    own = _own_steady_windows(group, t_tau) if steady and len(group.runs) > 1 else None
+    if own is not None:
+        window, spans = own
+        flags.append(f"{len(group.runs)} replicates averaged window by window over each one's "
+                     f"own last {window.sizes['time']} steady windows (t = " + "; ".join(
+                         f"{a:g}..{b:g}" for a, b in spans) + "): they stop at their own "
+                     "steady times, so common late windows would hold fewer replicates")
     avg = window.mean("time", keep_attrs=True)
     H = float(profiles.layer_height(avg.expand_dims("time")).isel(time=0))
-    group.steady = {"steady": bool(steady), "start": float(t[sel][0]), "end": float(t[sel][-1]),
-                    "n_windows": int(sel.sum()), "window": window, "height": H,
+    group.steady = {"steady": bool(steady), "start": float(window["time"].values[0]),
+                    "end": float(window["time"].values[-1]),
+                    "n_windows": int(window.sizes["time"]), "window": window, "height": H,
                     "flags": flags}
+
+
+def _own_steady_windows(group: Group, t_tau: Optional[float]):
+    """Each replicate's own steady windows (the group's rule applied to the run alone: from
+    the start of the plateau on which the runner called it steady, after t0 + 3 tau of the
+    group, drift-free to its end), the last k of each (k the fewest any has), averaged window
+    by window; ``(window, [(start, end) per run])``, or None where a replicate has no steady
+    verdict or no such windows (the group's common windows then stand)."""
+    picks = []
+    for r in group.runs:
+        v = (r.status or {}).get("steady_state_time")
+        d = r.ds
+        if v is None or "center_of_mass_y" not in d or d.sizes.get("time", 0) < 2:
+            return None
+        t = d["time"].values
+        spacing = float(np.median(np.diff(t)))
+        start = float(v) - RUNNER_PLATEAU_WINDOWS * spacing
+        if t_tau is not None:
+            start = max(start, t_tau)
+        sel = t >= start
+        if not sel.any():
+            return None
+        sel, ok = _drift_free(t, d["center_of_mass_y"], sel, [])
+        if not ok:
+            return None
+        picks.append((d, np.flatnonzero(sel)))
+    k = min(idx.size for _, idx in picks)
+    # labelled with the times of the run that ends last (the group's time grid)
+    last = max(range(len(picks)), key=lambda i: float(picks[i][0]["time"].values[-1]))
+    times = picks[last][0]["time"].values[picks[last][1][-k:]]
+    parts, spans = [], []
+    for d, idx in picks:
+        w = d.isel(time=idx[-k:])
+        spans.append((float(w["time"].values[0]), float(w["time"].values[-1])))
+        parts.append(w.assign_coords(time=times))
+    cat = xr.concat(parts, dim="replicate", coords="minimal", compat="override",
+                    combine_attrs="override")
+    window = cat.mean("replicate", keep_attrs=True, skipna=True)
+    window.attrs = dict(group.ds.attrs)
+    return window, spans
 
 
 
@@ -832,12 +880,15 @@ def analyse_rheology(mono: List[Run]) -> Dict[str, Any]:
 
 def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
                         rheo_result: Dict[str, Any], opts: Options,
-                        notes: List[str]) -> Dict[str, Dict[str, Any]]:
+                        notes: List[str],
+                        calibration_out: Optional[Dict[str, Any]] = None
+                        ) -> Dict[str, Dict[str, Any]]:
     """Steady profiles of the three models for every group, and their RMSD against the DEM.
 
     Each prediction uses the group's own b (the measured one by default) and is labelled
     in-sample (the group's data entered the fit of its parameters) or out-of-sample.
-    ``rheo_result``: :func:`analyse_rheology`'s."""
+    ``rheo_result``: :func:`analyse_rheology`'s. ``calibration_out``, when given, receives the
+    fitted drag: ``drag``, ``drag_stderr``, ``case`` (the group's label), ``steady``."""
     rheo, rheo_note = rheo_result["rheology"], rheo_result["note"]
     notes.append(f"Particle force-based model: {rheo_note}.")
     # Drag coefficient: fitted on one binary case, used to predict the others (as in the study).
@@ -859,6 +910,9 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
             drag = float(cal["drag"])
             drag_note = (f"c = {drag:.3g} ± {float(cal['drag_stderr']):.2g} fitted on "
                          f"{ref.label}" + ("" if ref.steady["steady"] else " (NOT STEADY)"))
+            if calibration_out is not None:
+                calibration_out.update({"drag": drag, "drag_stderr": float(cal["drag_stderr"]),
+                                        "case": ref.label, "steady": bool(ref.steady["steady"])})
         except Exception as e:  # noqa: BLE001
             drag_note = f"c = 2.5 (default; calibration on {ref.label} failed: {_reason(e)})"
     notes.append(f"Particle force-based drag: {drag_note}; the other groups are predictions.")

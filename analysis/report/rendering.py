@@ -7,7 +7,7 @@ import json
 import math
 import os
 import sys
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Tuple
 
 import warnings
 from typing import Optional
@@ -201,6 +201,21 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     cover = coverage(tables, groups, F.drawn)
     header = _header(runs, depth, error_bounds)
     header["replicates"] = replicate_notes
+    drag_doc, drag_note = drag_spread(tables["rmsd"].calibration,
+                                      [d["rmsd"].calibration for d in replicate_docs
+                                       if "rmsd" in d])
+    if drag_note:
+        tables["rmsd"].notes.append(drag_note)
+    rep_groups = [g for g in groups if len(g.runs) > 1]
+    rmsd_note, spreads = rmsd_spread([d["rmsd"] for d in replicate_docs if "rmsd" in d],
+                                     [g.label for g in rep_groups])
+    if rmsd_note:
+        tables["rmsd"].notes.append(rmsd_note)
+        theta_of = {g.label: g.theta for g in groups}
+        tie_note = rmsd_ties(tables["rmsd"].rows, theta_of, {
+            g.theta: spreads[g.label] for g in rep_groups if g.label in spreads})
+        if tie_note:
+            tables["rmsd"].notes.append(tie_note)
 
     # ---- header: runs, fidelity, wall times
     label_of = {id(r): g.label for g in groups for r in g.runs}
@@ -241,6 +256,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                                    for row in tables[k].rows],
                           "notes": tables[k].notes,
                           "figures": tables[k].figures} for k in order},
+           "drag_calibration": {**tables["rmsd"].calibration, **drag_doc},
            "figure_failures": F.failed}
     doc = _jsonable(doc)
     with open(os.path.join(out_dir, "tables.json"), "w", encoding="utf-8") as fh:
@@ -327,14 +343,104 @@ def _analyse(groups: List[Group], mono: List[Run], opts: Options):
     cd = analyse_cd(sd)
     quad = analyse_quadratic(groups, opts.bin_width, opts)
     rheo = analyse_rheology(mono)
-    pred = analyse_predictions(groups, cd, sd, quad, rheo, opts, general_notes)
+    drag_cal: Dict[str, Any] = {}
+    pred = analyse_predictions(groups, cd, sd, quad, rheo, opts, general_notes, drag_cal)
     tables = {t.key: t for t in (table_timescale(groups, opts),
                                  table_segregation_length(sd, groups, opts),
                                  table_cd(cd), table_quadratic(quad),
                                  table_diffusivity(groups, opts), table_rheology(rheo),
                                  table_rmsd(pred))}
     tables["rmsd"].notes += general_notes
+    tables["rmsd"].calibration = drag_cal
     return sd, cd, quad, pred, rheo, tables
+
+
+def rmsd_spread(replicate_tables: List[Any], labels: List[str]
+                ) -> Tuple[str, Dict[str, Dict[str, float]]]:
+    """A note giving, for each replicate group, each model's RMSD spread over the seeds (each
+    seed analysed alone: standard deviation over seeds, first species row of the group): the
+    scale below which two models' RMSD are a tie; and the spreads, label -> column -> std.
+    ``("", {})`` without a group of >= 2 replicates."""
+    parts, spreads = [], {}
+    for label in labels:
+        cells: Dict[str, List[float]] = {}
+        for T in replicate_tables:
+            rows = [r for r in T.rows if r.get("group") == label]
+            if not rows:
+                continue
+            for col in ("linear", "quadratic", "particle_force"):
+                v = (rows[0].get(col) or {}).get("value")
+                if v is not None:
+                    cells.setdefault(col, []).append(float(v))
+        sd = {col: float(np.std(v, ddof=1)) for col, v in cells.items() if len(v) > 1}
+        got = [f"{col.replace('_', ' ')} {x:.2g}" for col, x in sd.items()]
+        if got:
+            spreads[label] = sd
+            n = max(len(v) for v in cells.values())
+            parts.append(f"{label}: " + ", ".join(got) + f" (n = {n})")
+    if not parts:
+        return "", {}
+    return ("RMSD replicate spread (each seed analysed alone, standard deviation over seeds): "
+            + "; ".join(parts) + ". Two models whose RMSD differ by less than about twice "
+            "this are tied within the noise of one run."), spreads
+
+
+def rmsd_ties(rows: List[Dict[str, Any]], theta_of: Dict[str, float],
+              spread_at: Dict[float, Dict[str, float]]) -> str:
+    """Where the particle force-based RMSD is not the smallest of a mixed-start binary's, whether
+    the gap to the smallest is within the seed-to-seed noise: gap < 2 sqrt(s_pf^2 + s_m^2), s
+    the RMSD spreads of the replicate group at the same angle (a single run's noise; an ensemble
+    of seeds is less noisy, so this calls ties generously). Empty where no row has a spread."""
+    cols = ("linear", "quadratic", "particle_force")
+    n = best = 0
+    ties, losses = [], []
+    for r in rows:
+        label = str(r.get("group") or "")
+        if "mixed" not in label or label not in theta_of:
+            continue
+        v = {c: (r.get(c) or {}).get("value") for c in cols}
+        if any(x is None for x in v.values()):
+            continue
+        n += 1
+        other = min(("linear", "quadratic"), key=lambda c: v[c])
+        if v["particle_force"] < v[other]:
+            best += 1
+            continue
+        s = spread_at.get(theta_of[label])
+        if s is None or "particle_force" not in s or other not in s:
+            losses.append(f"{label} (no replicate spread at this angle)")
+            continue
+        gap, tol = v["particle_force"] - v[other], 2.0 * math.hypot(s["particle_force"], s[other])
+        (ties if gap < tol else losses).append(f"{label} ({other} by {gap:.2g}, tie below "
+                                               f"{tol:.2g})")
+    if not (ties or losses):
+        return ""
+    return (f"Against the seed-to-seed noise: the particle force-based RMSD is the smallest in "
+            f"{best} of {n} mixed-start rows and tied with the smallest in {len(ties)} more"
+            + (": " + "; ".join(ties) if ties else "")
+            + ("; beaten beyond the noise in " + "; ".join(losses) if losses else "") + ".")
+
+
+def drag_spread(main: Dict[str, Any], replicates: List[Dict[str, Any]]
+                ) -> Tuple[Dict[str, Any], str]:
+    """The drag c of each replicate analysis fitted on the same case as the report's (each on
+    its own steady windows), their spread, and a note; ``({}, "")`` with fewer than two. The
+    fit error of the averaged profile says nothing of how c moves from seed to seed."""
+    if not main.get("case"):
+        return {}, ""
+    reps = [float(r["drag"]) for r in replicates
+            if r.get("case") == main["case"] and np.isfinite(r.get("drag", np.nan))]
+    if len(reps) < 2:
+        return {}, ""
+    spread = float(np.std(reps, ddof=1))
+    out = {"case": main["case"], "drag": float(main["drag"]),
+           "drag_stderr": float(main["drag_stderr"]), "replicates": reps,
+           "replicate_spread": spread}
+    note = (f"Drag c replicate by replicate ({main['case']}, each seed fitted alone on its own "
+            "steady windows): " + ", ".join(f"{c:.3g}" for c in reps)
+            + f"; replicate spread {spread:.2g} against the averaged profile's fit error "
+            f"{float(main['drag_stderr']):.2g}.")
+    return out, note
 
 
 
@@ -488,8 +594,8 @@ def _header_md(h: Dict[str, Any]) -> List[str]:
         if mats:
             md.append(f"  - **Restitution per pair{tag}** (the contact set at each run's "
                       "masses; -m_eff gamma_n v_n damping: heavier pairs restitute less; a "
-                      "base contact uses the flowing particle's mass): " + "; ".join(mats)
-                      + ".")
+                      "base contact uses the flowing particle's mass):")
+            md.extend(f"    - {m}." for m in mats)
         md.append(f"  - **Measured error bound{tag}**: {cs['error_bound_text']}.")
     md.append(f"- Replicates: {h['replicates']}.")
     return md

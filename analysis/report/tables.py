@@ -22,6 +22,7 @@ class Table:
     rows: List[Dict[str, Any]] = field(default_factory=list)
     notes: List[str] = field(default_factory=list)
     figures: List[str] = field(default_factory=list)
+    calibration: Dict[str, Any] = field(default_factory=dict)  # e.g. the drag c a table used
 
     def unavailable(self, reason: str, **cells) -> None:
         """A row saying what is missing and why (the table stays in the report)."""
@@ -523,7 +524,8 @@ def table_rmsd(pred: Dict) -> Table:
     T.notes.append("'fit data' says, per model, whether this run's own data entered the fit of "
                    "the parameters it is predicted with (in-sample) or not (out-of-sample): "
                    "linear C_D and quadratic A, B are left-one-composition-out where the "
-                   "density ratio has other compositions; the drag c is fitted on one run.")
+                   "density ratio has other compositions; the drag c is fitted on one case "
+                   "(its replicates averaged).")
     T.notes.append("Study: " + PUBLISHED["rmsd"]["where"] + " (with the parameters averaged "
                    "over compositions; with composition-specific parameters: 0.05, 0.04, 0.03 "
                    "at rho = 1.5 and 0.02 at rho = 3, f_L = 0.8). Qualitative: "

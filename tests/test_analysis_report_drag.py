@@ -1,0 +1,126 @@
+"""The drag coefficient's replicate spread: each replicate analysis's c of the same case."""
+import numpy as np
+
+from analysis import calibration, synthetic
+from analysis.report.rendering import drag_spread
+
+MAIN = {"drag": 2.69, "drag_stderr": 0.047, "case": "rho=3 f_L=0.5 theta=25 mixed",
+        "steady": True}
+
+
+def test_spread_of_the_replicates_fitted_on_the_same_case():
+    reps = [{**MAIN, "drag": c} for c in (2.6, 2.7, 2.9)]
+    doc, note = drag_spread(MAIN, reps)
+    assert doc["replicates"] == [2.6, 2.7, 2.9]
+    assert np.isclose(doc["replicate_spread"], np.std([2.6, 2.7, 2.9], ddof=1))
+    assert "2.6, 2.7, 2.9" in note and "0.15" in note and "0.047" in note
+
+
+def test_a_replicate_calibrated_on_another_case_is_no_replicate():
+    # a replicate analysis that lacks the calibration case falls back to another group
+    reps = [{**MAIN, "drag": 2.6}, {**MAIN, "drag": 3.4, "case": "rho=5 f_L=0.5 theta=25 mixed"}]
+    assert drag_spread(MAIN, reps) == ({}, "")
+    assert drag_spread({}, [MAIN, MAIN]) == ({}, "")
+
+
+def test_seeds_of_one_drag_scatter_by_about_the_fit_error():
+    """What the spread measures: replicates of one material (c = 2.5) fitted alone scatter by
+    about their own fit error (the noise of a profile), not by zero."""
+    fits = [calibration.calibrate_drag(synthetic.steady_mixture_run(
+        fractions=(0.5, 0.5), drag=2.5, noise=0.02, seed=s), height=24.0) for s in range(4)]
+    c = np.array([float(f.drag) for f in fits])
+    se = np.array([float(f.drag_stderr) for f in fits])
+    doc, _ = drag_spread({**MAIN, "drag": c[0], "drag_stderr": se[0]},
+                         [{**MAIN, "drag": x} for x in c])
+    assert 0.2 * se.mean() < doc["replicate_spread"] < 5 * se.mean()
+    assert abs(c.mean() - 2.5) < 3 * se.mean()
+
+
+# ---- the steady windows of a replicate group
+
+from types import SimpleNamespace  # noqa: E402
+
+from analysis.report.analyses import _own_steady_windows  # noqa: E402
+from analysis.report.discovery import Group  # noqa: E402
+
+
+def _replicates(n_windows, drags):
+    runs = []
+    for k, (n, c) in enumerate(zip(n_windows, drags)):
+        ds = synthetic.steady_mixture_run(fractions=(0.5, 0.5), drag=c, noise=0.01,
+                                          n_windows=n, seed=k)
+        phi = ds.packing_fraction
+        ds["center_of_mass_y"] = (phi * ds.y).sum("y") / phi.sum("y")
+        runs.append(SimpleNamespace(ds=ds, status={"steady_state_time":
+                                                   float(ds.time.values[-1]) + 10.0}))
+    return Group(ratio="3", composition=(0.5, 0.5), theta=25.0, arrangement="mixed", runs=runs)
+
+
+def test_replicates_stopping_at_their_own_steady_times_all_enter_the_window():
+    """Two seeds that stop 40 time units apart: the group's window holds each one's own last
+    steady windows, so its mean profile is the mean of the two, not the longer run's alone."""
+    g = _replicates((10, 8), (2.2, 3.0))
+    g.ds = g.runs[0].ds
+    window, spans = _own_steady_windows(g, t_tau=None)
+    k = window.sizes["time"]
+    assert k == 5  # the runner's plateau: the 5 windows ending at the steady time
+    a, b = (r.ds.isel(time=slice(-k, None)) for r in g.runs)
+    np.testing.assert_allclose(window.packing_fraction.values,
+                               0.5 * (a.packing_fraction.values + b.packing_fraction.values))
+    np.testing.assert_allclose(window.time.values, a.time.values)
+    assert spans[0][1] - spans[1][1] == 40.0
+    # the drag fitted on it lies between the two seeds' own
+    c = float(calibration.calibrate_drag(window, height=24.0).drag)
+    assert 2.2 < c < 3.0
+
+
+def test_a_replicate_without_a_steady_verdict_leaves_the_common_windows():
+    g = _replicates((10, 8), (2.5, 2.5))
+    g.runs[1].status = {"steady_state_time": None}
+    assert _own_steady_windows(g, t_tau=None) is None
+    g.runs[1].status = {"steady_state_time": 1e6}  # steady after its record ends: no windows
+    assert _own_steady_windows(g, t_tau=None) is None
+
+
+# ---- the RMSD's replicate spread
+
+from analysis.report.rendering import rmsd_spread, rmsd_ties  # noqa: E402
+from analysis.report.tables import Table  # noqa: E402
+
+
+def _rmsd_table(pf, quad):
+    return Table("rmsd", "", [], rows=[{"group": "g", "species": "light",
+                                         "particle_force": {"value": pf, "stderr": None},
+                                         "quadratic": {"value": quad, "stderr": None},
+                                         "linear": None}])
+
+
+def test_rmsd_spread_over_seeds_per_model():
+    reps = [_rmsd_table(0.010, 0.014), _rmsd_table(0.014, 0.015), _rmsd_table(0.012, 0.013)]
+    note, spreads = rmsd_spread(reps, ["g"])
+    assert "g: quadratic 0.001, particle force 0.002 (n = 3)" in note
+    assert "linear" not in note.split("g:")[1]  # no value, no spread
+    np.testing.assert_allclose(spreads["g"]["particle_force"], 0.002)
+    assert rmsd_spread(reps[:1], ["g"]) == ("", {})  # one seed: no spread
+    assert rmsd_spread(reps, ["other"]) == ("", {})
+
+
+def _row(label, lin, quad, pf):
+    return {"group": label, "linear": {"value": lin}, "quadratic": {"value": quad},
+            "particle_force": {"value": pf}}
+
+
+def test_a_gap_within_the_seed_noise_is_a_tie_and_a_wider_one_a_loss():
+    rows = [_row("a theta=25 mixed", 0.10, 0.030, 0.010),   # particle force best
+            _row("b theta=25 mixed", 0.10, 0.0150, 0.0160),  # gap 0.001 < 2 hypot(.002, .002)
+            _row("c theta=25 mixed", 0.10, 0.009, 0.024),    # gap 0.015: beaten
+            _row("d theta=29 mixed", 0.10, 0.020, 0.021),    # no spread at 29 degrees
+            _row("e theta=25 heavy_near_base", 0.1, 0.001, 0.5)]  # not a mixed start: ignored
+    theta = {"a theta=25 mixed": 25.0, "b theta=25 mixed": 25.0, "c theta=25 mixed": 25.0,
+             "d theta=29 mixed": 29.0, "e theta=25 heavy_near_base": 25.0}
+    note = rmsd_ties(rows, theta, {25.0: {"particle_force": 0.002, "quadratic": 0.002}})
+    assert "smallest in 1 of 4 mixed-start rows and tied with the smallest in 1 more" in note
+    assert "b theta=25 mixed (quadratic by 0.001, tie below 0.0057)" in note
+    beaten = note.split("beaten beyond the noise in ")[1]
+    assert "c theta=25 mixed" in beaten and "d theta=29 mixed (no replicate spread" in beaten
+    assert rmsd_ties(rows[:1], theta, {}) == ""  # nothing lost: nothing to say
