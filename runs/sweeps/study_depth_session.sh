@@ -1,0 +1,106 @@
+#!/usr/bin/env bash
+# The study's runs across sessions (docs/study_depth.md, "Resuming the study").
+#
+# The runs go on in a git worktree at the study's fixed commit, so that editing this checkout
+# never changes a running study; finished runs are copied back here and committed as they land,
+# and the checkpoints of the runs under way are committed under results/in_progress/ at the end
+# of a session, from which a fresh machine resumes them.
+#
+#   runs/sweeps/study_depth_session.sh resume [--no-start]  # set up the worktree (if absent), start the sweep
+#   runs/sweeps/study_depth_session.sh land                 # copy finished runs here (no commit)
+#   runs/sweeps/study_depth_session.sh save [MESSAGE]       # land, copy in-flight checkpoints, commit
+#
+# STUDY_WORKTREE (default: ../study beside this checkout) and STUDY_LOG (default:
+# $STUDY_WORKTREE/sweep.log) override the places.
+set -euo pipefail
+
+COMMIT=3d8c576
+ROOT=$(cd "$(dirname "$0")/../.." && pwd)
+WT=${STUDY_WORKTREE:-$ROOT/../study}
+LOG=${STUDY_LOG:-$WT/sweep.log}
+SUB=results/study_depth
+KEEP=results/in_progress/study_depth
+SWEEPS="runs/sweeps/study_depth.toml runs/sweeps/study_depth_ternary.toml"
+# files a run directory holds that are for resuming it, not results (.gitignore)
+skip() { case "$1" in checkpoint.npz|sweep-input.toml|restart.*|scene.data|.sweep.lock) return 0;; esac; return 1; }
+
+finished() { grep -q '"state": "finished"' "$1/status.json" 2>/dev/null; }
+
+# run directories (those with a status.json) under a root, relative to it: <run> or ternary/<run>
+runs_under() { (cd "$1" 2>/dev/null && find . -mindepth 2 -maxdepth 3 -name status.json -printf '%h\n' | sed 's|^\./||' | sort); }
+
+resume() {
+  local start=1
+  [ "${1:-}" = "--no-start" ] && start=0
+  if [ ! -d "$WT" ]; then
+    git -C "$ROOT" worktree add --detach "$WT" "$COMMIT"
+    # what has landed, then the runs under way from their last committed checkpoint
+    mkdir -p "$WT/$SUB"
+    cp -r "$ROOT/$SUB/." "$WT/$SUB/"
+    for rel in $(runs_under "$ROOT/$KEEP"); do
+      rm -rf "${WT:?}/$SUB/$rel"
+      mkdir -p "$WT/$SUB/$rel"
+      cp -r "$ROOT/$KEEP/$rel/." "$WT/$SUB/$rel/"
+      echo "resuming $rel from its committed checkpoint"
+    done
+    # rho3_fL0.2_theta25 ran to the old 4800 cap without a final checkpoint: it runs again from
+    # the start (same seed) unless its rerun has landed or is under way
+    local old=$WT/$SUB/rho3_fL0.2_theta25
+    if [ -f "$old/config.toml" ] && grep -q '^duration = 4800.0' "$old/config.toml" \
+        && [ ! -f "$old/checkpoint.npz" ]; then
+      rm -rf "$old"
+      echo "rho3_fL0.2_theta25: the 4800-cap run is left out of the worktree, to run again"
+    fi
+  else
+    echo "worktree $WT exists: resuming what it holds (locks of dead runs removed)"
+  fi
+  find "$WT/results" -name .sweep.lock -delete
+  if [ "$start" = 1 ]; then
+    (cd "$WT" && setsid nohup python -m taichi_chute.sweep $SWEEPS --workers 2 \
+      --threads-per-run 1 > "$LOG" 2>&1 < /dev/null &)
+    echo "sweep started in $WT, log $LOG"
+  fi
+}
+
+land() {
+  [ -d "$WT/$SUB" ] || { echo "no worktree at $WT" >&2; exit 2; }
+  for rel in $(runs_under "$WT/$SUB"); do
+    local src=$WT/$SUB/$rel dst=$ROOT/$SUB/$rel
+    finished "$src" || continue
+    [ -f "$dst/status.json" ] && cmp -s "$src/status.json" "$dst/status.json" && continue
+    rm -rf "$dst"
+    mkdir -p "$dst"
+    for f in "$src"/*; do skip "$(basename "$f")" || cp -r "$f" "$dst/"; done
+    rm -rf "${ROOT:?}/$KEEP/$rel"
+    echo "landed $rel"
+  done
+  # the sweep indexes say which runs are finished, queued or under way
+  for ix in $(cd "$WT/$SUB" && find . -maxdepth 2 -name 'index.*' | sed 's|^\./||'); do
+    cp "$WT/$SUB/$ix" "$ROOT/$SUB/$ix"
+  done
+}
+
+save() {
+  land
+  for rel in $(runs_under "$WT/$SUB"); do
+    local src=$WT/$SUB/$rel
+    finished "$src" && continue
+    [ -f "$src/checkpoint.npz" ] || continue
+    rm -rf "${ROOT:?}/$KEEP/$rel"
+    mkdir -p "$ROOT/$KEEP/$rel"
+    cp -r "$src/." "$ROOT/$KEEP/$rel/"
+    rm -f "$ROOT/$KEEP/$rel/.sweep.lock"
+    echo "saved $rel (in flight)"
+  done
+  cd "$ROOT"
+  git add -A "$SUB" && git add -f "$KEEP"
+  git commit -q -m "${1:-results: landed and in-flight runs (study_depth)}" && git log --oneline -1 \
+    || echo "nothing to commit"
+}
+
+case "${1:-}" in
+  resume) shift; resume "$@" ;;
+  land) land ;;
+  save) shift; save "$@" ;;
+  *) sed -n '2,15p' "$0"; exit 2 ;;
+esac
