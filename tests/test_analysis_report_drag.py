@@ -61,7 +61,7 @@ def test_replicates_stopping_at_their_own_steady_times_all_enter_the_window():
     steady windows, so its mean profile is the mean of the two, not the longer run's alone."""
     g = _replicates((10, 8), (2.2, 3.0))
     g.ds = g.runs[0].ds
-    window, spans = _own_steady_windows(g, t_tau=None)
+    window, spans, seeds = _own_steady_windows(g, t_tau=None)
     k = window.sizes["time"]
     assert k == 5  # the runner's plateau: the 5 windows ending at the steady time
     a, b = (r.ds.isel(time=slice(-k, None)) for r in g.runs)
@@ -69,6 +69,8 @@ def test_replicates_stopping_at_their_own_steady_times_all_enter_the_window():
                                0.5 * (a.packing_fraction.values + b.packing_fraction.values))
     np.testing.assert_allclose(window.time.values, a.time.values)
     assert spans[0][1] - spans[1][1] == 40.0
+    for w, r in zip(seeds, g.runs):  # each seed's own windows, at its own times
+        np.testing.assert_allclose(w.time.values, r.ds.time.values[-k:])
     # the drag fitted on it lies between the two seeds' own
     c = float(calibration.calibrate_drag(window, height=24.0).drag)
     assert 2.2 < c < 3.0
@@ -82,27 +84,31 @@ def test_a_replicate_without_a_steady_verdict_leaves_the_common_windows():
     assert _own_steady_windows(g, t_tau=None) is None
 
 
-# ---- the RMSD's replicate spread
+# ---- the RMSD's seed-to-seed noise
 
 from analysis.report.rendering import rmsd_spread, rmsd_ties  # noqa: E402
-from analysis.report.tables import Table  # noqa: E402
 
 
-def _rmsd_table(pf, quad):
-    return Table("rmsd", "", [], rows=[{"group": "g", "species": "light",
-                                         "particle_force": {"value": pf, "stderr": None},
-                                         "quadratic": {"value": quad, "stderr": None},
-                                         "linear": None}])
+def _pred(label, theta, seed_rmsd):
+    g = SimpleNamespace(label=label, theta=theta, binary=True, light="light",
+                        species=["light", "heavy"])
+    return {"group": g, "seed_rmsd": {m: {"light": v, "heavy": v} for m, v in seed_rmsd.items()}}
 
 
-def test_rmsd_spread_over_seeds_per_model():
-    reps = [_rmsd_table(0.010, 0.014), _rmsd_table(0.014, 0.015), _rmsd_table(0.012, 0.013)]
-    note, spreads = rmsd_spread(reps, ["g"])
-    assert "g: quadratic 0.001, particle force 0.002 (n = 3)" in note
-    assert "linear" not in note.split("g:")[1]  # no value, no spread
-    np.testing.assert_allclose(spreads["g"]["particle_force"], 0.002)
-    assert rmsd_spread(reps[:1], ["g"]) == ("", {})  # one seed: no spread
-    assert rmsd_spread(reps, ["other"]) == ("", {})
+def test_rmsd_noise_of_the_gap_between_models_is_the_seeds_spread_of_the_difference():
+    # a profile's noise common to both models moves both RMSDs: the gap is steadier than either
+    pf, quad = [0.010, 0.014, 0.012], [0.011, 0.0155, 0.0125]
+    note, gaps = rmsd_spread({"a": _pred("g theta=25 mixed", 25.0,
+                                         {"particle-force": pf, "quadratic": quad}),
+                              "b": {"group": SimpleNamespace(label="single", theta=25.0,
+                                                              binary=True, light="light"),
+                                    "seed_rmsd": {}}})
+    assert "g theta=25 mixed: particle force 0.012 ± 0.002, quadratic 0.013 ± 0.0023" in note
+    assert "(n = 3)" in note and "single" not in note
+    np.testing.assert_allclose(gaps[25.0]["quadratic"],
+                               np.std(np.subtract(pf, quad), ddof=1))
+    assert gaps[25.0]["quadratic"] < 0.5 * np.std(pf, ddof=1)
+    assert rmsd_spread({"b": _pred("x", 25.0, {})}) == ("", {})
 
 
 def _row(label, lin, quad, pf):
@@ -112,15 +118,15 @@ def _row(label, lin, quad, pf):
 
 def test_a_gap_within_the_seed_noise_is_a_tie_and_a_wider_one_a_loss():
     rows = [_row("a theta=25 mixed", 0.10, 0.030, 0.010),   # particle force best
-            _row("b theta=25 mixed", 0.10, 0.0150, 0.0160),  # gap 0.001 < 2 hypot(.002, .002)
+            _row("b theta=25 mixed", 0.10, 0.0150, 0.0160),  # gap 0.001 < 2 x 0.001
             _row("c theta=25 mixed", 0.10, 0.009, 0.024),    # gap 0.015: beaten
-            _row("d theta=29 mixed", 0.10, 0.020, 0.021),    # no spread at 29 degrees
+            _row("d theta=29 mixed", 0.10, 0.020, 0.021),    # no noise measured at 29 degrees
             _row("e theta=25 heavy_near_base", 0.1, 0.001, 0.5)]  # not a mixed start: ignored
     theta = {"a theta=25 mixed": 25.0, "b theta=25 mixed": 25.0, "c theta=25 mixed": 25.0,
              "d theta=29 mixed": 29.0, "e theta=25 heavy_near_base": 25.0}
-    note = rmsd_ties(rows, theta, {25.0: {"particle_force": 0.002, "quadratic": 0.002}})
+    note = rmsd_ties(rows, theta, {25.0: {"quadratic": 0.001, "linear": 0.02}})
     assert "smallest in 1 of 4 mixed-start rows and tied with the smallest in 1 more" in note
-    assert "b theta=25 mixed (quadratic by 0.001, tie below 0.0057)" in note
+    assert "b theta=25 mixed (quadratic by 0.001, tie below 0.002)" in note
     beaten = note.split("beaten beyond the noise in ")[1]
-    assert "c theta=25 mixed" in beaten and "d theta=29 mixed (no replicate spread" in beaten
+    assert "c theta=25 mixed" in beaten and "d theta=29 mixed (quadratic by 0.001; no seed" in beaten
     assert rmsd_ties(rows[:1], theta, {}) == ""  # nothing lost: nothing to say

@@ -206,8 +206,9 @@ def analyse_steady(group: Group) -> None:
         flags.append(f"NOT STEADY: last {k} windows used")
     window = ds.isel(time=np.flatnonzero(sel))
     own = _own_steady_windows(group, t_tau) if steady and len(group.runs) > 1 else None
+    seeds = None
     if own is not None:
-        window, spans = own
+        window, spans, seeds = own
         flags.append(f"{len(group.runs)} replicates averaged window by window over each one's "
                      f"own last {window.sizes['time']} steady windows (t = " + "; ".join(
                          f"{a:g}..{b:g}" for a, b in spans) + "): they stop at their own "
@@ -218,14 +219,17 @@ def analyse_steady(group: Group) -> None:
                     "end": float(window["time"].values[-1]),
                     "n_windows": int(window.sizes["time"]), "window": window, "height": H,
                     "flags": flags}
+    if seeds is not None:
+        group.steady["seed_windows"] = seeds  # each replicate's own, for the seed-to-seed noise
 
 
 def _own_steady_windows(group: Group, t_tau: Optional[float]):
     """Each replicate's own steady windows (the group's rule applied to the run alone: from
     the start of the plateau on which the runner called it steady, after t0 + 3 tau of the
     group, drift-free to its end), the last k of each (k the fewest any has), averaged window
-    by window; ``(window, [(start, end) per run])``, or None where a replicate has no steady
-    verdict or no such windows (the group's common windows then stand)."""
+    by window; ``(window, [(start, end) per run], [each run's own k windows])``, or None where
+    a replicate has no steady verdict or no such windows (the group's common windows then
+    stand)."""
     picks = []
     for r in group.runs:
         v = (r.status or {}).get("steady_state_time")
@@ -248,16 +252,17 @@ def _own_steady_windows(group: Group, t_tau: Optional[float]):
     # labelled with the times of the run that ends last (the group's time grid)
     last = max(range(len(picks)), key=lambda i: float(picks[i][0]["time"].values[-1]))
     times = picks[last][0]["time"].values[picks[last][1][-k:]]
-    parts, spans = [], []
+    parts, spans, own = [], [], []
     for d, idx in picks:
         w = d.isel(time=idx[-k:])
+        own.append(w)
         spans.append((float(w["time"].values[0]), float(w["time"].values[-1])))
         parts.append(w.assign_coords(time=times))
     cat = xr.concat(parts, dim="replicate", coords="minimal", compat="override",
                     combine_attrs="override")
     window = cat.mean("replicate", keep_attrs=True, skipna=True)
     window.attrs = dict(group.ds.attrs)
-    return window, spans
+    return window, spans, own
 
 
 
@@ -920,7 +925,7 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
     for g in groups:
         st = g.steady
         res: Dict[str, Any] = {"group": g, "predictions": {}, "rmsd": {}, "source": {},
-                               "reason": {}, "sample": {}}
+                               "reason": {}, "sample": {}, "seed_rmsd": {}}
         out[g.slug] = res
         H = st["height"]
         if not np.isfinite(H) or H <= 1:
@@ -996,6 +1001,12 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
                     r = compare.rmsd(p, st["window"], height=H)
                 res["predictions"][m] = p
                 res["rmsd"][m] = {s: float(r.sel(species=s)) for s in g.species}
+                # the same prediction against each seed's own steady profile: the noise of one
+                # run's RMSD with the model's parameters held fixed
+                seeds = [compare.rmsd(p, w, height=H) for w in st.get("seed_windows", [])]
+                if len(seeds) > 1:
+                    res["seed_rmsd"][m] = {s: [float(x.sel(species=s)) for x in seeds]
+                                           for s in g.species}
                 res["source"][m] = source
                 res["sample"][m] = label
             except Exception as e:  # noqa: BLE001

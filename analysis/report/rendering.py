@@ -206,14 +206,10 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                                        if "rmsd" in d])
     if drag_note:
         tables["rmsd"].notes.append(drag_note)
-    rep_groups = [g for g in groups if len(g.runs) > 1]
-    rmsd_note, spreads = rmsd_spread([d["rmsd"] for d in replicate_docs if "rmsd" in d],
-                                     [g.label for g in rep_groups])
+    rmsd_note, gap_noise = rmsd_spread(pred)
     if rmsd_note:
         tables["rmsd"].notes.append(rmsd_note)
-        theta_of = {g.label: g.theta for g in groups}
-        tie_note = rmsd_ties(tables["rmsd"].rows, theta_of, {
-            g.theta: spreads[g.label] for g in rep_groups if g.label in spreads})
+        tie_note = rmsd_ties(tables["rmsd"].rows, {g.label: g.theta for g in groups}, gap_noise)
         if tie_note:
             tables["rmsd"].notes.append(tie_note)
 
@@ -355,42 +351,50 @@ def _analyse(groups: List[Group], mono: List[Run], opts: Options):
     return sd, cd, quad, pred, rheo, tables
 
 
-def rmsd_spread(replicate_tables: List[Any], labels: List[str]
-                ) -> Tuple[str, Dict[str, Dict[str, float]]]:
-    """A note giving, for each replicate group, each model's RMSD spread over the seeds (each
-    seed analysed alone: standard deviation over seeds, first species row of the group): the
-    scale below which two models' RMSD are a tie; and the spreads, label -> column -> std.
-    ``("", {})`` without a group of >= 2 replicates."""
-    parts, spreads = [], {}
-    for label in labels:
-        cells: Dict[str, List[float]] = {}
-        for T in replicate_tables:
-            rows = [r for r in T.rows if r.get("group") == label]
-            if not rows:
-                continue
-            for col in ("linear", "quadratic", "particle_force"):
-                v = (rows[0].get(col) or {}).get("value")
-                if v is not None:
-                    cells.setdefault(col, []).append(float(v))
-        sd = {col: float(np.std(v, ddof=1)) for col, v in cells.items() if len(v) > 1}
-        got = [f"{col.replace('_', ' ')} {x:.2g}" for col, x in sd.items()]
-        if got:
-            spreads[label] = sd
-            n = max(len(v) for v in cells.values())
-            parts.append(f"{label}: " + ", ".join(got) + f" (n = {n})")
+MODEL_COLUMNS = {"linear": "linear", "quadratic": "quadratic", "particle-force": "particle_force"}
+
+
+def rmsd_spread(pred: Dict[str, Dict[str, Any]]
+                ) -> Tuple[str, Dict[float, Dict[str, float]]]:
+    """The seed-to-seed noise of the RMSD, from the replicate groups: each model's prediction
+    (its parameters held fixed) against each seed's own steady profile, first species of the
+    group (the light one of a binary). Returns a note and, per angle, the standard deviation
+    over seeds of the particle force-based RMSD minus each other model's (the noise of the gap
+    between two models on one run: much of a profile's noise is common to both).
+    ``("", {})`` without a replicate group."""
+    parts, gaps = [], {}
+    for r in pred.values():
+        g, seeds = r["group"], r.get("seed_rmsd") or {}
+        s = g.light if g.binary else g.species[0]
+        vals = {m: np.asarray(v[s], float) for m, v in seeds.items() if s in v}
+        if not vals:
+            continue
+        n = max(v.size for v in vals.values())
+        bits = [f"{MODEL_COLUMNS[m].replace('_', ' ')} {v.mean():.3g} ± {np.std(v, ddof=1):.2g}"
+                for m, v in vals.items()]
+        pf = vals.get("particle-force")
+        gap = {}
+        if pf is not None:
+            for m, v in vals.items():
+                if m != "particle-force" and v.size == pf.size:
+                    gap[MODEL_COLUMNS[m]] = float(np.std(pf - v, ddof=1))
+            gaps.setdefault(g.theta, gap)
+        parts.append(f"{g.label}: " + ", ".join(bits) + (
+            "; particle force minus " + ", ".join(f"{m} ± {x:.2g}" for m, x in gap.items())
+            if gap else "") + f" (n = {n})")
     if not parts:
         return "", {}
-    return ("RMSD replicate spread (each seed analysed alone, standard deviation over seeds): "
-            + "; ".join(parts) + ". Two models whose RMSD differ by less than about twice "
-            "this are tied within the noise of one run."), spreads
+    return ("RMSD seed to seed (each model's prediction, parameters fixed, against each seed's "
+            "own steady profile; mean ± standard deviation over seeds): " + "; ".join(parts)
+            + "."), gaps
 
 
 def rmsd_ties(rows: List[Dict[str, Any]], theta_of: Dict[str, float],
-              spread_at: Dict[float, Dict[str, float]]) -> str:
-    """Where the particle force-based RMSD is not the smallest of a mixed-start binary's, whether
-    the gap to the smallest is within the seed-to-seed noise: gap < 2 sqrt(s_pf^2 + s_m^2), s
-    the RMSD spreads of the replicate group at the same angle (a single run's noise; an ensemble
-    of seeds is less noisy, so this calls ties generously). Empty where no row has a spread."""
+              gap_noise: Dict[float, Dict[str, float]]) -> str:
+    """Where the particle force-based RMSD is not the smallest of a mixed-start row, whether its
+    gap to the smallest is within the seed-to-seed noise of that gap at the same angle: a tie
+    when gap < 2 sigma (``gap_noise``, from :func:`rmsd_spread`; a single run's noise, so an
+    ensemble of seeds is judged generously). Empty where no row is lost."""
     cols = ("linear", "quadratic", "particle_force")
     n = best = 0
     ties, losses = [], []
@@ -406,13 +410,13 @@ def rmsd_ties(rows: List[Dict[str, Any]], theta_of: Dict[str, float],
         if v["particle_force"] < v[other]:
             best += 1
             continue
-        s = spread_at.get(theta_of[label])
-        if s is None or "particle_force" not in s or other not in s:
-            losses.append(f"{label} (no replicate spread at this angle)")
+        sigma = gap_noise.get(theta_of[label], {}).get(other)
+        gap = v["particle_force"] - v[other]
+        if sigma is None:
+            losses.append(f"{label} ({other} by {gap:.2g}; no seed-to-seed noise at this angle)")
             continue
-        gap, tol = v["particle_force"] - v[other], 2.0 * math.hypot(s["particle_force"], s[other])
-        (ties if gap < tol else losses).append(f"{label} ({other} by {gap:.2g}, tie below "
-                                               f"{tol:.2g})")
+        (ties if gap < 2.0 * sigma else losses).append(
+            f"{label} ({other} by {gap:.2g}, tie below {2.0 * sigma:.2g})")
     if not (ties or losses):
         return ""
     return (f"Against the seed-to-seed noise: the particle force-based RMSD is the smallest in "
