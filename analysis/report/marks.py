@@ -405,10 +405,12 @@ def _all_specs():
         yield key, MARK_SPECS.get(key, []) + SENSITIVITY_SPECS.get(key, [])
 
 
-#: The columns that identify a row across replicate analyses.
+#: The columns that identify a row across replicate analyses. An RMSD row also needs the same
+#: in/out-of-sample labels: a seed analysed alone fits the empirical laws on its own composition
+#: (in sample) where the full analysis leaves it out, and the two RMSDs are not replicates.
 ROW_KEYS = {"timescale": ("group", "species"), "segregation_length": ("family", "scope", "t_f"),
             "c_d": ("theta", "arrangement", "t_f", "compositions"), "quadratic": ("family", "scope", "mode"),
-            "diffusivity": ("group",), "rmsd": ("group", "species")}
+            "diffusivity": ("group",), "rmsd": ("group", "species", "sample")}
 
 _NOT_RUN = ("no run", "no binary runs", "no pooled binary runs", "C_D needs S_D at >= 2",
             "no mixture runs")

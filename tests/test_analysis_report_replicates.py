@@ -1,4 +1,4 @@
-"""The drag coefficient's replicate spread: each replicate analysis's c of the same case."""
+"""Replicate groups: their steady windows, the drag c seed by seed, the RMSD's seed-to-seed noise."""
 import numpy as np
 
 from analysis import calibration, synthetic
@@ -130,3 +130,19 @@ def test_a_gap_within_the_seed_noise_is_a_tie_and_a_wider_one_a_loss():
     beaten = note.split("beaten beyond the noise in ")[1]
     assert "c theta=25 mixed" in beaten and "d theta=29 mixed (quadratic by 0.001; no seed" in beaten
     assert rmsd_ties(rows[:1], theta, {}) == ""  # nothing lost: nothing to say
+
+
+def test_rmsd_cells_fitted_in_and_out_of_sample_are_not_replicates():
+    from analysis.report.marks import replicate_values
+    from analysis.report.tables import Table
+
+    def doc(q, sample):
+        return {"rmsd": Table("rmsd", "", [], rows=[{
+            "group": "g", "species": "light", "sample": sample,
+            "quadratic": {"value": q, "stderr": None}}])}
+
+    out = "linear: out-of-sample; quadratic: out-of-sample"
+    ins = "linear: out-of-sample; quadratic: in-sample"
+    vals = replicate_values([doc(0.012, out), doc(0.010, ins), doc(0.011, ins)])
+    got = {k[1][2]: v for k, v in vals.items() if k[0] == "rmsd"}
+    assert got == {out: [0.012], ins: [0.010, 0.011]}
