@@ -53,6 +53,18 @@ resume() {
     fi
   else
     echo "worktree $WT exists: resuming what it holds (locks of dead runs removed)"
+    # a worktree carried to another machine without its ignored files has a run's status and
+    # profiles but no checkpoint, and the sweep would start that run again from t = 0: the
+    # committed checkpoint takes its place
+    for rel in $(runs_under "$ROOT/$KEEP"); do
+      local dst=$WT/$SUB/$rel
+      finished "$dst" && continue
+      [ -f "$dst/checkpoint.npz" ] && continue
+      rm -rf "$dst"
+      mkdir -p "$dst"
+      cp -r "$ROOT/$KEEP/$rel/." "$dst/"
+      echo "resuming $rel from its committed checkpoint (the worktree had none)"
+    done
   fi
   find "$WT/results" -name .sweep.lock -delete
   if [ "$start" = 1 ]; then

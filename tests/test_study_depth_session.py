@@ -1,0 +1,75 @@
+"""runs/sweeps/study_depth_session.sh on a scratch checkout: what a fresh or recovered machine
+resumes from, and what lands."""
+import json
+import os
+import shutil
+import subprocess
+
+import pytest
+
+SCRIPT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                      "runs", "sweeps", "study_depth_session.sh")
+
+pytestmark = pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+
+
+def _run_dir(path, state, step, checkpoint=True):
+    os.makedirs(path, exist_ok=True)
+    with open(os.path.join(path, "status.json"), "w") as fh:
+        json.dump({"state": state, "step": step}, fh, indent=2)
+    with open(os.path.join(path, "profiles.nc"), "w") as fh:
+        fh.write(f"profiles at step {step}")
+    if checkpoint:
+        with open(os.path.join(path, "checkpoint.npz"), "w") as fh:
+            fh.write(f"checkpoint at step {step}")
+
+
+@pytest.fixture
+def checkout(tmp_path):
+    root = tmp_path / "repo"
+    os.makedirs(root / "runs" / "sweeps")
+    shutil.copy(SCRIPT, root / "runs" / "sweeps")
+    keep = root / "results" / "in_progress" / "study_depth"
+    _run_dir(keep / "slow", "running", 100)
+    _run_dir(keep / "ternary" / "t1", "running", 50)
+    os.makedirs(root / "results" / "study_depth")
+    return root
+
+
+def _sh(root, wt, *args):
+    env = {**os.environ, "STUDY_WORKTREE": str(wt)}
+    return subprocess.run(["bash", str(root / "runs" / "sweeps" / "study_depth_session.sh"),
+                           *args], env=env, capture_output=True, text=True, check=True).stdout
+
+
+def test_a_recovered_worktree_without_checkpoints_resumes_from_the_committed_ones(
+        checkout, tmp_path):
+    wt = tmp_path / "wt"
+    sub = wt / "results" / "study_depth"
+    # carried without its ignored files: a newer status and profile, but no checkpoint
+    _run_dir(sub / "slow", "running", 900, checkpoint=False)
+    _run_dir(sub / "ternary" / "t1", "running", 700)  # this one kept its checkpoint
+    (sub / "slow" / ".sweep.lock").write_text("")
+    out = _sh(checkout, wt, "resume", "--no-start")
+    assert "resuming slow from its committed checkpoint" in out
+    assert (sub / "slow" / "checkpoint.npz").read_text() == "checkpoint at step 100"
+    assert json.loads((sub / "slow" / "status.json").read_text())["step"] == 100
+    assert (sub / "slow" / "profiles.nc").read_text() == "profiles at step 100"
+    # a run with its own checkpoint goes on from it, and dead locks go
+    assert (sub / "ternary" / "t1" / "checkpoint.npz").read_text() == "checkpoint at step 700"
+    assert not (sub / "slow" / ".sweep.lock").exists()
+
+
+def test_land_copies_finished_runs_without_their_resume_files(checkout, tmp_path):
+    wt = tmp_path / "wt"
+    sub = wt / "results" / "study_depth"
+    _run_dir(sub / "slow", "finished", 1200)
+    _run_dir(sub / "ternary" / "t1", "running", 700)
+    out = _sh(checkout, wt, "land")
+    assert out.split() == ["landed", "slow"]
+    landed = checkout / "results" / "study_depth" / "slow"
+    assert json.loads((landed / "status.json").read_text())["state"] == "finished"
+    assert not (landed / "checkpoint.npz").exists()
+    # its committed in-flight copy is no longer in flight
+    assert not (checkout / "results" / "in_progress" / "study_depth" / "slow").exists()
+    assert not (checkout / "results" / "study_depth" / "ternary").exists()
