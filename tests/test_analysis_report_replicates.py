@@ -146,3 +146,33 @@ def test_rmsd_cells_fitted_in_and_out_of_sample_are_not_replicates():
     vals = replicate_values([doc(0.012, out), doc(0.010, ins), doc(0.011, ins)])
     got = {k[1][2]: v for k, v in vals.items() if k[0] == "rmsd"}
     assert got == {out: [0.012], ins: [0.010, 0.011]}
+
+
+def test_a_single_runs_rmsd_mark_borrows_the_seed_spread_of_its_angle():
+    from analysis.report import marks
+    from analysis.report.rendering import borrowed_rmsd_spread, rmsd_level_noise
+    from analysis.report.tables import Table
+
+    quad25 = [0.011, 0.0125, 0.0135]
+    pred = {"rep": _pred("rep theta=25 mixed", 25.0, {"quadratic": quad25,
+                                                       "particle-force": [0.01, 0.011, 0.012]})}
+    noise = rmsd_level_noise(pred)
+    np.testing.assert_allclose(noise[25.0]["quadratic"][0], np.std(quad25, ddof=1))
+    assert noise[25.0]["quadratic"][1].startswith("borrowed") and "(n = 3)" in \
+        noise[25.0]["quadratic"][1]
+    sd = float(np.std(quad25, ddof=1))
+    rows = [{"group": "near theta=25 mixed", "quadratic": {"value": 0.06 + 1.5 * sd},
+             "quadratic_published": 0.06},
+            {"group": "far theta=25 mixed", "quadratic": {"value": 0.06 + 3 * sd},
+             "quadratic_published": 0.06},
+            {"group": "steep theta=29 mixed", "quadratic": {"value": 0.06 + 1.5 * sd},
+             "quadratic_published": 0.06}]
+    T = Table("rmsd", "", [], rows=rows)
+    theta = {"near theta=25 mixed": 25.0, "far theta=25 mixed": 25.0,
+             "steep theta=29 mixed": 29.0}
+    marks.apply_marks({"rmsd": T}, lambda key, row: None, {}, borrowed_rmsd_spread(pred, theta))
+    near, far, steep = (r["quadratic_mark"] for r in rows)
+    assert near["mark"] == "reproduced" and near["spread_source"].startswith("borrowed")
+    assert far["mark"] == "differs" and far["text"].endswith(", borrowed)")
+    # no replicate group at 29 degrees: nothing to borrow, equal only
+    assert steep["mark"] == "differs" and "spread unknown" in steep["text"]

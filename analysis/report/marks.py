@@ -35,7 +35,10 @@ MARK_RULE = (
     "of the table); `reproduced` when |ours - published| <= 2 spread, else `differs by X % "
     "(spread Y %)` with X = 100 (ours - published)/published and Y = 100 spread/|published| "
     "(so reproduced means |X| <= 2 Y). A quantity with neither replicates nor a standard error "
-    "(the RMSD) has no spread and is reproduced only if equal. |S_D| is compared (the study "
+    "(the RMSD of one run) borrows the seed-to-seed standard deviation of the same model's RMSD "
+    "at the same angle, from the replicate group, where there is one (marked `borrowed`: the "
+    "noise of an RMSD is taken to be about the same in absolute terms at another composition); "
+    "without it, it has no spread and is reproduced only if equal. |S_D| is compared (the study "
     "prints magnitudes). `not run`: the study's case has no run here; `not measured`: it has, "
     "but the analysis gave no value (the row's notes say why). When the runs' depth differs "
     "from the study's H ~ 24 d by more than {tol:.0f} %, every mark carries the flag "
@@ -365,6 +368,8 @@ def mark(ours: Optional[float], published: Optional[float], spread: Optional[flo
         else:  # below 1 % two figures, so that a tiny spread never reads "differs by -0 %"
             xs = f"{x:+.0f} %" if abs(x) >= 1 else f"{x:+.2g} %"
         ys = "spread unknown" if y is None else f"spread {_pct(y)} %"
+        if y is not None and spread_source.startswith("borrowed"):
+            ys += ", borrowed"
         text = f"differs by {xs} ({ys})"
     if flag:
         text += " " + flag
@@ -447,11 +452,14 @@ def replicate_values(replicate_tables: Iterable[Dict[str, Any]]) -> Dict[Tuple, 
     return out
 
 
-def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict] = None) -> None:
+def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict] = None,
+                borrowed=None) -> None:
     """Fill the mark columns of every table (rule: MARK_RULE).
 
     ``depth_of_row(table key, row)`` gives the measured depth H of the runs behind a row;
-    ``replicates`` the output of :func:`replicate_values`.
+    ``replicates`` the output of :func:`replicate_values`; ``borrowed(table key, row, column)``,
+    optional, a (spread, source) for a cell with neither replicates nor a standard error, or
+    None (the source should start with "borrowed").
     """
     replicates = replicates or {}
     for key, specs in _all_specs():
@@ -474,6 +482,8 @@ def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict]
                     v = None if v is None else abs(v)
                     reps = [abs(r) for r in reps]
                 spread, src = spread_of(se, reps)
+                if spread is None and borrowed is not None:
+                    spread, src = borrowed(key, row, col) or (None, src)
                 if flag is None:
                     flag = depth_flag(depth_of_row(key, row))
                 row[mcol] = mark(v, float(pub), spread, src, flag, missing=missing)

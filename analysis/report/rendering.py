@@ -196,8 +196,9 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     depth = {id(r): surface_height(r.ds, **_scene(r)) for r in runs}
     group_depth = {g.label: float(np.mean([depth[id(r)]["H"] for r in g.runs]))
                    for g in groups}
+    theta_of = {g.label: g.theta for g in groups}
     apply_marks(tables, lambda key, row: _row_depth(key, row, groups, group_depth),
-                replicate_values(replicate_docs))
+                replicate_values(replicate_docs), borrowed_rmsd_spread(pred, theta_of))
     cover = coverage(tables, groups, F.drawn)
     header = _header(runs, depth, error_bounds)
     header["replicates"] = replicate_notes
@@ -209,7 +210,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     rmsd_note, gap_noise = rmsd_spread(pred)
     if rmsd_note:
         tables["rmsd"].notes.append(rmsd_note)
-        tie_note = rmsd_ties(tables["rmsd"].rows, {g.label: g.theta for g in groups}, gap_noise)
+        tie_note = rmsd_ties(tables["rmsd"].rows, theta_of, gap_noise)
         if tie_note:
             tables["rmsd"].notes.append(tie_note)
 
@@ -363,12 +364,7 @@ def rmsd_spread(pred: Dict[str, Dict[str, Any]]
     between two models on one run: much of a profile's noise is common to both).
     ``("", {})`` without a replicate group."""
     parts, gaps = [], {}
-    for r in pred.values():
-        g, seeds = r["group"], r.get("seed_rmsd") or {}
-        s = g.light if g.binary else g.species[0]
-        vals = {m: np.asarray(v[s], float) for m, v in seeds.items() if s in v}
-        if not vals:
-            continue
+    for g, vals in _seed_rmsd(pred):
         n = max(v.size for v in vals.values())
         bits = [f"{MODEL_COLUMNS[m].replace('_', ' ')} {v.mean():.3g} ± {np.std(v, ddof=1):.2g}"
                 for m, v in vals.items()]
@@ -387,6 +383,44 @@ def rmsd_spread(pred: Dict[str, Dict[str, Any]]
     return ("RMSD seed to seed (each model's prediction, parameters fixed, against each seed's "
             "own steady profile; mean ± standard deviation over seeds): " + "; ".join(parts)
             + "."), gaps
+
+
+def _seed_rmsd(pred: Dict[str, Dict[str, Any]]):
+    """(group, {model: RMSD of each seed}) of every replicate group, first species of the group
+    (the light one of a binary)."""
+    for r in pred.values():
+        g, seeds = r["group"], r.get("seed_rmsd") or {}
+        s = g.light if g.binary else g.species[0]
+        vals = {m: np.asarray(v[s], float) for m, v in seeds.items() if s in v}
+        if vals:
+            yield g, vals
+
+
+def rmsd_level_noise(pred: Dict[str, Dict[str, Any]]
+                     ) -> Dict[float, Dict[str, Tuple[float, str]]]:
+    """Per angle and model column, the standard deviation over seeds of the RMSD itself and
+    where it comes from: the spread a single run's RMSD borrows for its mark (MARK_RULE). The
+    first replicate group (in the report's order) of each angle with >= 2 seeds gives it."""
+    out: Dict[float, Dict[str, Tuple[float, str]]] = {}
+    for g, vals in _seed_rmsd(pred):
+        for m, v in vals.items():
+            if v.size >= 2:
+                out.setdefault(float(g.theta), {}).setdefault(MODEL_COLUMNS[m], (
+                    float(np.std(v, ddof=1)),
+                    f"borrowed: seed-to-seed std of the {m} RMSD of {g.label} (n = {v.size})"))
+    return out
+
+
+def borrowed_rmsd_spread(pred: Dict[str, Dict[str, Any]], theta_of: Dict[str, float]):
+    """The ``borrowed`` argument of :func:`apply_marks` for the RMSD table: a row's RMSD with no
+    spread of its own takes the seed-to-seed one of the same model at the row's angle."""
+    noise = rmsd_level_noise(pred)
+
+    def borrowed(key, row, col):
+        if key != "rmsd" or row.get("group") not in theta_of:
+            return None
+        return noise.get(float(theta_of[row["group"]]), {}).get(col)
+    return borrowed
 
 
 def rmsd_ties(rows: List[Dict[str, Any]], theta_of: Dict[str, float],
