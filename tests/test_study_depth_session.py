@@ -73,3 +73,48 @@ def test_land_copies_finished_runs_without_their_resume_files(checkout, tmp_path
     # its committed in-flight copy is no longer in flight
     assert not (checkout / "results" / "in_progress" / "study_depth" / "slow").exists()
     assert not (checkout / "results" / "study_depth" / "ternary").exists()
+
+
+def _git(root, *args):
+    return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                          check=True).stdout
+
+
+@pytest.fixture
+def repo(checkout):
+    _git(checkout, "init", "-q")
+    _git(checkout, "config", "user.email", "t@example.org")
+    _git(checkout, "config", "user.name", "t")
+    (checkout / "notes.txt").write_text("a")
+    _git(checkout, "add", "-A")
+    _git(checkout, "add", "-f", "results")
+    _git(checkout, "commit", "-q", "-m", "start")
+    return checkout
+
+
+def test_save_commits_the_study_paths_only_and_autosave_stops_with_the_sweep(repo, tmp_path):
+    wt = tmp_path / "wt"
+    sub = wt / "results" / "study_depth"
+    _run_dir(sub / "slow", "running", 300)
+    _run_dir(sub / "ternary" / "t1", "finished", 800)
+    (repo / "notes.txt").write_text("staged, not the study's")
+    _git(repo, "add", "notes.txt")
+    # no sweep runs in this worktree: one save after the first interval, then it stops
+    out = _sh(repo, wt, "autosave", "0.002")
+    assert "no sweep runs" in out and "landed ternary/t1" in out and "saved slow" in out
+    committed = _git(repo, "show", "--stat", "--format=%s", "HEAD")
+    assert "after the sweep stopped" in committed
+    assert "notes.txt" not in committed
+    assert _git(repo, "diff", "--cached", "--name-only").split() == ["notes.txt"]
+    keep = "results/in_progress/study_depth"
+    assert _git(repo, "show", f"HEAD:{keep}/slow/checkpoint.npz") == "checkpoint at step 300"
+    # the landed run left the in-flight copies, in the commit too
+    assert "t1" not in _git(repo, "ls-tree", "-r", "--name-only", "HEAD", keep)
+    assert "nothing to commit" in _sh(repo, wt, "save")
+
+
+def test_autosave_refuses_a_bad_interval(checkout, tmp_path):
+    env = {**os.environ, "STUDY_WORKTREE": str(tmp_path / "wt")}
+    r = subprocess.run(["bash", str(checkout / "runs" / "sweeps" / "study_depth_session.sh"),
+                        "autosave", "0"], env=env, capture_output=True, text=True)
+    assert r.returncode == 2 and "MINUTES must be a positive number" in r.stderr

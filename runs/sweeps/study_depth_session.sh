@@ -6,9 +6,16 @@
 # and the checkpoints of the runs under way are committed under results/in_progress/ at the end
 # of a session, from which a fresh machine resumes them.
 #
-#   runs/sweeps/study_depth_session.sh resume [--no-start]  # set up the worktree (if absent), start the sweep
+#   runs/sweeps/study_depth_session.sh resume [--no-start] [--autosave]
+#                                                           # set up the worktree (if absent), start the sweep
 #   runs/sweeps/study_depth_session.sh land                 # copy finished runs here (no commit)
 #   runs/sweeps/study_depth_session.sh save [MESSAGE]       # land, copy in-flight checkpoints, commit
+#   runs/sweeps/study_depth_session.sh autosave [MINUTES]   # save every MINUTES (default 25) while
+#                                                           # the sweep runs, then once more
+#
+# A session can be cut off without warning: run autosave in the background beside the sweep
+# (resume --autosave starts both), so that a cut-off loses at most MINUTES of the runs under way.
+# save commits only the study's result paths, whatever else is staged in this checkout.
 #
 # STUDY_WORKTREE (default: ../study beside this checkout) and STUDY_LOG (default:
 # $STUDY_WORKTREE/sweep.log) override the places.
@@ -30,8 +37,10 @@ finished() { grep -q '"state": "finished"' "$1/status.json" 2>/dev/null; }
 runs_under() { (cd "$1" 2>/dev/null && find . -mindepth 2 -maxdepth 3 -name status.json -printf '%h\n' | sed 's|^\./||' | sort); }
 
 resume() {
-  local start=1
-  [ "${1:-}" = "--no-start" ] && start=0
+  local start=1 auto=0
+  for a in "$@"; do
+    case "$a" in --no-start) start=0 ;; --autosave) auto=1 ;; *) echo "resume: unknown option $a" >&2; exit 2 ;; esac
+  done
   if [ ! -d "$WT" ]; then
     git -C "$ROOT" worktree add --detach "$WT" "$COMMIT"
     # what has landed, then the runs under way from their last committed checkpoint
@@ -72,6 +81,11 @@ resume() {
       --threads-per-run 1 > "$LOG" 2>&1 < /dev/null &)
     echo "sweep started in $WT, log $LOG"
   fi
+  if [ "$auto" = 1 ]; then
+    setsid nohup "$ROOT/runs/sweeps/study_depth_session.sh" autosave > "$WT/autosave.log" 2>&1 \
+      < /dev/null &
+    echo "autosave every 25 min, log $WT/autosave.log"
+  fi
 }
 
 land() {
@@ -105,14 +119,59 @@ save() {
     echo "saved $rel (in flight)"
   done
   cd "$ROOT"
-  git add -A "$SUB" && git add -f "$KEEP"
-  git commit -q -m "${1:-results: landed and in-flight runs (study_depth)}" && git log --oneline -1 \
-    || echo "nothing to commit"
+  local paths=("$SUB")
+  git add -A "$SUB"
+  # KEEP goes when its last run lands; its tracked files still have to leave the index
+  if [ -d "$KEEP" ] || [ -n "$(git ls-files -- "$KEEP")" ]; then
+    git add -A -f "$KEEP"
+    paths+=("$KEEP")
+  fi
+  if git diff --cached --quiet -- "${paths[@]}"; then
+    echo "nothing to commit"
+    return 0
+  fi
+  git commit -q -m "${1:-results: landed and in-flight runs (study_depth)}" -- "${paths[@]}" \
+    && git log --oneline -1
 }
 
-case "${1:-}" in
-  resume) shift; resume "$@" ;;
-  land) land ;;
-  save) shift; save "$@" ;;
-  *) sed -n '2,15p' "$0"; exit 2 ;;
-esac
+# the sweep running in the worktree, by its working directory (Linux /proc); where that cannot
+# be told, it counts as running
+sweep_running() {
+  [ -d /proc ] || return 0
+  local wt p
+  wt=$(cd "$WT" && pwd -P)
+  for p in $(pgrep -f "taichi_chute.sweep" 2>/dev/null); do
+    [ "$(readlink "/proc/$p/cwd" 2>/dev/null)" = "$wt" ] && return 0
+  done
+  return 1
+}
+
+autosave() {
+  local minutes=${1:-25}
+  if ! awk -v m="$minutes" 'BEGIN { exit !(m ~ /^[0-9]*\.?[0-9]+$/ && m > 0) }'; then
+    echo "autosave: MINUTES must be a positive number, got '$minutes'" >&2
+    exit 2
+  fi
+  while true; do
+    sleep "$(awk -v m="$minutes" 'BEGIN { print m * 60 }')"
+    sweep_running || break
+    echo "== $(date -u +%FT%TZ)"
+    save "results: study_depth checkpoints of the runs under way ($(date -u +%H:%M) UTC)" || true
+  done
+  echo "== $(date -u +%FT%TZ): no sweep runs in $WT; a last save"
+  save "results: study_depth after the sweep stopped ($(date -u +%H:%M) UTC)" || true
+}
+
+main() {
+  case "${1:-}" in
+    resume) shift; resume "$@" ;;
+    land) land ;;
+    save) shift; save "$@" ;;
+    autosave) shift; autosave "$@" ;;
+    *) sed -n '2,22p' "$0"; exit 2 ;;
+  esac
+}
+
+# one line, read whole before it runs: a checkout updated under a running autosave does not
+# change what it does
+main "$@"; exit $?
