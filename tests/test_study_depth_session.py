@@ -118,3 +118,38 @@ def test_autosave_refuses_a_bad_interval(checkout, tmp_path):
     r = subprocess.run(["bash", str(checkout / "runs" / "sweeps" / "study_depth_session.sh"),
                         "autosave", "0"], env=env, capture_output=True, text=True)
     assert r.returncode == 2 and "MINUTES must be a positive number" in r.stderr
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd") or shutil.which("pgrep") is None,
+                    reason="needs Linux /proc and pgrep")
+def test_resume_returns_at_once_and_the_sweep_holds_no_descriptor_of_its_caller(
+        checkout, tmp_path):
+    import select
+    import stat
+
+    wt = tmp_path / "wt"
+    _run_dir(wt / "results" / "study_depth" / "slow", "running", 300)
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "python").write_text("#!/bin/sh\nexec sleep 47.25\n")  # stands in for the sweep
+    (fake / "python").chmod(stat.S_IRWXU)
+    r_end, w_end = os.pipe()
+    env = {**os.environ, "STUDY_WORKTREE": str(wt), "PATH": f"{fake}:{os.environ['PATH']}"}
+    try:
+        p = subprocess.Popen(["bash", str(checkout / "runs" / "sweeps" / "study_depth_session.sh"),
+                              "resume"], env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, pass_fds=(w_end,))
+        os.close(w_end)
+        # its output ends when the script does, not when the sweep it started stops
+        out, _ = p.communicate(timeout=20)
+        assert p.returncode == 0 and "sweep started" in out
+        ready, _, _ = select.select([r_end], [], [], 5.0)
+        assert ready and os.read(r_end, 1) == b""
+        # and the sweep runs inside the worktree
+        pids = subprocess.run(["pgrep", "-f", "sleep 47.25"], capture_output=True,
+                              text=True).stdout.split()
+        assert pids and all(os.path.realpath(f"/proc/{q}/cwd") == os.path.realpath(wt)
+                            for q in pids)
+    finally:
+        os.close(r_end)
+        subprocess.run(["pkill", "-f", "sleep 47.25"], check=False)

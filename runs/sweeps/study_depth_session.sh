@@ -24,6 +24,7 @@ set -euo pipefail
 COMMIT=3d8c576
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 WT=${STUDY_WORKTREE:-$ROOT/../study}
+case "$WT" in /*) ;; *) WT=$PWD/$WT ;; esac  # the jobs below run from inside it
 LOG=${STUDY_LOG:-$WT/sweep.log}
 SUB=results/study_depth
 KEEP=results/in_progress/study_depth
@@ -35,6 +36,17 @@ finished() { grep -q '"state": "finished"' "$1/status.json" 2>/dev/null; }
 
 # run directories (those with a status.json) under a root, relative to it: <run> or ternary/<run>
 runs_under() { (cd "$1" 2>/dev/null && find . -mindepth 2 -maxdepth 3 -name status.json -printf '%h\n' | sed 's|^\./||' | sort); }
+
+# A background job keeps every descriptor of the shell that started it: a pipe held open that
+# way keeps a caller such as `resume | tail` (or a CI step, or ssh) waiting for hours. Closes
+# all but 0-2 in the subshell that starts a job.
+close_inherited() {
+  local fd
+  for fd in $(ls /proc/$BASHPID/fd 2>/dev/null); do
+    [ "$fd" -gt 2 ] 2>/dev/null && eval "exec $fd>&-" 2>/dev/null
+  done
+  return 0
+}
 
 resume() {
   local start=1 auto=0
@@ -77,13 +89,14 @@ resume() {
   fi
   find "$WT/results" -name .sweep.lock -delete
   if [ "$start" = 1 ]; then
-    (cd "$WT" && setsid nohup python -m taichi_chute.sweep $SWEEPS --workers 2 \
-      --threads-per-run 1 > "$LOG" 2>&1 < /dev/null &)
+    # the redirections on the whole job, and exec: no shell is left holding the caller's output
+    (cd "$WT" && close_inherited && exec setsid nohup python -m taichi_chute.sweep $SWEEPS \
+      --workers 2 --threads-per-run 1) > "$LOG" 2>&1 < /dev/null &
     echo "sweep started in $WT, log $LOG"
   fi
   if [ "$auto" = 1 ]; then
-    setsid nohup "$ROOT/runs/sweeps/study_depth_session.sh" autosave > "$WT/autosave.log" 2>&1 \
-      < /dev/null &
+    (close_inherited && exec setsid nohup "$ROOT/runs/sweeps/study_depth_session.sh" autosave) \
+      > "$WT/autosave.log" 2>&1 < /dev/null &
     echo "autosave every 25 min, log $WT/autosave.log"
   fi
 }
