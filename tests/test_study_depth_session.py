@@ -153,3 +153,18 @@ def test_resume_returns_at_once_and_the_sweep_holds_no_descriptor_of_its_caller(
     finally:
         os.close(r_end)
         subprocess.run(["pkill", "-f", "sleep 47.25"], check=False)
+
+
+def test_resume_lets_a_recovered_worktree_carry_its_checkpoints(repo, tmp_path):
+    # the worktree is a real git worktree here: git itself tells what is ignored
+    wt = tmp_path / "wt"
+    _git(repo, "worktree", "add", "-q", "--detach", str(wt), "HEAD")
+    (repo / ".gitignore").write_text("results/**/checkpoint.npz\n")
+    (wt / ".gitignore").write_text("results/**/checkpoint.npz\n")
+    _run_dir(wt / "results" / "study_depth" / "slow", "running", 300)
+    ckpt = "results/study_depth/slow/checkpoint.npz"
+    assert subprocess.run(["git", "-C", str(wt), "check-ignore", "-q", ckpt]).returncode == 0
+    _sh(repo, wt, "resume", "--no-start")
+    # check-ignore exits 1 for a path that is not ignored
+    assert subprocess.run(["git", "-C", str(wt), "check-ignore", "-q", ckpt]).returncode == 1
+    assert ckpt in _git(wt, "status", "--porcelain", "--untracked-files=all")

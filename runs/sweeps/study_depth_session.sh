@@ -48,6 +48,16 @@ close_inherited() {
   return 0
 }
 
+# A cut-off session's machine comes back with the worktree's tracked and untracked files but
+# not its ignored ones, and this repository's .gitignore ignores checkpoints: a deeper
+# .gitignore in the worktree takes them back, so that a recovered run goes on from its latest
+# checkpoint, not from the last one committed.
+carry_checkpoints() {
+  mkdir -p "$WT/results"
+  printf '%s\n' "# written by runs/sweeps/study_depth_session.sh resume: checkpoints travel with" \
+    "# a recovered worktree" '!checkpoint.npz' '!sweep-input.toml' > "$WT/results/.gitignore"
+}
+
 resume() {
   local start=1 auto=0
   for a in "$@"; do
@@ -88,6 +98,7 @@ resume() {
     done
   fi
   find "$WT/results" -name .sweep.lock -delete
+  carry_checkpoints
   if [ "$start" = 1 ]; then
     # the redirections on the whole job, and exec: no shell is left holding the caller's output
     (cd "$WT" && close_inherited && exec setsid nohup python -m taichi_chute.sweep $SWEEPS \
