@@ -168,3 +168,65 @@ def test_resume_lets_a_recovered_worktree_carry_its_checkpoints(repo, tmp_path):
     # check-ignore exits 1 for a path that is not ignored
     assert subprocess.run(["git", "-C", str(wt), "check-ignore", "-q", ckpt]).returncode == 1
     assert ckpt in _git(wt, "status", "--porcelain", "--untracked-files=all")
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd") or shutil.which("pgrep") is None,
+                    reason="needs Linux /proc and pgrep")
+def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
+    import sys
+    import textwrap
+
+    wt = tmp_path / "wt"
+    sub = wt / "results" / "study_depth"
+    _run_dir(sub / "slow", "running", 0)
+    reflog = repo / ".git" / "logs" / "HEAD"
+    # stands in for the sweep: its command line names it and it runs inside the worktree; it
+    # advances the run under way, lets a second run finish once autosave has saved twice, and
+    # stops after two saves more
+    fake = textwrap.dedent(f"""
+        import json, os, sys, time
+        sub, reflog = {str(sub)!r}, {str(reflog)!r}
+        def write(run, state, step):
+            os.makedirs(os.path.join(sub, run), exist_ok=True)
+            for name, text in (("checkpoint.npz", f"checkpoint at step {{step}}"),
+                               ("profiles.nc", f"profiles at step {{step}}"),
+                               ("status.json", json.dumps({{"state": state, "step": step}}))):
+                with open(os.path.join(sub, run, name), "w") as fh:
+                    fh.write(text)
+        def saves():
+            with open(reflog) as fh:
+                return len(fh.readlines()) - 1
+        step, end = 0, time.time() + 60
+        while saves() < 5 and time.time() < end:
+            step += 1
+            write("slow", "running", step)
+            if saves() >= 2 and not os.path.exists(os.path.join(sub, "done")):
+                write("done", "finished", 500)
+            time.sleep(0.02)
+    """)
+    sweep = subprocess.Popen([sys.executable, "-c", fake, "taichi_chute.sweep"], cwd=wt)
+    try:
+        out = _sh(repo, wt, "autosave", "0.003")
+        print(out)
+    finally:
+        sweep.kill()
+    assert sweep.wait(timeout=10) is not None
+    assert "no sweep runs" in out and "landed done" in out
+    subjects = _git(repo, "log", "--format=%s").splitlines()
+    # start, the autosaves before the landing as one commit, the landing, and the autosaves
+    # after it as one more; the reflog keeps the amended ones
+    assert len(subjects) == 4, subjects
+    assert subjects[-1] == "start"
+    assert "checkpoints of the runs under way" in subjects[2]
+    assert subjects[1].endswith("; landed done")
+    actions = [line.split("\t")[1] for line in reflog.read_text().splitlines()]
+    assert sum(a.startswith("commit (amend)") for a in actions) >= 2, actions
+    keep = "results/in_progress/study_depth/slow/checkpoint.npz"
+    # each commit holds the newest checkpoint of its time, not the first one autosave saw
+    first = int(_git(repo, "show", f"HEAD~2:{keep}").split()[-1])
+    last = int(_git(repo, "show", f"HEAD:{keep}").split()[-1])
+    assert 1 < first < last
+    # a later process never amends an earlier one's commit
+    _run_dir(sub / "slow", "running", last + 1)
+    _sh(repo, wt, "save")
+    assert len(_git(repo, "log", "--format=%s").splitlines()) == 5

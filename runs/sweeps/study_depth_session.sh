@@ -15,7 +15,11 @@
 #
 # A session can be cut off without warning: run autosave in the background beside the sweep
 # (resume --autosave starts both), so that a cut-off loses at most MINUTES of the runs under way.
-# save commits only the study's result paths, whatever else is staged in this checkout.
+# save commits only the study's result paths, whatever else is staged in this checkout. Only the
+# latest checkpoints are worth keeping, so an autosave amends its own previous commit while that
+# is still the checkout's HEAD and landed nothing (each would otherwise add ~10 MB of
+# superseded checkpoints and profiles to the history); a commit of anyone else, a landing, or
+# a commit of an earlier autosave process is never amended.
 #
 # STUDY_WORKTREE (default: ../study beside this checkout) and STUDY_LOG (default:
 # $STUDY_WORKTREE/sweep.log) override the places.
@@ -112,8 +116,13 @@ resume() {
   fi
 }
 
+LANDED=()      # runs the last land copied
+SAVED=""       # the commit the last save made, if it made one
+AMEND=""       # save amends this commit if it is still HEAD and nothing lands (autosave sets it)
+
 land() {
   [ -d "$WT/$SUB" ] || { echo "no worktree at $WT" >&2; exit 2; }
+  LANDED=()
   for rel in $(runs_under "$WT/$SUB"); do
     local src=$WT/$SUB/$rel dst=$ROOT/$SUB/$rel
     finished "$src" || continue
@@ -122,6 +131,7 @@ land() {
     mkdir -p "$dst"
     for f in "$src"/*; do skip "$(basename "$f")" || cp -r "$f" "$dst/"; done
     rm -rf "${ROOT:?}/$KEEP/$rel"
+    LANDED+=("$rel")
     echo "landed $rel"
   done
   # the sweep indexes say which runs are finished, queued or under way
@@ -131,6 +141,7 @@ land() {
 }
 
 save() {
+  SAVED=""
   land
   for rel in $(runs_under "$WT/$SUB"); do
     local src=$WT/$SUB/$rel
@@ -143,19 +154,31 @@ save() {
     echo "saved $rel (in flight)"
   done
   cd "$ROOT"
-  local paths=("$SUB")
-  git add -A "$SUB"
-  # KEEP goes when its last run lands; its tracked files still have to leave the index
-  if [ -d "$KEEP" ] || [ -n "$(git ls-files -- "$KEEP")" ]; then
-    git add -A -f "$KEEP"
-    paths+=("$KEEP")
-  fi
+  local paths=() p
+  for p in "$SUB" "$KEEP"; do
+    # KEEP goes when its last run lands; its tracked files still have to leave the index.
+    # SUB keeps the repository's ignore list (checkpoints), KEEP is forced past it.
+    if [ -d "$p" ] || [ -n "$(git ls-files -- "$p")" ]; then
+      if [ "$p" = "$KEEP" ]; then git add -A -f "$p"; else git add -A "$p"; fi
+    fi
+    # a pathspec git knows nothing of would fail the commit
+    [ -n "$(git ls-files -- "$p")" ] && paths+=("$p")
+  done
+  [ ${#paths[@]} -gt 0 ] || { echo "nothing to commit"; return 0; }
   if git diff --cached --quiet -- "${paths[@]}"; then
     echo "nothing to commit"
     return 0
   fi
-  git commit -q -m "${1:-results: landed and in-flight runs (study_depth)}" -- "${paths[@]}" \
-    && git log --oneline -1
+  local msg=${1:-results: landed and in-flight runs (study_depth)} amend=()
+  if [ ${#LANDED[@]} -gt 0 ]; then
+    msg="$msg; landed ${LANDED[*]}"
+  elif [ -n "$AMEND" ] && [ "$(git rev-parse -q --verify HEAD)" = "$AMEND" ]; then
+    amend=(--amend)
+  fi
+  git commit -q ${amend[@]+"${amend[@]}"} -m "$msg" -- "${paths[@]}" || return 1
+  SAVED=$(git rev-parse HEAD)
+  git log --oneline -1
+  [ ${#amend[@]} -eq 0 ] || echo "(amended the previous autosave)"
 }
 
 # the sweep running in the worktree, by its working directory (Linux /proc); where that cannot
@@ -181,9 +204,18 @@ autosave() {
     sweep_running || break
     echo "== $(date -u +%FT%TZ)"
     save "results: study_depth checkpoints of the runs under way ($(date -u +%H:%M) UTC)" || true
+    autosaved
   done
   echo "== $(date -u +%FT%TZ): no sweep runs in $WT; a last save"
   save "results: study_depth after the sweep stopped ($(date -u +%H:%M) UTC)" || true
+}
+
+# the next autosave may amend what this one committed, unless it landed a run
+autosaved() {
+  if [ -n "$SAVED" ]; then
+    if [ ${#LANDED[@]} -eq 0 ]; then AMEND=$SAVED; else AMEND=""; fi
+  fi
+  return 0
 }
 
 main() {
