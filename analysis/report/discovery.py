@@ -142,14 +142,25 @@ def _ratio_label(densities: np.ndarray) -> str:
 
 
 
-def find_run_dirs(root: str) -> List[str]:
-    """Every directory under ``root`` (itself included) that holds a ``profiles.nc``."""
-    out = []
-    for d, dirs, files in os.walk(root):
+def _walk(root: str):
+    """os.walk that follows directory links, each real directory once: a report root is often
+    assembled from links to runs kept elsewhere (os.walk alone skips them silently), and a
+    link back up the tree must not loop."""
+    seen = set()
+    for d, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(d)
+        if real in seen:
+            dirs[:] = []
+            continue
+        seen.add(real)
         dirs.sort()
-        if "profiles.nc" in files:
-            out.append(d)
-    return out
+        yield d, dirs, files
+
+
+def find_run_dirs(root: str) -> List[str]:
+    """Every directory under ``root`` (itself included, links followed) that holds a
+    ``profiles.nc``."""
+    return [d for d, _, files in _walk(root) if "profiles.nc" in files]
 
 
 
@@ -157,8 +168,7 @@ def _sweep_indexes(root: str) -> List[Dict[str, Any]]:
     """The sweep indexes (``index.json``) under ``root``: wall times for runs that lack a
     status.json, and the runs a sweep listed but that left no Dataset."""
     found = []
-    for d, dirs, files in os.walk(root):
-        dirs.sort()
+    for d, _, files in _walk(root):
         if "index.json" in files:
             try:
                 with open(os.path.join(d, "index.json"), encoding="utf-8") as fh:
