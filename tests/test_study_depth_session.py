@@ -184,7 +184,7 @@ def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
     # advances the run under way, lets a second run finish once autosave has saved twice, and
     # stops after two saves more
     fake = textwrap.dedent(f"""
-        import json, os, sys, time
+        import json, os, time
         sub, reflog = {str(sub)!r}, {str(reflog)!r}
         def write(run, state, step):
             os.makedirs(os.path.join(sub, run), exist_ok=True)
@@ -196,8 +196,8 @@ def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
         def saves():
             with open(reflog) as fh:
                 return len(fh.readlines()) - 1
-        step, end = 0, time.time() + 60
-        while saves() < 5 and time.time() < end:
+        step = 0
+        while saves() < 5 and step < 3000:  # bounded by steps, not by the clock
             step += 1
             write("slow", "running", step)
             if saves() >= 2 and not os.path.exists(os.path.join(sub, "done")):
@@ -207,7 +207,6 @@ def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
     sweep = subprocess.Popen([sys.executable, "-c", fake, "taichi_chute.sweep"], cwd=wt)
     try:
         out = _sh(repo, wt, "autosave", "0.003")
-        print(out)
     finally:
         sweep.kill()
     assert sweep.wait(timeout=10) is not None

@@ -117,8 +117,7 @@ resume() {
 }
 
 LANDED=()      # runs the last land copied
-SAVED=""       # the commit the last save made, if it made one
-AMEND=""       # save amends this commit if it is still HEAD and nothing lands (autosave sets it)
+AMEND=""       # this process's last save that landed nothing: amended while it is still HEAD
 
 land() {
   [ -d "$WT/$SUB" ] || { echo "no worktree at $WT" >&2; exit 2; }
@@ -141,7 +140,6 @@ land() {
 }
 
 save() {
-  SAVED=""
   land
   for rel in $(runs_under "$WT/$SUB"); do
     local src=$WT/$SUB/$rel
@@ -176,7 +174,8 @@ save() {
     amend=(--amend)
   fi
   git commit -q ${amend[@]+"${amend[@]}"} -m "$msg" -- "${paths[@]}" || return 1
-  SAVED=$(git rev-parse HEAD)
+  # a landing is never amended: HEAD is the landing now, so the old AMEND no longer matches
+  [ ${#LANDED[@]} -gt 0 ] || AMEND=$(git rev-parse HEAD)
   git log --oneline -1
   [ ${#amend[@]} -eq 0 ] || echo "(amended the previous autosave)"
 }
@@ -204,18 +203,9 @@ autosave() {
     sweep_running || break
     echo "== $(date -u +%FT%TZ)"
     save "results: study_depth checkpoints of the runs under way ($(date -u +%H:%M) UTC)" || true
-    autosaved
   done
   echo "== $(date -u +%FT%TZ): no sweep runs in $WT; a last save"
   save "results: study_depth after the sweep stopped ($(date -u +%H:%M) UTC)" || true
-}
-
-# the next autosave may amend what this one committed, unless it landed a run
-autosaved() {
-  if [ -n "$SAVED" ]; then
-    if [ ${#LANDED[@]} -eq 0 ]; then AMEND=$SAVED; else AMEND=""; fi
-  fi
-  return 0
 }
 
 main() {
