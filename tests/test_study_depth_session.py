@@ -229,3 +229,71 @@ def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
     _run_dir(sub / "slow", "running", last + 1)
     _sh(repo, wt, "save")
     assert len(_git(repo, "log", "--format=%s").splitlines()) == 5
+
+
+def test_autosave_never_replaces_a_commit_made_while_it_amends(repo, tmp_path):
+    """A commit that lands between autosave's look at HEAD and its amend survives: the amend
+    is a compare-and-swap on the branch, and the autosave becomes a commit of its own."""
+    import stat
+    import sys
+    import textwrap
+
+    wt = tmp_path / "wt"
+    sub = wt / "results" / "study_depth"
+    _run_dir(sub / "slow", "running", 0)
+    reflog = repo / ".git" / "logs" / "HEAD"
+    # a git that, the first time autosave amends, first lets someone else commit: the window
+    # between looking at HEAD and moving it
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    marker = tmp_path / "raced"
+    wrapper = bin_dir / "git"
+    wrapper.write_text(textwrap.dedent(f"""\
+        #!/usr/bin/env bash
+        real={shutil.which("git")!r}
+        case " $* " in *" commit-tree "*|*" --amend "*) amending=1 ;; *) amending=0 ;; esac
+        if [ $amending = 1 ] && [ ! -e {str(marker)!r} ]; then
+          touch {str(marker)!r}
+          echo "someone else's work" > {str(repo / "notes.txt")!r}
+          "$real" -C {str(repo)!r} commit -q -m mine -- notes.txt
+        fi
+        exec "$real" "$@"
+    """))
+    wrapper.chmod(wrapper.stat().st_mode | stat.S_IEXEC)
+    fake = textwrap.dedent(f"""
+        import json, os, time
+        sub, reflog = {str(sub)!r}, {str(reflog)!r}
+        def saves():
+            with open(reflog) as fh:
+                return len(fh.readlines()) - 1
+        step = 0
+        while saves() < 5 and step < 3000:  # bounded by steps, not by the clock
+            step += 1
+            for name, text in (("checkpoint.npz", f"checkpoint at step {{step}}"),
+                               ("status.json", json.dumps({{"state": "running", "step": step}}))):
+                with open(os.path.join(sub, "slow", name), "w") as fh:
+                    fh.write(text)
+            time.sleep(0.02)
+    """)
+    sweep = subprocess.Popen([sys.executable, "-c", fake, "taichi_chute.sweep"], cwd=wt)
+    env = {**os.environ, "STUDY_WORKTREE": str(wt),
+           "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"}
+    try:
+        out = subprocess.run(["bash", str(repo / "runs" / "sweeps" / "study_depth_session.sh"),
+                              "autosave", "0.003"], env=env, capture_output=True, text=True,
+                             check=True).stdout
+    finally:
+        sweep.kill()
+    sweep.wait(timeout=10)
+    assert marker.exists(), out
+    subjects = _git(repo, "log", "--format=%s").splitlines()
+    assert "mine" in subjects, subjects
+    assert _git(repo, "show", "HEAD:notes.txt") == "someone else's work\n"
+    # the autosave it raced stayed below it, and the one that raced it went on top
+    mine = subjects.index("mine")
+    assert 0 < mine < len(subjects) - 2, subjects
+    assert "checkpoints of the runs under way" in subjects[mine + 1]
+    assert subjects[mine - 1].startswith("results: study_depth"), subjects
+    keep = "results/in_progress/study_depth/slow/checkpoint.npz"
+    below = int(_git(repo, "show", f"HEAD~{mine + 1}:{keep}").split()[-1])
+    assert below < int(_git(repo, "show", f"HEAD:{keep}").split()[-1])

@@ -19,7 +19,8 @@
 # latest checkpoints are worth keeping, so an autosave amends its own previous commit while that
 # is still the checkout's HEAD and landed nothing (each would otherwise add ~10 MB of
 # superseded checkpoints and profiles to the history); a commit of anyone else, a landing, or
-# a commit of an earlier autosave process is never amended.
+# a commit of an earlier autosave process is never amended, not even one made while the amend is
+# under way (the branch moves by compare-and-swap).
 #
 # STUDY_WORKTREE (default: ../study beside this checkout) and STUDY_LOG (default:
 # $STUDY_WORKTREE/sweep.log) override the places.
@@ -167,17 +168,37 @@ save() {
     echo "nothing to commit"
     return 0
   fi
-  local msg=${1:-results: landed and in-flight runs (study_depth)} amend=()
+  local msg=${1:-results: landed and in-flight runs (study_depth)} amended=0
   if [ ${#LANDED[@]} -gt 0 ]; then
     msg="$msg; landed ${LANDED[*]}"
-  elif [ -n "$AMEND" ] && [ "$(git rev-parse -q --verify HEAD)" = "$AMEND" ]; then
-    amend=(--amend)
+  elif [ -n "$AMEND" ] && amend_if_head "$AMEND" "$msg" "${paths[@]}"; then
+    amended=1
   fi
-  git commit -q ${amend[@]+"${amend[@]}"} -m "$msg" -- "${paths[@]}" || return 1
+  [ "$amended" = 1 ] || git commit -q -m "$msg" -- "${paths[@]}" || return 1
   # a landing is never amended: HEAD is the landing now, so the old AMEND no longer matches
   [ ${#LANDED[@]} -gt 0 ] || AMEND=$(git rev-parse HEAD)
   git log --oneline -1
-  [ ${#amend[@]} -eq 0 ] || echo "(amended the previous autosave)"
+  [ "$amended" = 0 ] || echo "(amended the previous autosave)"
+}
+
+# Replaces commit $1 by one with the staged PATHS and message $2, only if HEAD is still $1.
+# `git commit --amend` would check HEAD and move it in two steps, and a commit made by anyone in
+# between would be the one replaced; here the move is a compare-and-swap on the branch.
+amend_if_head() {
+  local old=$1 msg=$2 tmp tree new
+  shift 2
+  [ "$(git rev-parse -q --verify HEAD)" = "$old" ] || return 1
+  tmp=$(mktemp) || return 1
+  # old's tree with PATHS as they are staged now: the rest of the caller's index stays out
+  GIT_INDEX_FILE=$tmp git read-tree "$old" &&
+    GIT_INDEX_FILE=$tmp git rm -r -q --cached --ignore-unmatch -- "$@" &&
+    git ls-files -s -- "$@" | GIT_INDEX_FILE=$tmp git update-index --index-info &&
+    tree=$(GIT_INDEX_FILE=$tmp git write-tree) &&
+    new=$(git commit-tree "$tree" $(git rev-parse "$old^@" | sed 's/^/-p /') -m "$msg") &&
+    git update-ref -m "commit (amend): $msg" HEAD "$new" "$old" 2>/dev/null
+  local rc=$?
+  rm -f "$tmp"
+  return $rc
 }
 
 # the sweep running in the worktree, by its working directory (Linux /proc); where that cannot
