@@ -176,3 +176,56 @@ def test_a_single_runs_rmsd_mark_borrows_the_seed_spread_of_its_angle():
     assert far["mark"] == "differs" and far["text"].endswith(", borrowed)")
     # no replicate group at 29 degrees: nothing to borrow, equal only
     assert steep["mark"] == "differs" and "spread unknown" in steep["text"]
+
+
+def test_a_single_runs_tau_and_d_marks_borrow_the_replicates_relative_spread():
+    """A fit's standard error is not a seed-to-seed spread: a single run's tau (per species) and
+    D_avg take the replicate group's relative spread at their angle, times their own value,
+    where that is larger than their standard error; a replicate group keeps its own spread."""
+    from analysis.report import marks
+    from analysis.report.rendering import borrowed_spread, replicate_level_noise
+    from analysis.report.tables import Table
+
+    rep = SimpleNamespace(label="rep theta=25 mixed", theta=25.0)
+    groups = [rep, SimpleNamespace(label="one theta=25 mixed", theta=25.0),
+              SimpleNamespace(label="steep theta=29 mixed", theta=29.0)]
+    theta = {g.label: g.theta for g in groups}
+    tau_light, tau_mix, d_avg = [880.0, 900.0, 920.0], [850.0, 860.0, 870.0], [0.014, 0.015, 0.016]
+    replicates = {("timescale", (rep.label, "light"), "tau"): tau_light,
+                  ("timescale", (rep.label, "mixture"), "tau"): tau_mix,
+                  ("diffusivity", (rep.label,), "D_avg"): d_avg}
+    noise = replicate_level_noise(replicates, groups)
+    rel_light = np.std(tau_light, ddof=1) / np.mean(tau_light)
+    np.testing.assert_allclose(noise[("timescale", 25.0, "tau", "light")][0], rel_light)
+    assert ("timescale", 29.0, "tau", "light") not in noise
+
+    def tau_row(group, species, value, stderr, published):
+        return {"group": group, "species": species, "tau": {"value": value, "stderr": stderr},
+                "tau_published": published}
+    # 2000 with a 5 % relative spread of its seeds: 100; published 2150 is 1.5 spreads away
+    rows = [tau_row("one theta=25 mixed", "light", 2000.0, 10.0, 2000.0 * (1 + 3 * rel_light)),
+            tau_row("one theta=25 mixed", "light", 2000.0, 10.0, 2000.0 * (1 + 1.5 * rel_light)),
+            tau_row("one theta=25 mixed", "light", 2000.0, 400.0, 2000.0 * (1 + 3 * rel_light)),
+            tau_row("steep theta=29 mixed", "light", 2000.0, 10.0, 2000.0 * (1 + 1.5 * rel_light)),
+            tau_row(rep.label, "light", 900.0, 1.0, 900.0 * (1 + 1.5 * rel_light))]
+    d_rows = [{"group": "one theta=25 mixed", "D_avg": {"value": 0.02, "stderr": 1e-5},
+               "D_published": 0.021}]
+    tables = {"timescale": Table("timescale", "", [], rows=rows),
+              "diffusivity": Table("diffusivity", "", [], rows=d_rows)}
+    marks.apply_marks(tables, lambda key, row: None, replicates,
+                      borrowed_spread({}, theta, replicates, groups))
+    far, near, own, steep, group = (r["tau_mark"] for r in rows)
+    assert far["mark"] == "differs" and far["text"].endswith(", borrowed)")
+    np.testing.assert_allclose(far["spread"], 2000.0 * rel_light)
+    assert near["mark"] == "reproduced" and near["spread_source"].startswith("borrowed")
+    assert "tau (light) of rep theta=25 mixed" in near["spread_source"]
+    # a standard error larger than the borrowed spread stays
+    assert own["spread"] == 400.0 and own["spread_source"] == "standard error"
+    # nothing to borrow at 29 degrees: the fit's standard error, so 1.5 borrowed spreads differ
+    assert steep["mark"] == "differs" and steep["spread_source"] == "standard error"
+    # the replicate group's own seeds
+    assert group["spread_source"] == "replicate std (n = 3)"
+    rel_d = np.std(d_avg, ddof=1) / np.mean(d_avg)
+    d_mark = d_rows[0]["D_mark"]
+    np.testing.assert_allclose(d_mark["spread"], 0.02 * rel_d)
+    assert d_mark["mark"] == "reproduced"  # 0.001 off, 2 x 0.02 x 0.067 = 0.0027 allowed

@@ -32,7 +32,11 @@ MARK_RULE = (
     "Every comparison with a published value is marked. spread = the standard deviation over "
     "replicates (runs of one group that differ only by seed, each analysed on its own) when the "
     "group has >= 2 of them, else the quantity's own standard error from the analysis (the ± "
-    "of the table); `reproduced` when |ours - published| <= 2 spread, else `differs by X % "
+    "of the table) or, for tau and D_avg, b, the seed-to-seed spread borrowed from the replicate "
+    "group at the same angle (its relative standard deviation, of the same column and species, "
+    "times our value), whichever is larger (marked `borrowed`: a fit's standard error misses "
+    "the seed-to-seed scatter); "
+    "`reproduced` when |ours - published| <= 2 spread, else `differs by X % "
     "(spread Y %)` with X = 100 (ours - published)/published and Y = 100 spread/|published| "
     "(so reproduced means |X| <= 2 Y). A quantity with neither replicates nor a standard error "
     "(the RMSD of one run) borrows the seed-to-seed standard deviation of the same model's RMSD "
@@ -458,8 +462,8 @@ def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict]
 
     ``depth_of_row(table key, row)`` gives the measured depth H of the runs behind a row;
     ``replicates`` the output of :func:`replicate_values`; ``borrowed(table key, row, column)``,
-    optional, a (spread, source) for a cell with neither replicates nor a standard error, or
-    None (the source should start with "borrowed").
+    optional, a (spread, source) for a cell without replicates of its own, or None (the source
+    should start with "borrowed"); it replaces the cell's standard error where it is larger.
     """
     replicates = replicates or {}
     for key, specs in _all_specs():
@@ -482,8 +486,11 @@ def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict]
                     v = None if v is None else abs(v)
                     reps = [abs(r) for r in reps]
                 spread, src = spread_of(se, reps)
-                if spread is None and borrowed is not None:
-                    spread, src = borrowed(key, row, col) or (None, src)
+                if borrowed is not None and not src.startswith("replicate"):
+                    # a fit's standard error is no seed-to-seed spread: the larger one counts
+                    b_spread, b_src = borrowed(key, row, col) or (None, None)
+                    if b_spread is not None and (spread is None or b_spread > spread):
+                        spread, src = b_spread, b_src
                 if flag is None:
                     flag = depth_flag(depth_of_row(key, row))
                 row[mcol] = mark(v, float(pub), spread, src, flag, missing=missing)

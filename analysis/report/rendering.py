@@ -7,10 +7,8 @@ import json
 import math
 import os
 import sys
-from typing import Any, Dict, List, Tuple
-
 import warnings
-from typing import Optional
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -197,8 +195,9 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     group_depth = {g.label: float(np.mean([depth[id(r)]["H"] for r in g.runs]))
                    for g in groups}
     theta_of = {g.label: g.theta for g in groups}
-    apply_marks(tables, lambda key, row: _row_depth(key, row, groups, group_depth),
-                replicate_values(replicate_docs), borrowed_rmsd_spread(pred, theta_of))
+    replicates = replicate_values(replicate_docs)
+    apply_marks(tables, lambda key, row: _row_depth(key, row, groups, group_depth), replicates,
+                borrowed_spread(pred, theta_of, replicates, groups))
     cover = coverage(tables, groups, F.drawn)
     header = _header(runs, depth, error_bounds)
     header["replicates"] = replicate_notes
@@ -409,6 +408,61 @@ def rmsd_level_noise(pred: Dict[str, Dict[str, Any]]
                     float(np.std(v, ddof=1)),
                     f"borrowed: seed-to-seed std of the {m} RMSD of {g.label} (n = {v.size})"))
     return out
+
+
+#: Tables whose single-run cells borrow the relative seed-to-seed spread of the same column
+#: (MARK_RULE): their values move with composition and density ratio (tau by 3x), their
+#: relative noise much less.
+BORROW_RELATIVE = ("timescale", "diffusivity")
+
+
+def replicate_level_noise(replicates: Dict[Tuple, List[float]], groups: Sequence[Group]
+                          ) -> Dict[Tuple, Tuple[float, str]]:
+    """(table, angle, column, species) -> the relative seed-to-seed standard deviation of that
+    column in the first replicate group (the report's order) of the angle, and where it comes
+    from; species is None for tables with one row per group. ``replicates`` is the output of
+    :func:`~analysis.report.marks.replicate_values`."""
+    order = {g.label: (i, float(g.theta)) for i, g in enumerate(groups)}
+    out: Dict[Tuple, Tuple[int, float, str]] = {}
+    for (key, rkey, col), vals in replicates.items():
+        if key not in BORROW_RELATIVE or rkey[0] not in order or len(vals) < 2:
+            continue
+        v = np.asarray(vals, float)
+        if not np.all(np.isfinite(v)) or np.mean(v) == 0:
+            continue
+        i, theta = order[rkey[0]]
+        species = rkey[1] if key == "timescale" else None
+        rel = float(np.std(v, ddof=1) / abs(np.mean(v)))
+        at = (key, theta, col, species)
+        if at not in out or i < out[at][0]:
+            what = col if species is None else f"{col} ({species})"
+            out[at] = (i, rel, f"borrowed: seed-to-seed std of {what} of {rkey[0]}, "
+                                f"{100 * rel:.1f} % (n = {v.size})")
+    return {k: (rel, src) for k, (_, rel, src) in out.items()}
+
+
+def borrowed_spread(pred: Dict[str, Dict[str, Any]], theta_of: Dict[str, float],
+                    replicates: Dict[Tuple, List[float]], groups: Sequence[Group]):
+    """The ``borrowed`` argument of :func:`apply_marks`: the RMSD's absolute seed spread
+    (:func:`borrowed_rmsd_spread`) and, for the tables of BORROW_RELATIVE, the replicate
+    group's relative spread of the same column and species at the row's angle, times the row's
+    own value."""
+    rmsd = borrowed_rmsd_spread(pred, theta_of)
+    noise = replicate_level_noise(replicates, groups)
+
+    def borrowed(key, row, col):
+        if key == "rmsd":
+            return rmsd(key, row, col)
+        if key not in BORROW_RELATIVE or row.get("group") not in theta_of:
+            return None
+        cell = row.get(col)
+        v = cell.get("value") if isinstance(cell, dict) else cell
+        if v is None or not np.isfinite(v):
+            return None
+        species = row.get("species") if key == "timescale" else None
+        got = noise.get((key, float(theta_of[row["group"]]), col, species))
+        return None if got is None else (got[0] * abs(float(v)), got[1])
+    return borrowed
 
 
 def borrowed_rmsd_spread(pred: Dict[str, Dict[str, Any]], theta_of: Dict[str, float]):
