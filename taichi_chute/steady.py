@@ -9,7 +9,11 @@ study's depth the 29 degree run (segregation time tau ~ 610) met it at 2.2 tau, 
 separation still to come. So the detector also fits the separation of the first and last species'
 centres of mass, s(t) = s_inf + (s_0 - s_inf) exp(-t/tau), to the whole record and asks for
 ``relaxation_times`` tau of flow before it calls the flow steady; 4 is the study's observation
-span. Fitted from the tilt, the slow start of the separation while the bed dilates makes this tau
+span. With more than two species it fits each middle species' centre of mass less the mean of
+all species' too and takes the slowest tau: the middle species can settle much more slowly than
+the outer two separate (3:2:1 at 70/20/10: the light-heavy separation gave tau = 759 and
+stopped the run at 3098, where the analysis fits tau = 1599 to the medium species and 1074 to
+the mixture). Fitted from the tilt, the slow start of the separation while the bed dilates makes this tau
 longer than the analysis's (fitted after the dilation): 798 against 606 for that 29 degree run,
 so 4 of them reach 4.3 of the analysis's after its dilation time (550). A mixture that does not
 separate (or one species) is judged on the plateau alone.
@@ -56,13 +60,17 @@ class SteadyStateDetector:
                 self.steady_time = float(t)
         return self.steady_time
 
-    def _separation(self):
-        """(t, s): the separation of the first and last species' centres of mass over the whole
-        record, or None with fewer than two species or four windows."""
+    def _separations(self):
+        """(t, [s, ...]) over the whole record: the separation of the first and last species'
+        centres of mass, then, for each species between them, its centre of mass less the mean
+        of all species' (which takes out the dilation every species shares); None with fewer
+        than two species or four windows. A binary has the separation only."""
         com = np.array(self.com, float)
         if com.ndim != 2 or com.shape[1] < 2 or len(com) < 4:
             return None
-        return np.asarray(self.t, float), com[:, 0] - com[:, -1]
+        mean = com.mean(axis=1)
+        middle = [com[:, i] - mean for i in range(1, com.shape[1] - 1)]
+        return np.asarray(self.t, float), [com[:, 0] - com[:, -1]] + middle
 
     @staticmethod
     def _fit_tau(t, s) -> float | None:
@@ -84,16 +92,22 @@ class SteadyStateDetector:
         return float(tau)
 
     def _separation_tau(self):
-        """``(judged, tau)`` of the separation on the record so far: judged False where the
+        """``(judged, tau)`` of the separations on the record so far: judged False where the
         plateau alone decides (the rule is off, one species, too few windows, or nothing
-        separates beyond the plateau tolerance); else tau, None where no exponential fits."""
-        sep = self._separation()
+        separates beyond the plateau tolerance); else the slowest tau of those that move, None
+        where no exponential fits one of them."""
+        sep = self._separations()
         if self.relaxation_times <= 0 or sep is None:
             return False, None
-        t, s = sep
-        if abs(s[-1] - s[0]) < self.com_atol:
-            return False, None  # nothing separates (or mixes) beyond the plateau tolerance
-        return True, self._fit_tau(t, s)
+        t, seps = sep
+        # a series that neither separates nor mixes beyond the plateau tolerance sets no time
+        moving = [s for s in seps if abs(s[-1] - s[0]) >= self.com_atol]
+        if not moving:
+            return False, None
+        taus = [self._fit_tau(t, s) for s in moving]
+        if any(tau is None for tau in taus):
+            return True, None
+        return True, max(taus)
 
     def _relaxed(self) -> bool:
         """Has the flow run ``relaxation_times`` fitted separation times?"""

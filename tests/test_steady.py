@@ -125,3 +125,26 @@ def test_no_projection_where_the_plateau_alone_decides():
     p = project(t, np.column_stack([12.0 + sep, 12.0 - sep]))
     assert p["relaxation_time"] == pytest.approx(300.0, rel=0.02)
     assert p["steady_not_before"] == pytest.approx(1200.0, rel=0.02)
+
+
+def test_a_ternary_waits_for_its_slowest_species_not_only_the_outer_pair():
+    """In a ternary the middle species can settle long after the light and heavy ones have
+    separated (3:2:1 at 70/20/10: tau 1599 for the medium species, 759 for the light-heavy
+    separation at the stop): the rule takes the slowest of the separation and the middle
+    species' offset from the mean centre of mass."""
+    fast, slow = 300.0, 900.0
+    det = SteadyStateDetector()
+    outer = SteadyStateDetector()
+    for t in np.arange(WINDOW, 6000.0 + WINDOW / 2, WINDOW):
+        light = 12.4 + 1.5 * (1.0 - np.exp(-t / fast))
+        heavy = 12.4 - 1.5 * (1.0 - np.exp(-t / fast))
+        # the medium species ends between the others, after them; every species shares a
+        # dilation of the bed
+        dilation = 0.4 * (1.0 - np.exp(-t / 80.0))
+        medium = 12.4 - 1.0 * (1.0 - np.exp(-t / slow))
+        det.update(t, 9.0e4, np.array([light, medium, heavy]) + dilation)
+        # the same record with the medium species left out: the light-heavy pair alone
+        outer.update(t, 9.0e4, np.array([light, heavy]) + dilation)
+    assert outer.steady_time <= 4.0 * fast + 2 * WINDOW
+    assert 4.0 * slow <= det.steady_time <= 4.0 * slow + 2 * WINDOW
+    assert det.relaxation_time == pytest.approx(slow, rel=0.02)
