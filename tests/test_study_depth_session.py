@@ -170,6 +170,23 @@ def test_resume_lets_a_recovered_worktree_carry_its_checkpoints(repo, tmp_path):
     assert ckpt in _git(wt, "status", "--porcelain", "--untracked-files=all")
 
 
+def test_resume_gives_the_worktree_this_checkouts_sweep_files(checkout, tmp_path):
+    """The worktree's code stays at the study's commit, but its sweep files are this
+    checkout's: a run carried on under a newer sweep file (a lifted steady-state stop) would be
+    refused under the commit's own."""
+    sweeps = checkout / "runs" / "sweeps"
+    (sweeps / "study_depth.toml").write_text("# the study\n")
+    (sweeps / "study_depth_ternary.toml").write_text('"time.stop_at_steady" = false\n')
+    wt = tmp_path / "wt"
+    _run_dir(wt / "results" / "study_depth" / "slow", "running", 300)
+    os.makedirs(wt / "runs" / "sweeps")
+    (wt / "runs" / "sweeps" / "study_depth_ternary.toml").write_text(
+        '"time.stop_at_steady" = true\n')
+    _sh(checkout, wt, "resume", "--no-start")
+    for name in ("study_depth.toml", "study_depth_ternary.toml"):
+        assert (wt / "runs" / "sweeps" / name).read_text() == (sweeps / name).read_text()
+
+
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd") or shutil.which("pgrep") is None,
                     reason="needs Linux /proc and pgrep")
 def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):

@@ -103,6 +103,12 @@ resume() {
     done
   fi
   find "$WT/results" -name .sweep.lock -delete
+  # The sweep files are the study's configuration and may be newer than its code (a lifted
+  # steady-state stop, a longer cap: changes the sweep carries runs under way through); the
+  # worktree's own, at COMMIT, would refuse a run that went on under the newer ones.
+  for f in $SWEEPS; do
+    [ ! -f "$ROOT/$f" ] || { mkdir -p "$(dirname "$WT/$f")" && cp "$ROOT/$f" "$WT/$f"; }
+  done
   carry_checkpoints
   if [ "$start" = 1 ]; then
     # the redirections on the whole job, and exec: no shell is left holding the caller's output
