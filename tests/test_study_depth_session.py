@@ -208,8 +208,12 @@ def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
             for name, text in (("checkpoint.npz", f"checkpoint at step {{step}}"),
                                ("profiles.nc", f"profiles at step {{step}}"),
                                ("status.json", json.dumps({{"state": state, "step": step}}))):
-                with open(os.path.join(sub, run, name), "w") as fh:
+                # written whole and renamed into place, as the runner does (taichi_chute.io):
+                # a copy taken mid-write would otherwise catch an empty file
+                path = os.path.join(sub, run, name)
+                with open(path + ".tmp", "w") as fh:
                     fh.write(text)
+                os.replace(path + ".tmp", path)
         def saves():
             with open(reflog) as fh:
                 return len(fh.readlines()) - 1
@@ -288,8 +292,10 @@ def test_autosave_never_replaces_a_commit_made_while_it_amends(repo, tmp_path):
             step += 1
             for name, text in (("checkpoint.npz", f"checkpoint at step {{step}}"),
                                ("status.json", json.dumps({{"state": "running", "step": step}}))):
-                with open(os.path.join(sub, "slow", name), "w") as fh:
+                path = os.path.join(sub, "slow", name)
+                with open(path + ".tmp", "w") as fh:
                     fh.write(text)
+                os.replace(path + ".tmp", path)
             time.sleep(0.02)
     """)
     sweep = subprocess.Popen([sys.executable, "-c", fake, "taichi_chute.sweep"], cwd=wt)

@@ -35,7 +35,7 @@ SUB=results/study_depth
 KEEP=results/in_progress/study_depth
 SWEEPS="runs/sweeps/study_depth.toml runs/sweeps/study_depth_ternary.toml"
 # files a run directory holds that are for resuming it, not results (.gitignore)
-skip() { case "$1" in checkpoint.npz|sweep-input.toml|restart.*|scene.data|.sweep.lock) return 0;; esac; return 1; }
+skip() { case "$1" in checkpoint.npz|sweep-input.toml|restart.*|scene.data|.sweep.lock|*.tmp) return 0;; esac; return 1; }
 
 finished() { grep -q '"state": "finished"' "$1/status.json" 2>/dev/null; }
 
@@ -155,7 +155,8 @@ save() {
     rm -rf "${ROOT:?}/$KEEP/$rel"
     mkdir -p "$ROOT/$KEEP/$rel"
     cp -r "$src/." "$ROOT/$KEEP/$rel/"
-    rm -f "$ROOT/$KEEP/$rel/.sweep.lock"
+    # and not a file the run was writing at that instant (it renames it into place when whole)
+    rm -f "$ROOT/$KEEP/$rel/.sweep.lock" "$ROOT/$KEEP/$rel/"*.tmp
     echo "saved $rel (in flight)"
   done
   cd "$ROOT"
