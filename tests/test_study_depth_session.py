@@ -80,6 +80,30 @@ def _git(root, *args):
                           check=True).stdout
 
 
+def _fake_sweep(sub, reflog, body):
+    """Source of a stand-in for the sweep: ``write(run, state, step)`` writes a run's files
+    whole and renames them into place, as the runner does (taichi_chute.io: a copy taken
+    mid-write would otherwise catch an empty file); ``saves()`` counts the checkout's commits
+    since its first. ``body`` drives them."""
+    import textwrap
+    return textwrap.dedent(f"""
+        import json, os, time
+        sub, reflog = {str(sub)!r}, {str(reflog)!r}
+        def write(run, state, step):
+            os.makedirs(os.path.join(sub, run), exist_ok=True)
+            for name, text in (("checkpoint.npz", f"checkpoint at step {{step}}"),
+                               ("profiles.nc", f"profiles at step {{step}}"),
+                               ("status.json", json.dumps({{"state": state, "step": step}}))):
+                path = os.path.join(sub, run, name)
+                with open(path + ".tmp", "w") as fh:
+                    fh.write(text)
+                os.replace(path + ".tmp", path)
+        def saves():
+            with open(reflog) as fh:
+                return len(fh.readlines()) - 1
+    """) + textwrap.dedent(body)
+
+
 @pytest.fixture
 def repo(checkout):
     _git(checkout, "init", "-q")
@@ -200,23 +224,7 @@ def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
     # stands in for the sweep: its command line names it and it runs inside the worktree; it
     # advances the run under way, lets a second run finish once autosave has saved twice, and
     # stops after two saves more
-    fake = textwrap.dedent(f"""
-        import json, os, time
-        sub, reflog = {str(sub)!r}, {str(reflog)!r}
-        def write(run, state, step):
-            os.makedirs(os.path.join(sub, run), exist_ok=True)
-            for name, text in (("checkpoint.npz", f"checkpoint at step {{step}}"),
-                               ("profiles.nc", f"profiles at step {{step}}"),
-                               ("status.json", json.dumps({{"state": state, "step": step}}))):
-                # written whole and renamed into place, as the runner does (taichi_chute.io):
-                # a copy taken mid-write would otherwise catch an empty file
-                path = os.path.join(sub, run, name)
-                with open(path + ".tmp", "w") as fh:
-                    fh.write(text)
-                os.replace(path + ".tmp", path)
-        def saves():
-            with open(reflog) as fh:
-                return len(fh.readlines()) - 1
+    fake = _fake_sweep(sub, reflog, """
         step = 0
         while saves() < 5 and step < 3000:  # bounded by steps, not by the clock
             step += 1
@@ -281,21 +289,11 @@ def test_autosave_never_replaces_a_commit_made_while_it_amends(repo, tmp_path):
         exec "$real" "$@"
     """))
     wrapper.chmod(wrapper.stat().st_mode | stat.S_IEXEC)
-    fake = textwrap.dedent(f"""
-        import json, os, time
-        sub, reflog = {str(sub)!r}, {str(reflog)!r}
-        def saves():
-            with open(reflog) as fh:
-                return len(fh.readlines()) - 1
+    fake = _fake_sweep(sub, reflog, """
         step = 0
         while saves() < 5 and step < 3000:  # bounded by steps, not by the clock
             step += 1
-            for name, text in (("checkpoint.npz", f"checkpoint at step {{step}}"),
-                               ("status.json", json.dumps({{"state": "running", "step": step}}))):
-                path = os.path.join(sub, "slow", name)
-                with open(path + ".tmp", "w") as fh:
-                    fh.write(text)
-                os.replace(path + ".tmp", path)
+            write("slow", "running", step)
             time.sleep(0.02)
     """)
     sweep = subprocess.Popen([sys.executable, "-c", fake, "taichi_chute.sweep"], cwd=wt)
