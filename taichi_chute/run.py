@@ -144,7 +144,8 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         variables = [v for v in variables if v != "msd_y"]
 
     windows_done = 0
-    steady = SteadyStateDetector()
+    fractions = [s.fraction for s in cfg.scene.species]
+    steady = SteadyStateDetector(fractions=fractions)
     resumed = False
     wall_before = 0.0  # wall time of earlier invocations that produced the restored state
     if resume and os.path.exists(paths.checkpoint):
@@ -152,7 +153,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         sim.restore(arrays, meta["simulation"])
         reducer.load(arrays, meta["reducer"])
         windows_done = int(meta["windows_done"])
-        steady = SteadyStateDetector.from_dict(meta["steady"])
+        steady = SteadyStateDetector.from_dict(meta["steady"], fractions=fractions)
         wall_before = float(meta.get("wall_time", 0.0))
         writer = tio.ProfileWriter.resume(paths.profiles, windows_done, attrs=attrs)
         resumed = True

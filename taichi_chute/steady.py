@@ -9,11 +9,15 @@ study's depth the 29 degree run (segregation time tau ~ 610) met it at 2.2 tau, 
 separation still to come. So the detector also fits the separation of the first and last species'
 centres of mass, s(t) = s_inf + (s_0 - s_inf) exp(-t/tau), to the whole record and asks for
 ``relaxation_times`` tau of flow before it calls the flow steady; 4 is the study's observation
-span. With more than two species it fits each middle species' centre of mass less the mean of
-all species' too and takes the slowest tau: the middle species can settle much more slowly than
-the outer two separate (3:2:1 at 70/20/10: the light-heavy separation gave tau = 759 and
-stopped the run at 3098, where the analysis fits tau = 1599 to the medium species and 1074 to
-the mixture). Fitted from the tilt, the slow start of the separation while the bed dilates makes this tau
+span. With more than two species it fits each middle species' centre of mass less the
+mixture's (number-weighted by ``fractions``, the config's) too and takes the slowest tau: the
+middle species can settle much more slowly than the outer two separate (3:2:1 at 70/20/10: the
+light-heavy separation gave tau = 759 and stopped the run at 3098, where the analysis fits
+tau = 1599 to the medium species on that record, 1159 on the record to 4200). The mixture's
+centre, not the plain mean of the species' centres: both take out the dilation every species
+shares, but at 70/20/10 the medium species' offset from the plain mean carries the light and
+heavy species' slow start, and fitted from the tilt it gave tau = 2614 on the record to 4200
+(1313 from the mixture's centre), a stop twice as late as needed. Fitted from the tilt, the slow start of the separation while the bed dilates makes this tau
 longer than the analysis's (fitted after the dilation): 798 against 606 for that 29 degree run,
 so 4 of them reach 4.3 of the analysis's after its dilation time (550). A mixture that does not
 separate (or one species) is judged on the plateau alone.
@@ -25,9 +29,14 @@ import numpy as np
 
 class SteadyStateDetector:
     def __init__(self, n_windows: int = 5, ke_rtol: float = 0.03, com_atol: float = 0.05,
-                 relaxation_times: float = 4.0):
+                 relaxation_times: float = 4.0, fractions=None):
         self.n_windows, self.ke_rtol, self.com_atol = int(n_windows), ke_rtol, com_atol
         self.relaxation_times = float(relaxation_times)
+        # number fractions of the species (None: equal weights, the plain mean)
+        self.fractions = None if fractions is None else [float(f) for f in np.ravel(fractions)]
+        if self.fractions is not None and (any(f < 0 for f in self.fractions)
+                                           or not sum(self.fractions) > 0):
+            raise ValueError(f"fractions must be >= 0 with a positive sum, got {fractions!r}")
         self.accelerating_since: float | None = None
         self.t: list[float] = []
         self.ke: list[float] = []
@@ -62,13 +71,16 @@ class SteadyStateDetector:
 
     def _separations(self):
         """(t, [s, ...]) over the whole record: the separation of the first and last species'
-        centres of mass, then, for each species between them, its centre of mass less the mean
-        of all species' (which takes out the dilation every species shares); None with fewer
-        than two species or four windows. A binary has the separation only."""
+        centres of mass, then, for each species between them, its centre of mass less the
+        mixture's (which takes out the dilation every species shares); None with fewer than two
+        species or four windows. A binary has the separation only."""
         com = np.array(self.com, float)
         if com.ndim != 2 or com.shape[1] < 2 or len(com) < 4:
             return None
-        mean = com.mean(axis=1)
+        if self.fractions is not None and len(self.fractions) != com.shape[1]:
+            raise ValueError(f"{len(self.fractions)} fractions for {com.shape[1]} species")
+        w = np.ones(com.shape[1]) if self.fractions is None else np.asarray(self.fractions)
+        mean = com @ (w / w.sum())
         middle = [com[:, i] - mean for i in range(1, com.shape[1] - 1)]
         return np.asarray(self.t, float), [com[:, 0] - com[:, -1]] + middle
 
@@ -164,27 +176,33 @@ class SteadyStateDetector:
 
     def to_dict(self) -> dict:
         return {"n_windows": self.n_windows, "ke_rtol": self.ke_rtol, "com_atol": self.com_atol,
-                "relaxation_times": self.relaxation_times, "t": self.t, "ke": self.ke,
+                "relaxation_times": self.relaxation_times, "fractions": self.fractions,
+                "t": self.t, "ke": self.ke,
                 "com": self.com, "steady_time": self.steady_time,
                 "accelerating_since": self.accelerating_since,
                 "relaxation_time": self.relaxation_time}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SteadyStateDetector":
+    def from_dict(cls, d: dict, fractions=None) -> "SteadyStateDetector":
         """The detector of a checkpoint. The record is replayed through this version's rule, so
         a run stopped by an older, laxer rule (a checkpoint without ``relaxation_times``)
-        continues when resumed instead of stopping again at once."""
+        continues when resumed instead of stopping again at once; one without ``fractions``
+        (written before the middle species were judged against the mixture's centre) takes
+        ``fractions`` if given."""
         s = cls(d["n_windows"], d["ke_rtol"], d["com_atol"],
-                d.get("relaxation_times", cls().relaxation_times))
+                d.get("relaxation_times", cls().relaxation_times),
+                d.get("fractions") if d.get("fractions") is not None else fractions)
         for t, ke, com in zip(d["t"], d["ke"], d["com"]):
             s.update(t, ke, com if len(com) else None)
         return s
 
 
-def project(t, com, relaxation_times: float = 4.0, com_atol: float = 0.05) -> dict:
+def project(t, com, relaxation_times: float = 4.0, com_atol: float = 0.05,
+            fractions=None) -> dict:
     """``SteadyStateDetector.projection`` of a record given as window end times and centres of
     mass (time, species): e.g. read back from a Dataset whose runner wrote no projection."""
-    det = SteadyStateDetector(relaxation_times=relaxation_times, com_atol=com_atol)
+    det = SteadyStateDetector(relaxation_times=relaxation_times, com_atol=com_atol,
+                              fractions=fractions)
     det.t = [float(x) for x in np.ravel(t)]
     det.com = [[float(c) for c in row] for row in np.atleast_2d(np.asarray(com, float))]
     return det.projection()

@@ -148,3 +148,39 @@ def test_a_ternary_waits_for_its_slowest_species_not_only_the_outer_pair():
     assert outer.steady_time <= 4.0 * fast + 2 * WINDOW
     assert 4.0 * slow <= det.steady_time <= 4.0 * slow + 2 * WINDOW
     assert det.relaxation_time == pytest.approx(slow, rel=0.02)
+
+
+def test_a_ternarys_middle_species_is_judged_against_the_mixtures_centre():
+    """The plain mean of the three centres of mass moves with the light and heavy species' own
+    approach, so the medium species' offset from it mixes their tau with its own, and the stop
+    lands wherever that mix puts it: here (a fast heavy minority) at a third of the medium
+    species' 4 tau; on the real 70/20/10 record, at twice the stop needed. Weighted by the
+    number fractions, the reference is the mixture's centre, which the bed's dilation alone
+    moves."""
+    f = np.array([0.7, 0.2, 0.1])
+    fast, slow = 300.0, 600.0
+    t = np.arange(WINDOW, 8000.0 + WINDOW / 2, WINDOW)
+    # the medium and heavy sink and the light rises so that the mixture's centre stays put
+    medium = -2.0 * (1.0 - np.exp(-t / slow))
+    heavy = -6.0 * (1.0 - np.exp(-t / fast))
+    light = -(f[1] * medium + f[2] * heavy) / f[0]
+    dilation = 0.4 * (1.0 - np.exp(-t / 80.0))
+    com = np.column_stack([light, medium, heavy]) + 12.0 + dilation[:, None]
+    weighted = SteadyStateDetector(fractions=f)
+    plain = SteadyStateDetector()
+    for ti, c in zip(t, com):
+        weighted.update(ti, 9.0e4, c)
+        plain.update(ti, 9.0e4, c)
+    assert weighted.relaxation_time == pytest.approx(slow, rel=0.02)
+    assert 4.0 * slow <= weighted.steady_time <= 4.0 * slow + 2 * WINDOW
+    # the plain mean mixes the heavy species' fast tau into the medium's offset: it fits 313
+    # and stops at 1260, before the medium species has settled
+    assert plain.steady_time < 0.6 * 4.0 * slow
+    # the fractions travel with a checkpoint, and an older checkpoint takes the config's
+    again = SteadyStateDetector.from_dict(weighted.to_dict())
+    assert again.fractions == pytest.approx(list(f)) and again.steady_time == weighted.steady_time
+    old = weighted.to_dict()
+    del old["fractions"]
+    assert SteadyStateDetector.from_dict(old, fractions=f).steady_time == weighted.steady_time
+    with pytest.raises(ValueError, match="fractions"):
+        SteadyStateDetector(fractions=[0.5, -0.1, 0.6])

@@ -211,9 +211,13 @@ def _projection_from_profiles(directory: str):
                 return None, None, None
             t = ds.time_bounds.values[:, 1] if "time_bounds" in ds else ds.time.values
             com = ds.center_of_mass_y.transpose("time", ...).values
+            # the species' number fractions, for the mixture's centre the middle species of a
+            # ternary are judged against
+            fractions = (ds.particle_count.isel(time=-1).sum("y").transpose("species").values
+                         if "particle_count" in ds else None)
     except (OSError, ValueError, KeyError):
         return None, None, None  # a file being replaced or from another tool: no projection
-    p = project(t, com)
+    p = project(t, com, fractions=fractions)
     return p["relaxation_time"], p["steady_not_before"], float(t[-1])
 
 
