@@ -7,10 +7,10 @@ import contextlib
 import csv
 import json
 import os
+import re
 import shlex
 import signal
 import subprocess
-import re
 import sys
 import textwrap
 import time
@@ -227,6 +227,34 @@ def test_study_sweep_files_dry_run_and_match_runs_configs(name, n, folders, caps
         ref = load_config(src[0])
         diff = sw.changed_keys(ref, r.config)
         assert set(diff) <= {"scene.seed"}, (r.name, diff)
+
+
+def test_the_study_depth_sweep_files_hold_the_33_runs_on_one_material(tmp_path):
+    """The study's own sweep (binaries, starts, control, replicates) and its ternary file run as
+    one queue on one contact set: a run may differ from another only in its species, angle,
+    start, seed, cap and stopping rule, never in the material, time step, box or depth."""
+    main = sw.load_sweep(os.path.join(SWEEPS, "study_depth.toml"), root=str(tmp_path))
+    tern = sw.load_sweep(os.path.join(SWEEPS, "study_depth_ternary.toml"), root=str(tmp_path))
+    assert len(main.runs) == 29 and len(tern.runs) == 4
+    assert len({r.name for r in main.runs + tern.runs}) == 33
+    ref = main.runs[0].config
+    assert (ref.scene.n_particles, ref.scene.box_x, ref.scene.box_z) == (2500, 10.0, 10.0)
+    species_keys = re.compile(r"^scene\.species\[\d\]\.")
+    allowed = {"scene.theta", "scene.seed", "scene.arrangement", "time.duration",
+               "time.stop_at_steady"}
+    for r in main.runs + tern.runs:
+        diff = {k for k in sw.changed_keys(ref, r.config) if not species_keys.match(k)}
+        assert diff <= allowed, (r.name, diff - allowed)
+    fractions = set()
+    for r in tern.runs:
+        sp = r.config.scene.species
+        assert [s.density for s in sp] == [1.0, 2.0, 3.0] and {s.diameter for s in sp} == {1.0}
+        assert r.config.scene.theta == 25.0
+        fractions.add(tuple(round(s.fraction, 2) for s in sp))
+        # a ternary's middle species settles last: each runs to a cap (no stop by the rule of
+        # the study's commit), long enough for t0 + 4 tau of its light-heavy separation
+        assert not r.config.time.stop_at_steady and r.config.time.duration >= 7000.0
+    assert fractions == {(0.33, 0.33, 0.33), (0.7, 0.2, 0.1), (0.1, 0.7, 0.2), (0.2, 0.1, 0.7)}
 
 
 # ---- execution ------------------------------------------------------------------------------
