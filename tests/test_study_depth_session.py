@@ -4,6 +4,7 @@ import json
 import os
 import shutil
 import subprocess
+import time
 
 import pytest
 
@@ -169,9 +170,16 @@ def test_resume_returns_at_once_and_the_sweep_holds_no_descriptor_of_its_caller(
         assert p.returncode == 0 and "sweep started" in out
         ready, _, _ = select.select([r_end], [], [], 5.0)
         assert ready and os.read(r_end, 1) == b""
-        # and the sweep runs inside the worktree
-        pids = subprocess.run(["pgrep", "-f", "sleep 47.25"], capture_output=True,
-                              text=True).stdout.split()
+        # and the sweep runs inside the worktree; the job closes the caller's descriptors
+        # before it execs setsid, nohup and the sweep, so under load the pipe can report closed
+        # before the sweep's process exists: look for it for a while
+        pids = []
+        for _ in range(100):
+            pids = subprocess.run(["pgrep", "-f", "sleep 47.25"], capture_output=True,
+                                  text=True).stdout.split()
+            if pids:
+                break
+            time.sleep(0.1)
         assert pids and all(os.path.realpath(f"/proc/{q}/cwd") == os.path.realpath(wt)
                             for q in pids)
     finally:
