@@ -7,6 +7,7 @@ machine with ``python -m pytest --arch cuda``. Precision is f64 except on Metal 
 the tests run in f32.
 """
 import os
+import time
 
 import pytest
 
@@ -53,3 +54,19 @@ def make_config(taichi_arch, test_arch):
         cfg.engine.precision = taichi_arch["precision"]
         return cfg
     return make
+
+
+@pytest.fixture(scope="session")
+def wait_for():
+    """``wait_for(pred, timeout, what)``: polls ``pred`` until it returns something truthy and
+    returns that, or fails the test naming ``what``; for the tests that watch a background
+    process come up or go away."""
+    def wait(pred, timeout, what):
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            v = pred()
+            if v:
+                return v
+            time.sleep(0.05)
+        raise AssertionError(f"timed out waiting for {what}")
+    return wait

@@ -4,7 +4,6 @@ import json
 import os
 import shutil
 import subprocess
-import time
 
 import pytest
 
@@ -148,7 +147,7 @@ def test_autosave_refuses_a_bad_interval(checkout, tmp_path):
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd") or shutil.which("pgrep") is None,
                     reason="needs Linux /proc and pgrep")
 def test_resume_returns_at_once_and_the_sweep_holds_no_descriptor_of_its_caller(
-        checkout, tmp_path):
+        checkout, tmp_path, wait_for):
     import select
     import stat
 
@@ -173,14 +172,10 @@ def test_resume_returns_at_once_and_the_sweep_holds_no_descriptor_of_its_caller(
         # and the sweep runs inside the worktree; the job closes the caller's descriptors
         # before it execs setsid, nohup and the sweep, so under load the pipe can report closed
         # before the sweep's process exists: look for it for a while
-        pids = []
-        for _ in range(100):
-            pids = subprocess.run(["pgrep", "-f", "sleep 47.25"], capture_output=True,
-                                  text=True).stdout.split()
-            if pids:
-                break
-            time.sleep(0.1)
-        assert pids and all(os.path.realpath(f"/proc/{q}/cwd") == os.path.realpath(wt)
+        pids = wait_for(lambda: subprocess.run(["pgrep", "-f", "sleep 47.25"],
+                                               capture_output=True, text=True).stdout.split(),
+                        10, "the sweep's process")
+        assert all(os.path.realpath(f"/proc/{q}/cwd") == os.path.realpath(wt)
                             for q in pids)
     finally:
         os.close(r_end)

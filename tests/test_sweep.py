@@ -13,7 +13,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
@@ -89,16 +88,6 @@ def _alive(pid):
             return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
     except FileNotFoundError:
         return False
-
-
-def _wait_for(pred, timeout, what):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def _step(root, name):
@@ -331,20 +320,20 @@ def test_failing_and_worker_crashing_runs_are_reported_and_retried(tmp_path):
 
 
 @pytest.mark.slow
-def test_sigkilled_sweep_is_resumed_by_the_next_invocation(tmp_path):
+def test_sigkilled_sweep_is_resumed_by_the_next_invocation(tmp_path, wait_for):
     plan = {"default": {"steps": 3}, "runs": {"theta25": {"steps": 40, "sleep": 0.05}}}
     path, root = _write_sweep(tmp_path, THREE, plan=plan)
     cmd = [sys.executable, "-m", "taichi_chute.sweep", path, "--runner", FAKE_RUNNER,
            "--threads-per-run", "1", "--workers", "2", "--executor", "dask"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        _wait_for(lambda: _step(root, "theta25") >= 5, 60, "theta25 to checkpoint")
+        wait_for(lambda: _step(root, "theta25") >= 5, 60, "theta25 to checkpoint")
     finally:
         proc.kill()
         proc.wait()
     pid = _starts(root, "theta25")[0]["pid"]
     # the run dies with its sweep rather than racing the next one for the directory
-    _wait_for(lambda: not _alive(pid), 20, "the orphaned run to die")
+    wait_for(lambda: not _alive(pid), 20, "the orphaned run to die")
     killed_at = _step(root, "theta25")
     assert 5 <= killed_at < 40
     with open(root / "theta25" / "status.json") as fh:
@@ -359,7 +348,7 @@ def test_sigkilled_sweep_is_resumed_by_the_next_invocation(tmp_path):
 
 
 @pytest.mark.slow
-def test_killed_run_is_retried_with_resume_on_the_local_pool(tmp_path):
+def test_killed_run_is_retried_with_resume_on_the_local_pool(tmp_path, wait_for):
     """The no-Dask path; SIGKILL of the run subprocess, not of the sweep."""
     plan = {"default": {"steps": 2}, "runs": {"theta29": {"steps": 40, "sleep": 0.05}}}
     path, root = _write_sweep(tmp_path, THREE, plan=plan)
@@ -368,7 +357,7 @@ def test_killed_run_is_retried_with_resume_on_the_local_pool(tmp_path):
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
-        _wait_for(lambda: _step(root, "theta29") >= 4, 60, "theta29 to checkpoint")
+        wait_for(lambda: _step(root, "theta29") >= 4, 60, "theta29 to checkpoint")
         os.kill(_starts(root, "theta29")[0]["pid"], signal.SIGKILL)
         out, err = proc.communicate(timeout=60)
     finally:
