@@ -23,7 +23,8 @@
 # under way (the branch moves by compare-and-swap).
 #
 # STUDY_WORKTREE (default: ../study beside this checkout) and STUDY_LOG (default:
-# $STUDY_WORKTREE/sweep.log) override the places.
+# $STUDY_WORKTREE/sweep.log) override the places. The sweep and the autosave run at niceness
+# STUDY_NICE (default 19): the study takes only the CPU that others on the machine leave idle.
 set -euo pipefail
 
 COMMIT=3d8c576
@@ -33,7 +34,11 @@ case "$WT" in /*) ;; *) WT=$PWD/$WT ;; esac  # the jobs below run from inside it
 LOG=${STUDY_LOG:-$WT/sweep.log}
 SUB=results/study_depth
 KEEP=results/in_progress/study_depth
-SWEEPS="runs/sweeps/study_depth.toml runs/sweeps/study_depth_ternary.toml"
+# one queue in this order; the replicates' own (longest first, each case's seeds side by side)
+# come after the 33 study runs, which are all finished
+SWEEPS="runs/sweeps/study_depth.toml runs/sweeps/study_depth_ternary.toml
+  runs/sweeps/study_depth_ternary_replicates.toml runs/sweeps/study_depth_replicates.toml"
+NICE=${STUDY_NICE:-19}
 # files a run directory holds that are for resuming it, not results (.gitignore)
 skip() { case "$1" in checkpoint.npz|sweep-input.toml|restart.*|scene.data|.sweep.lock|*.tmp) return 0;; esac; return 1; }
 
@@ -112,12 +117,12 @@ resume() {
   carry_checkpoints
   if [ "$start" = 1 ]; then
     # the redirections on the whole job, and exec: no shell is left holding the caller's output
-    (cd "$WT" && close_inherited && exec setsid nohup python -m taichi_chute.sweep $SWEEPS \
+    (cd "$WT" && close_inherited && exec setsid nohup nice -n "$NICE" python -m taichi_chute.sweep $SWEEPS \
       --workers 2 --threads-per-run 1) > "$LOG" 2>&1 < /dev/null &
     echo "sweep started in $WT, log $LOG"
   fi
   if [ "$auto" = 1 ]; then
-    (close_inherited && exec setsid nohup "$ROOT/runs/sweeps/study_depth_session.sh" autosave) \
+    (close_inherited && exec setsid nohup nice -n "$NICE" "$ROOT/runs/sweeps/study_depth_session.sh" autosave) \
       > "$WT/autosave.log" 2>&1 < /dev/null &
     echo "autosave every 25 min, log $WT/autosave.log"
   fi
@@ -140,9 +145,15 @@ land() {
     LANDED+=("$rel")
     echo "landed $rel"
   done
-  # the sweep indexes say which runs are finished, queued or under way
+  # the sweep indexes say which runs are finished, queued or under way. The sweep at COMMIT
+  # writes absolute paths into them, which name the worktree of one machine: this checkout
+  # keeps them relative to the repository (the worktree's root, by either spelling of it)
+  local wl wp
+  wl=$(cd "$WT" && pwd -L) wp=$(cd "$WT" && pwd -P)
   for ix in $(cd "$WT/$SUB" && find . -maxdepth 2 -name 'index.*' | sed 's|^\./||'); do
-    cp "$WT/$SUB/$ix" "$ROOT/$SUB/$ix"
+    mkdir -p "$(dirname "$ROOT/$SUB/$ix")"
+    sed -e "s|$wp/||g" -e "s|$wl/||g" "$WT/$SUB/$ix" > "$ROOT/$SUB/$ix.tmp"
+    mv "$ROOT/$SUB/$ix.tmp" "$ROOT/$SUB/$ix"
   done
 }
 
