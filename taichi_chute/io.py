@@ -21,7 +21,9 @@ from typing import Any, Dict, Iterable, Iterator, List, Mapping, Optional, Seque
 import numpy as np
 import xarray as xr
 
-SCHEMA_VERSION = 1
+#: 2: a ``fraction(species)`` coordinate, the CF ``history`` attribute and the step bounds of
+#: the windows (``sample_steps``, ``window_steps``, ``lag_steps``, ``flow_start_step``)
+SCHEMA_VERSION = 2
 CONVENTIONS = "CF-1.8"
 UNITS_NOTE = ("lengths in particle diameters d, time in sqrt(d/g), masses in units of the "
               "lightest particle, stress in m g / d^2, diffusivity in d^2 sqrt(g/d); y normal to "
@@ -99,6 +101,7 @@ def global_attrs(cfg, *, dt: float, threads: Optional[int], arch: Optional[str] 
     names = ", ".join(f"{s.name} (rho {s.density:g}, f {s.fraction:g})" for s in sc.species)
     return {
         "title": title or f"taichi-chute periodic chute flow, theta = {sc.theta:g} deg, {names}",
+        "source": f"taichi-chute {package_version()} (python -m taichi_chute.run)",
         "config": config_to_toml(cfg),
         "arch": arch or cfg.engine.arch,
         "precision": precision or cfg.engine.precision,
@@ -138,6 +141,14 @@ def _now_iso() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+def history_line(what: str, *, arch: str, precision: str, threads) -> str:
+    """One line of the CF ``history`` attribute: when, which code, which backend, what."""
+    rev = git_revision()
+    code = f"taichi-chute {package_version()}" + (f" (git {rev})" if rev else "")
+    return (f"{_now_iso()}: {what}; {code}; {arch}/{precision}, threads "
+            f"{threads if threads is not None else 'default'}")
+
+
 # ---- Dataset --------------------------------------------------------------------------------
 
 def _expected_shape(dims: Sequence[str], sizes: Mapping[str, int]) -> Tuple[int, ...]:
@@ -145,7 +156,7 @@ def _expected_shape(dims: Sequence[str], sizes: Mapping[str, int]) -> Tuple[int,
 
 
 def build_dataset(time_bounds, data: Mapping[str, Any], *, y, y_bounds, species: Sequence[str],
-                  density, mass, diameter, lag=None,
+                  density, mass, diameter, lag=None, fraction=None, time=None,
                   attrs: Optional[Mapping[str, Any]] = None) -> xr.Dataset:
     """Assemble the profiles Dataset of docs/dataset.md.
 
@@ -153,6 +164,11 @@ def build_dataset(time_bounds, data: Mapping[str, Any], *, y, y_bounds, species:
     ``VARIABLES[name]`` with time first. Attributes missing from ``attrs`` among Conventions,
     created, taichi_chute_version, git_revision, units_note and schema_version are filled in."""
     tb = np.asarray(time_bounds, dtype=np.float64).reshape(-1, 2)
+    # ``time``: the window centres when the caller has them exactly (0.45, not the float mean
+    # 0.44999999999999996 of 0.3 and 0.6); the mean of the bounds otherwise
+    tc = tb.mean(axis=1) if time is None else np.asarray(time, np.float64).reshape(-1)
+    if tc.shape != (tb.shape[0],):
+        raise ValueError(f"time needs one centre per window ({tb.shape[0]}), got {tc.size}")
     y = np.asarray(y, dtype=np.float64).reshape(-1)
     yb = np.asarray(y_bounds, dtype=np.float64)
     species = [str(s) for s in species]
@@ -161,7 +177,11 @@ def build_dataset(time_bounds, data: Mapping[str, Any], *, y, y_bounds, species:
     if yb.shape != (y.size, 2):
         raise ValueError(f"y_bounds must have shape ({y.size}, 2), got {yb.shape}")
     per_species = {}
-    for name, v in (("density", density), ("mass", mass), ("diameter", diameter)):
+    # fraction is None only for a file of schema 1 being rewritten by a resume without it
+    for name, v in (("fraction", fraction), ("density", density), ("mass", mass),
+                    ("diameter", diameter)):
+        if v is None:
+            continue
         a = np.asarray(v, dtype=np.float64).reshape(-1)
         if a.size != ns:
             raise ValueError(f"{name} needs one value per species ({ns}), got {a.size}")
@@ -175,7 +195,7 @@ def build_dataset(time_bounds, data: Mapping[str, Any], *, y, y_bounds, species:
         return {"units": units, "long_name": long_name}
 
     coords: Dict[str, Any] = {
-        "time": ("time", tb.mean(axis=1),
+        "time": ("time", tc,
                  {**meta("time", COORDINATES), "bounds": "time_bounds", "axis": "T"}),
         "time_bounds": (("time", "bnds"), tb, meta("time_bounds", COORDINATES)),
         "y": ("y", y, {**meta("y", COORDINATES), "bounds": "y_bounds", "axis": "Y",
@@ -316,7 +336,7 @@ class ProfileWriter:
     """
 
     def __init__(self, path: str, *, y, y_bounds, species: Sequence[str], density, mass,
-                 diameter, lag=None, attrs: Optional[Mapping[str, Any]] = None,
+                 diameter, lag=None, fraction=None, attrs: Optional[Mapping[str, Any]] = None,
                  variables: Optional[Iterable[str]] = None, _write: bool = True):
         self.path = os.fspath(path)
         self.coords = dict(y=np.asarray(y, dtype=np.float64).reshape(-1),
@@ -325,13 +345,16 @@ class ProfileWriter:
                            density=np.asarray(density, dtype=np.float64).reshape(-1),
                            mass=np.asarray(mass, dtype=np.float64).reshape(-1),
                            diameter=np.asarray(diameter, dtype=np.float64).reshape(-1),
-                           lag=None if lag is None else np.asarray(lag, np.float64).reshape(-1))
+                           lag=None if lag is None else np.asarray(lag, np.float64).reshape(-1),
+                           fraction=None if fraction is None else
+                           np.asarray(fraction, np.float64).reshape(-1))
         self.attrs: Dict[str, Any] = dict(attrs or {})
         # "created" is fixed once so rewrites do not move it
         self.attrs.setdefault("created", _now_iso())
         self._sizes = {"y": self.coords["y"].size, "species": len(self.coords["species"]),
                        "lag": 0 if lag is None else self.coords["lag"].size}
         self._bounds: List[np.ndarray] = []
+        self._centres: List[float] = []
         self._data: Dict[str, List[np.ndarray]] = {}
         self.variables: Optional[List[str]] = None
         # fail on bad coordinates now, not at the first window hours into a run
@@ -354,9 +377,10 @@ class ProfileWriter:
         self.variables = list(dict.fromkeys(names))
         self._data = {n: [] for n in self.variables}
 
-    def append(self, time_bounds, data: Mapping[str, Any]) -> None:
+    def append(self, time_bounds, data: Mapping[str, Any], centre: Optional[float] = None) -> None:
         """Add one averaged window ``[t0, t1]``; ``data[name]`` has the variable's dims without
-        time. Returns after the file on disk holds this window."""
+        time; ``centre`` its time coordinate (default the mean of the bounds). Returns after the
+        file on disk holds this window."""
         tb = np.asarray(time_bounds, dtype=np.float64).reshape(-1)
         if tb.shape != (2,) or not np.all(np.isfinite(tb)) or not tb[1] > tb[0]:
             raise ValueError(f"time_bounds must be finite [start, end] with end > start, got {tb}")
@@ -379,6 +403,7 @@ class ProfileWriter:
                 raise ValueError(f"{name} must have shape {shape} for dims {dims}, got {a.shape}")
             arrays[name] = a
         self._bounds.append(tb.copy())
+        self._centres.append(float(tb.mean()) if centre is None else float(centre))
         for name, a in arrays.items():
             self._data[name].append(a)
         try:
@@ -386,6 +411,7 @@ class ProfileWriter:
         except BaseException:
             # keep memory equal to what is on disk
             self._bounds.pop()
+            self._centres.pop()
             for name in arrays:
                 self._data[name].pop()
             raise
@@ -399,15 +425,17 @@ class ProfileWriter:
             data[name] = (np.stack(rows) if rows else
                           np.zeros((0,) + _expected_shape(dims, sizes)))
         tb = np.stack(self._bounds) if self._bounds else np.zeros((0, 2))
-        return build_dataset(tb, data, attrs=self.attrs, **self.coords)
+        return build_dataset(tb, data, attrs=self.attrs, time=np.array(self._centres, float),
+                             **self.coords)
 
     def _write(self) -> None:
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
         write_dataset_atomic(self.to_dataset(), self.path)
 
     @classmethod
-    def resume(cls, path: str, n_windows: int,
-               attrs: Optional[Mapping[str, Any]] = None) -> "ProfileWriter":
+    def resume(cls, path: str, n_windows: int, attrs: Optional[Mapping[str, Any]] = None,
+               history: Optional[str] = None, fraction=None,
+               write: bool = True) -> "ProfileWriter":
         """Reopen a profiles file written by a killed run, keeping its first ``n_windows``
         windows (the number the checkpoint covers) and rewriting the file to match.
 
@@ -418,7 +446,12 @@ class ProfileWriter:
         ``git_revision`` is the revision of the latest invocation; a run resumed under another
         revision than the one that wrote the file also gets ``git_revision_history``, e.g.
         ``"a5eb62d... from window 0; 83be2d6... from window 240"``, so every window's code is
-        known."""
+        known.
+
+        ``history`` is appended as one line to the CF ``history`` attribute (every invocation
+        adds one, oldest first). ``fraction`` fills in the ``fraction`` coordinate of a file
+        written before it existed (the same scene, so the same numbers). ``write=False`` only
+        reads: the caller writes (``_write()``) once everything else has been restored."""
         path = os.fspath(path)
         with xr.open_dataset(path, engine="netcdf4") as src:
             ds = src.load()
@@ -435,17 +468,24 @@ class ProfileWriter:
             if was != now:
                 first = attrs_old.get("git_revision_history") or f"{was or 'unknown'} from window 0"
                 attrs["git_revision_history"] = f"{first}; {now} from window {n_windows}"
+        if history:
+            old = attrs_old.get("history")
+            attrs["history"] = f"{old}\n{history}" if old else history
+        if "fraction" in ds.coords:
+            fraction = ds["fraction"].values
         w = cls(path, y=ds["y"].values, y_bounds=ds["y_bounds"].values,
                 species=[str(s) for s in ds["species"].values], density=ds["density"].values,
                 mass=ds["mass"].values, diameter=ds["diameter"].values,
-                lag=ds["lag"].values if "lag" in ds.coords else None, attrs=attrs,
-                variables=list(ds.data_vars), _write=False)
+                lag=ds["lag"].values if "lag" in ds.coords else None, fraction=fraction,
+                attrs=attrs, variables=list(ds.data_vars), _write=False)
         tb = ds["time_bounds"].values
         for i in range(n_windows):
             w._bounds.append(np.array(tb[i], dtype=np.float64))
+            w._centres.append(float(ds["time"].values[i]))  # kept as written
             for name in w.variables:
                 w._data[name].append(np.array(ds[name].isel(time=i).values, dtype=np.float64))
-        w._write()
+        if write:
+            w._write()
         return w
 
 

@@ -8,6 +8,7 @@ e = exp(-gamma pi / (2 w)).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,3 +140,14 @@ def choose_dt(t, dt=None, steps_per_contact: float = 50.0) -> float:
             f"t_c={tc:.4g} (lightest pair), so dt must be <= t_c/{MIN_STEPS_PER_CONTACT:g} = "
             f"{limit:.4g} (default t_c/50 = {tc/50:.4g})")
     return float(dt)
+
+
+def whole_steps_dt(dt: float, interval: float) -> float:
+    """The largest time step <= ``dt`` that divides ``interval`` into a whole number of steps.
+
+    The runner samples every ``interval``; with a step that divides it, every sample, window and
+    MSD lag (validated to be multiples of the sample interval) is a whole number of steps, so
+    the Dataset's coordinates are the requested times exactly rather than the nearest step
+    (window = 10 stayed 9.982 at dt = t_c/20). Rounding down keeps dt <= t_c/N."""
+    n = math.ceil(interval / dt * (1.0 - 1e-12))
+    return interval / max(n, 1)

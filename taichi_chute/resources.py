@@ -13,7 +13,7 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from . import physics
-from .config import Config, ConfigError, default_dt, pair_tables
+from .config import Config, ConfigError, default_dt, pair_tables, run_dt
 
 #: particle-steps per second used for the cost *estimate*, measured by benchmarks/throughput.py
 #: on the study scene (10 000 particles, developed flow, f64, k_n 2e5) on 2-core VMs, one
@@ -163,7 +163,7 @@ def machine_memory() -> Dict[str, Optional[int]]:
 def estimate_cost(cfg: Config, threads: Optional[int] = None) -> Dict[str, Any]:
     """Steps and particle-steps per simulated time unit and a CPU-seconds *estimate* from
     PARTICLE_STEPS_PER_CORE_SECOND (wall time ~ cpu_seconds / cores on an idle machine)."""
-    dt = default_dt(cfg)
+    dt = run_dt(cfg)
     tm = cfg.time
     n = cfg.scene.n_particles
     per_time = n / dt
@@ -233,9 +233,11 @@ def resolve(cfg: Config) -> Dict[str, Any]:
     mem = estimate_memory(cfg)
     t = pair_tables(cfg)
     out = {
-        "dt": default_dt(cfg),
-        "steps_per_contact": (cfg.time.steps_per_contact if cfg.time.dt is None
-                              else physics.shortest_contact_time(t) / cfg.time.dt),
+        # the runner's step: t_c / steps_per_contact lowered so that it divides the sample
+        # interval (config.run_dt); steps_per_contact is then the effective t_c / dt
+        "dt": run_dt(cfg),
+        "dt_contact_rule": default_dt(cfg),
+        "steps_per_contact": physics.shortest_contact_time(t) / run_dt(cfg),
         "model": ct.model,
         "pairs": resolve_pairs(cfg),
         "friction": t.mu,

@@ -27,7 +27,8 @@ import numpy as np
 
 from . import io as tio
 from . import resources
-from .config import ConfigError, config_to_toml, load_config, read_toml
+from .config import (ConfigError, config_to_toml, describe_changes, load_config, read_toml,
+                     resume_changes, run_dt)
 from .progress import Progress
 from .steady import SteadyStateDetector
 
@@ -37,6 +38,50 @@ MAX_RELATIVE_OVERLAP = 0.1
 
 class GuardError(RuntimeError):
     """A run-time guard tripped; the message names the particle and the step."""
+
+
+class ResumeError(ConfigError):
+    """A ``--resume`` that cannot continue the recorded run (exit 2, nothing written)."""
+
+
+def _checkpoint_config(paths, meta):
+    """The config the checkpoint's run ran: stored in the checkpoint itself; a checkpoint
+    written before it carried one falls back to the Dataset's ``config`` attribute, then to
+    ``config.toml`` (both rewritten by every earlier resume, which checked nothing then)."""
+    from .config import config_from_toml
+
+    texts = [("the checkpoint", meta.get("config"))]
+    try:
+        import xarray as xr
+        with xr.open_dataset(paths.profiles, engine="netcdf4") as ds:
+            texts.append((paths.profiles, ds.attrs.get("config")))
+    except (OSError, ValueError):
+        pass
+    if os.path.exists(paths.config):
+        with open(paths.config, encoding="utf-8") as fh:
+            texts.append((paths.config, fh.read()))
+    for where, text in texts:
+        if text:
+            try:
+                return config_from_toml(text)
+            except ConfigError as exc:
+                raise ResumeError(paths.checkpoint, f"the run's recorded config ({where}) does "
+                                  f"not load ({exc}); nothing was written") from None
+    raise ResumeError(paths.checkpoint, "no recorded config to check the resume against; "
+                      "nothing was written")
+
+
+def read_resume(paths, cfg) -> dict:
+    """Read the checkpoint and check ``cfg`` against the config it ran (config.resume_changes);
+    raises ConfigError (exit 2) naming a key a resume may not change. Writes nothing."""
+    try:
+        arrays, meta = tio.read_checkpoint(paths.checkpoint)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ResumeError(paths.checkpoint, f"unreadable ({exc}); nothing was written") from None
+    ran = _checkpoint_config(paths, meta)
+    changes = resume_changes(ran, cfg)
+    return {"arrays": arrays, "meta": meta, "changes": changes,
+            "dt": float(meta["simulation"]["dt"])}
 
 
 def _parse(argv):
@@ -100,23 +145,36 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
     resources.preflight(cfg)
     out = cfg.output.directory
     paths = tio.run_paths(out)
-    os.makedirs(out, exist_ok=True)
-    tio.write_text_atomic(paths.config, config_to_toml(cfg))
+    # a resume reads and checks everything before it writes anything: a refused or failed
+    # resume leaves every file of the run as it was, and the run still resumable
+    resuming = None
+    if resume and os.path.exists(paths.checkpoint):
+        resuming = read_resume(paths, cfg)
+    else:
+        os.makedirs(out, exist_ok=True)
+        tio.write_text_atomic(paths.config, config_to_toml(cfg))
     wall0 = _time.perf_counter()
 
-    sim = Simulation(cfg)
+    # the checkpoint's own step when resuming: a run started under an older time-step rule
+    # continues with the dt its windows were computed with
+    dt_run = resuming["dt"] if resuming else run_dt(cfg)
+    sim = Simulation(cfg, dt=dt_run)
     dt = sim.dt
     tc = cfg.time
     smp = cfg.sampling
     sample_steps = max(1, int(round(smp.sample_interval / dt)))
     samples_per_window = max(1, int(round(smp.window / smp.sample_interval)))
+    window_steps = samples_per_window * sample_steps
     n_windows = int(math.floor(tc.duration / smp.window + 1e-9))
     settle_steps = sim.steps_for(tc.settle_time)
     tilt_steps = sim.steps_for(tc.tilt_time)
     checkpoint_steps = max(1, sim.steps_for(cfg.output.checkpoint_interval))
-    flow_steps = n_windows * samples_per_window * sample_steps
+    flow_steps = n_windows * window_steps
     total_steps = settle_steps + tilt_steps + flow_steps
     lag_samples = [max(1, int(round(l / smp.sample_interval))) for l in smp.msd_lags]
+    # whole steps per sample (config.run_dt): the coordinates are the requested times exactly;
+    # a run resumed from a checkpoint of the older rule keeps its step-rounded times
+    exact = abs(sample_steps * dt - smp.sample_interval) <= 1e-9 * smp.sample_interval
     reducer = StripReducer(sim.engine, n_strips_for(cfg), smp.strip_width, smp.fields,
                            lag_samples)
     K = reducer.n_strips
@@ -130,34 +188,65 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
                  "each pair once, pair buffer" if e.newton else "full list")
     attrs.update({"step_loop": step_loop,
                   "n_particles": sim.n_particles, "n_base_particles": sim.engine.n_base,
-                  "sample_interval": sample_steps * dt, "window": samples_per_window *
-                  sample_steps * dt, "contact_time_min": float(
+                  "sample_interval": smp.sample_interval if exact else sample_steps * dt,
+                  "window": smp.window if exact else window_steps * dt,
+                  # the exact bounds: window k spans steps flow_start_step + [k, k+1] *
+                  # window_steps, i.e. t = steps * dt from the tilt
+                  "sample_steps": sample_steps, "window_steps": window_steps,
+                  "flow_start_step": settle_steps + tilt_steps,
+                  "time_coordinates": (
+                      "exact: the requested sample interval, window and lags, each a whole "
+                      "number of steps" if exact else
+                      "step-rounded: window and lags are whole numbers of steps of dt (a run "
+                      "begun before the time step divided the sample interval)"),
+                  "contact_time_min": float(
                       __import__("taichi_chute.physics", fromlist=["x"]).shortest_contact_time(
                           sim.tables))})
-    coords = dict(y=yb.mean(1), y_bounds=yb, species=sim.species_names,
+    if reducer.want_msd:
+        attrs["lag_steps"] = [n * sample_steps for n in lag_samples]
+    counts = np.bincount(np.asarray(sim.state()["species"], int),
+                         minlength=len(sim.species_names))
+    fraction = counts / counts.sum()
+    coords = dict(y=yb.mean(1), y_bounds=yb, species=sim.species_names, fraction=fraction,
                   density=[s.density / min(q.density for q in cfg.scene.species)
                            for s in cfg.scene.species],
                   mass=sim.tables.mass, diameter=sim.tables.diameter,
-                  lag=(np.array(lag_samples) * sample_steps * dt) if reducer.want_msd else None)
+                  lag=((np.array(smp.msd_lags, float) if exact else
+                        np.array(lag_samples) * sample_steps * dt)
+                       if reducer.want_msd else None))
     variables = tio.variables_for_fields(smp.fields)
     if not reducer.want_msd:
         variables = [v for v in variables if v != "msd_y"]
 
+    backend = dict(arch=sim.settings["actual_arch"], precision=cfg.engine.precision,
+                   threads=sim.settings["threads_used"])
     windows_done = 0
     fractions = [s.fraction for s in cfg.scene.species]
     steady = SteadyStateDetector(fractions=fractions)
     resumed = False
     wall_before = 0.0  # wall time of earlier invocations that produced the restored state
-    if resume and os.path.exists(paths.checkpoint):
-        arrays, meta = tio.read_checkpoint(paths.checkpoint)
-        sim.restore(arrays, meta["simulation"])
-        reducer.load(arrays, meta["reducer"])
-        windows_done = int(meta["windows_done"])
-        steady = SteadyStateDetector.from_dict(meta["steady"], fractions=fractions)
+    if resuming is not None:
+        arrays, meta = resuming["arrays"], resuming["meta"]
+        try:
+            sim.restore(arrays, meta["simulation"])
+            reducer.load(arrays, meta["reducer"])
+            windows_done = int(meta["windows_done"])
+            steady = SteadyStateDetector.from_dict(meta["steady"], fractions=fractions)
+            what = (f"resumed at window {windows_done} (step {sim.step_count}, flow time "
+                    f"{sim.flow_time:.6g}); {describe_changes(resuming['changes'])}")
+            writer = tio.ProfileWriter.resume(
+                paths.profiles, windows_done, attrs=attrs, fraction=fraction, write=False,
+                history=tio.history_line(what, **backend))
+        except (KeyError, ValueError, OSError) as exc:
+            raise ResumeError(paths.checkpoint, f"cannot resume from it ({exc}); nothing was "
+                              "written") from None
         wall_before = float(meta.get("wall_time", 0.0))
-        writer = tio.ProfileWriter.resume(paths.profiles, windows_done, attrs=attrs)
+        # the restore succeeded: only now does anything of the run change on disk
+        writer._write()
+        tio.write_text_atomic(paths.config, config_to_toml(cfg))
         resumed = True
     else:
+        attrs["history"] = tio.history_line("created", **backend)
         writer = tio.ProfileWriter(paths.profiles, attrs=attrs, variables=variables, **coords)
     time_at_start = sim.time
 
@@ -197,7 +286,7 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         arrays.update(rarr)
         tio.write_checkpoint(paths.checkpoint, arrays, {
             "simulation": smeta, "reducer": rmeta, "windows_done": windows_done,
-            "steady": steady.to_dict(),
+            "steady": steady.to_dict(), "config": config_to_toml(cfg),
             "wall_time": wall_before + _time.perf_counter() - wall0})
         last_ck = sim.step_count
         write_running()
@@ -229,9 +318,14 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
         reducer.sample()
         if reducer.n_samples >= samples_per_window:
             data = reducer.window(cfg.scene.box_x * cfg.scene.box_z)
-            t1 = sim.flow_time
-            t0 = t1 - samples_per_window * sample_steps * dt
-            writer.append([t0, t1], {k: data[k] for k in writer.variables})
+            if exact:
+                t0, t1 = _times(windows_done, smp.window), _times(windows_done + 1, smp.window)
+                centre = _times(2 * windows_done + 1, smp.window / 2)
+            else:
+                t1 = sim.flow_time
+                t0 = t1 - window_steps * dt
+                centre = None
+            writer.append([t0, t1], {k: data[k] for k in writer.variables}, centre=centre)
             windows_done += 1
             ke = 0.0
             if "kinetic_energy_translational" in data:
@@ -277,6 +371,30 @@ def run(cfg, *, resume: bool = False, quiet: bool = False, stop_at_steady: bool 
     if not quiet:
         _next_steps(cfg, summary, log)
     return summary
+
+
+def effective_sampling(cfg, dt: float) -> dict:
+    """What the run's coordinates will be at step ``dt``: the sample interval, window and MSD
+    lags as whole numbers of steps, and whether they equal the requested values."""
+    smp = cfg.sampling
+    n = max(1, int(round(smp.sample_interval / dt)))
+    exact = abs(n * dt - smp.sample_interval) <= 1e-9 * smp.sample_interval
+    per_window = max(1, int(round(smp.window / smp.sample_interval)))
+    lags = [max(1, int(round(l / smp.sample_interval))) * n for l in smp.msd_lags]
+    return {"dt": dt, "exact": exact, "sample_steps": n,
+            "sample_interval": smp.sample_interval if exact else n * dt,
+            "window_steps": per_window * n,
+            "window": smp.window if exact else per_window * n * dt,
+            "lag_steps": lags if "msd" in smp.fields else [],
+            "msd_lags": (list(smp.msd_lags) if exact else [k * dt for k in lags])
+            if "msd" in smp.fields else []}
+
+
+def _times(k: int, interval: float) -> float:
+    """k intervals as the float nearest the decimal product (10 x 0.3 = 3.0, not
+    3.0000000000000004), so that ds.sel(time=...) takes the numbers one typed."""
+    from decimal import Decimal
+    return float(Decimal(repr(float(interval))) * int(k))
 
 
 def _where_it_stands(steady) -> str:
@@ -353,6 +471,15 @@ def main(argv=None, *, on_sample=None) -> int:
             # bigger machine than this one
             resources.check_output_directory(cfg)
             report = resources.resolve(cfg)
+            dt = run_dt(cfg)
+            paths = tio.run_paths(cfg.output.directory)
+            if args.resume and os.path.exists(paths.checkpoint):
+                # the same check as the resume itself: a refused change is exit 2 here too
+                r = read_resume(paths, cfg)
+                dt = r["dt"]
+                report["resume"] = {"changes": describe_changes(r["changes"]),
+                                    "dt_from_checkpoint": dt}
+            report["sampling"] = effective_sampling(cfg, dt)
             if report["fits_machine_memory"] is False:
                 print(f"warning: {resources.memory_message(cfg)}; a run here would be refused",
                       file=sys.stderr)
@@ -373,6 +500,10 @@ def main(argv=None, *, on_sample=None) -> int:
     try:
         run(cfg, resume=args.resume, quiet=cfg.output.quiet, stop_at_steady=args.stop_at_steady,
             on_sample=on_sample, plot=not args.no_plot)
+    except ConfigError as e:
+        # a refused or unreadable resume: checked before anything was written
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     except GuardError as e:
         print(f"error: run stopped by a guard: {e}; last good checkpoint kept in {out}",
               file=sys.stderr)

@@ -27,7 +27,7 @@ class Simulation:
     """One chute simulation (one per process: Taichi's init is per process)."""
 
     def __init__(self, config: Config | None = None, scene_arrays=None,
-                 track_energy: bool = False):
+                 track_energy: bool = False, dt: float | None = None):
         # the same checks as a config file gets (ConfigError naming the key), before any compute;
         # validate returns a copy, so later edits to ``config`` do not reach this simulation
         self.config = validate(config if config is not None else Config())
@@ -35,7 +35,10 @@ class Simulation:
         sc = cfg.scene
         self.species_names = [s.name for s in sc.species]
         self.tables = pair_tables(cfg)  # the same tables the config was validated with
-        self.dt = physics.choose_dt(self.tables, cfg.time.dt, cfg.time.steps_per_contact)
+        # ``dt``: the batch runner's step (config.run_dt, or a checkpoint's own when resuming);
+        # it still has to pass the same stability check as time.dt
+        self.dt = physics.choose_dt(self.tables, cfg.time.dt if dt is None else dt,
+                                    cfg.time.steps_per_contact)
         self.settings = _ti.init(cfg.engine.arch, cfg.engine.precision, cfg.engine.threads)
         from .engine import Engine  # compiles nothing yet, but needs taichi initialised
 

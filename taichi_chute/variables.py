@@ -16,6 +16,7 @@ COORDINATES: Dict[str, Tuple[Tuple[str, ...], str, str]] = {
     "y": (("y",), "d", "height of the strip centre above the base"),
     "y_bounds": (("y", "bnds"), "d", "lower and upper edge of the strip"),
     "species": (("species",), "1", "species name"),
+    "fraction": (("species",), "1", "number fraction of the species among the flowing particles"),
     "density": (("species",), "rho_lightest", "particle density relative to the lightest species"),
     "mass": (("species",), "m_lightest", "particle mass"),
     "diameter": (("species",), "d", "particle diameter"),

@@ -97,7 +97,13 @@ def test_dry_run_shows_a_softening_keeps_every_restitution(tmp_path):
         assert b["k_n"] == pytest.approx(a["k_n"] / 10)
         assert b["restitution"] == pytest.approx(a["restitution"], rel=1e-12)
         assert b["contact_time"] == pytest.approx(a["contact_time"] * math.sqrt(10), rel=1e-12)
-    assert soft["dt"] == pytest.approx(stiff["dt"] * math.sqrt(10), rel=1e-12)
+    # t_c/N follows the softening; the run's step is that lowered to divide the sample interval
+    assert soft["dt_contact_rule"] == pytest.approx(stiff["dt_contact_rule"] * math.sqrt(10),
+                                                    rel=1e-12)
+    for rep in (stiff, soft):
+        n = math.ceil(0.1 / rep["dt_contact_rule"])
+        assert rep["dt"] == pytest.approx(0.1 / n, rel=1e-15) and rep["dt"] <= rep["dt_contact_rule"]
+        assert rep["sampling"]["sample_steps"] == n
 
 
 def test_too_many_particles_is_refused_before_anything_is_written(tmp_path):

@@ -53,6 +53,17 @@ def default_dt(cfg: Config) -> float:
     return min_contact_time(cfg) / cfg.time.steps_per_contact
 
 
+def run_dt(cfg: Config) -> float:
+    """The time step of a run of ``cfg`` (the batch runner's): ``time.dt`` as given (validated to
+    divide ``sampling.sample_interval``), else t_c / steps_per_contact lowered to the nearest
+    step that divides the sample interval (physics.whole_steps_dt)."""
+    from .. import physics
+
+    if cfg.time.dt is not None:
+        return cfg.time.dt
+    return physics.whole_steps_dt(default_dt(cfg), cfg.sampling.sample_interval)
+
+
 # ---- semantic checks ------------------------------------------------------------------------
 
 def _fmt(v) -> str:
@@ -216,6 +227,13 @@ def _check(cfg: Config) -> None:
         raise ConfigError("sampling.sample_interval",
                           f"{_fmt(sa.sample_interval)} is shorter than one time step; allowed: "
                           f"sample_interval >= dt = {dt:.4g}")
+    if tm.dt is not None and not _is_multiple(sa.sample_interval, tm.dt):
+        raise ConfigError("time.dt",
+                          f"{_fmt(tm.dt)} does not divide sampling.sample_interval = "
+                          f"{_fmt(sa.sample_interval)} into whole steps ({sa.sample_interval / tm.dt:.6g}"
+                          f"); allowed: sample_interval / n for a whole n, e.g. "
+                          f"{sa.sample_interval / math.ceil(sa.sample_interval / tm.dt):.6g}, "
+                          "or no time.dt (t_c/steps_per_contact, rounded down to one)")
     if sa.window < sa.sample_interval or not _is_multiple(sa.window, sa.sample_interval):
         raise ConfigError("sampling.window",
                           f"{_fmt(sa.window)}; allowed: a whole multiple (>= 1) of "
