@@ -55,11 +55,14 @@ def test_value_outside_two_spreads_differs_with_x_and_y():
     assert marks.mark(1.0, None, 0.1) is None
 
 
-def test_spread_is_replicate_std_from_two_replicates_else_fit_error():
-    s, src = marks.spread_of(0.5, [1.0, 1.2])
+def test_spread_is_replicate_std_never_below_the_fit_error():
+    s, src = marks.spread_of(0.05, [1.0, 1.2])
     assert s == pytest.approx(np.std([1.0, 1.2], ddof=1)) and src == "replicate std (n = 2)"
-    s, src = marks.spread_of(0.5, [1.0, 1.2, 0.8])
+    s, src = marks.spread_of(0.05, [1.0, 1.2, 0.8])
     assert s == pytest.approx(0.2) and src == "replicate std (n = 3)"
+    # seeds that happen to agree closely do not shrink the spread below the fit's own error
+    s, src = marks.spread_of(0.5, [1.0, 1.2])
+    assert s == 0.5 and src.startswith("standard error (above the replicate std")
     assert marks.spread_of(0.05, [1.0]) == (0.05, "standard error")
     assert marks.spread_of(float("nan"), []) == (None, "none")
     # the same value is reproduced with the wide replicate spread, differs with the fit error
@@ -67,6 +70,105 @@ def test_spread_is_replicate_std_from_two_replicates_else_fit_error():
     s_fit, _ = marks.spread_of(0.001, [1.0])
     assert marks.mark(1.2, 1.0, s_rep)["mark"] == "reproduced"
     assert marks.mark(1.2, 1.0, s_fit)["mark"] == "differs"
+
+
+@pytest.mark.parametrize("table, column, printed, half", [
+    ("timescale", "tau", "1157", 0.5),               # Table 1: whole time units
+    ("segregation_length", "S_D_heavy", "0.020", 5e-4),  # Table 2: three decimals, "0.020"
+    ("quadratic", "A_HL", "-0.004", 5e-4),          # Tables 3, 4
+    ("diffusivity", "D_avg", "0.0121", 5e-5),       # Table S1: four decimals
+    ("rmsd", "quadratic", "0.10", 5e-3),            # section 5: "0.10" is 0.095..0.105
+    ("rmsd", "quadratic_own", "0.02", 5e-3),
+])
+def test_the_published_values_rounding_is_half_its_last_printed_digit(table, column, printed,
+                                                                      half):
+    assert marks.rounding_spread(table, column) == pytest.approx(half, rel=1e-12)
+    # the width is the printed digit's, not the float's: "0.020" prints three decimals
+    decimals = len(printed.split(".")[1]) if "." in printed else 0
+    assert marks.rounding_spread(table, column) == pytest.approx(0.5 * 10.0 ** -decimals)
+    assert marks.rounding_spread("timescale", "no such column") is None
+
+
+def test_the_rule_combines_both_spreads_in_quadrature():
+    # 0.06 printed (0.055..0.065), ours 0.07 +- 0.002: 2 sqrt(0.002^2 + 0.005^2) = 0.01077
+    m = marks.mark(0.07, 0.06, 0.002, published_spread=0.005)
+    assert m["mark"] == "reproduced"
+    assert m["sigma"] == pytest.approx(math.hypot(0.002, 0.005))
+    # the one-sided rule (2 x 0.002 = 0.004) would have called it a difference
+    assert marks.mark(0.07, 0.06, 0.002)["mark"] == "differs"
+    # just beyond the combined width: differs, Y = 100 sigma/|published|
+    m = marks.mark(0.0708, 0.06, 0.002, published_spread=0.005)
+    assert m["mark"] == "differs"
+    assert m["y_pct"] == pytest.approx(100 * math.hypot(0.002, 0.005) / 0.06)
+    assert m["text"] == "differs by +18 % (spread 9.0 %)"
+
+
+def test_the_published_spread_is_rounding_or_our_relative_seed_noise():
+    # D_avg 0.0121 printed; ours 0.0158 with a seed spread 0.0004 (2.5 %): the study's own seed
+    # noise 0.0004/0.0158 x 0.0121 = 0.000306 beats its rounding 0.00005
+    s, src = marks.published_spread(0.0158, 0.0121, 0.0004, 5e-5)
+    assert src == "seed noise" and s == pytest.approx(0.0004 / 0.0158 * 0.0121)
+    # without a seed spread only the rounding is known
+    assert marks.published_spread(0.0158, 0.0121, None, 5e-5) == (5e-5, "rounding")
+    # a seed noise below the rounding leaves the rounding
+    assert marks.published_spread(1376.0, 1197.0, 0.1, 0.5) == (0.5, "rounding")
+    # relative to the larger magnitude: ours near zero does not inflate the study's noise
+    s, _ = marks.published_spread(0.0007, -0.004, 0.0015, 5e-4)
+    assert s == pytest.approx(0.0015)
+
+
+def test_opposite_signs_near_zero_differ():
+    """A_HL at 29 degrees: ours +0.0007, the study -0.004. With ours +- 0.0015 the old rule's
+    2 x 0.0015 = 0.003 and the two-sided 2 sqrt(0.0015^2 + 0.0015^2) = 0.00424 both fall
+    short of the 0.0047 gap; a spread relative to our near-zero value (0.0015/0.0007 = 214 %)
+    would have given the study a noise of 0.0086 and passed the opposite sign."""
+    s_pub, _ = marks.published_spread(0.0007, -0.004, 0.0015, marks.rounding_spread(
+        "quadratic", "A_HL"))
+    m = marks.mark(0.0007, -0.004, 0.0015, published_spread=s_pub)
+    assert m["mark"] == "differs"
+    assert 2 * m["sigma"] == pytest.approx(2 * math.hypot(0.0015, 0.0015))
+    assert abs(0.0007 + 0.004) > 2 * m["sigma"]
+    naive = 0.0015 / 0.0007 * 0.004
+    assert abs(0.0007 + 0.004) <= 2 * math.hypot(0.0015, naive)
+
+
+def test_inputs_and_derived_values_are_shown_not_counted():
+    assert not marks.is_counted("diffusivity", {}, "b")
+    assert not marks.is_counted("c_d", {}, "c_d")
+    assert not marks.is_counted("timescale", {"species": "mixture"}, "tau")
+    assert not marks.is_counted("segregation_length", {}, "S_D_mean")
+    assert marks.is_counted("timescale", {"species": "light"}, "tau")
+    assert marks.is_counted("diffusivity", {}, "D_avg")
+    assert marks.is_counted("segregation_length", {}, "S_D_heavy")
+    m = marks.mark(0.030, 0.041, 0.001, counted=False)
+    assert m["counted"] is False and m["text"].endswith("[not counted]")
+
+
+def test_differs_explained_only_where_the_switch_reproduces_under_the_same_rule():
+    T = Table("diffusivity", "D", [("group", "group"), ("D_avg", "D_avg"),
+                                   ("D_published", "study"), ("D_mark", "mark"),
+                                   ("b", "b"), ("b_published", "b study"), ("b_mark", "b mark"),
+                                   ("D_avg_short", "short"), ("D_short_mark", "short mark"),
+                                   ("b_short", "b short"), ("b_short_mark", "b short mark"),
+                                   ("notes", "notes")])
+    cell = lambda v, se: {"value": v, "stderr": se}
+    T.rows = [
+        # 30 % high, the short lags within 1 %: explained
+        {"group": "a", "D_avg": cell(0.0147, 1e-4), "D_published": 0.0113,
+         "D_avg_short": cell(0.0114, 1e-4)},
+        # 30 % high, the short lags 15 % high: differs, not explained
+        {"group": "b", "D_avg": cell(0.0147, 1e-4), "D_published": 0.0113,
+         "D_avg_short": cell(0.0130, 1e-4)},
+        # reproduced already: stays reproduced
+        {"group": "c", "D_avg": cell(0.0114, 1e-4), "D_published": 0.0113,
+         "D_avg_short": cell(0.0100, 1e-4)}]
+    marks.apply_marks({"diffusivity": T}, lambda key, row: None, {})
+    a, b, c = (r["D_mark"] for r in T.rows)
+    assert a["mark"] == "differs, explained" and "explained by D_avg from the MSD" in a["text"]
+    assert b["mark"] == "differs" and "explained" not in b["text"]
+    assert c["mark"] == "reproduced"
+    # s_pub of a cell without replicates is the rounding of the printed 0.0113
+    assert a["published_spread"] == pytest.approx(5e-5) and a["published_source"] == "rounding"
 
 
 def test_depth_flag_only_beyond_20_percent_of_the_study_depth():
@@ -281,20 +383,28 @@ def test_coverage_of_a_table_with_cases_missing():
     cover = {c["item"]: c for c in marks.coverage(tables, groups, [])}
     t1 = cover["Table 1"]
     assert (t1["cases_run"], t1["cases"]) == (2, 3)
-    assert t1["status"] == "partial (2 of 3 cases run); 1 of 2 compared values reproduced"
-    assert t1["marks"] == {"reproduced": 1, "differs": 1, "not run": 1, "not measured": 0}
+    assert t1["status"] == "partial (2 of 3 cases run); 1 of 2 independent values reproduced"
+    assert t1["marks"] == {"reproduced": 1, "differs, explained": 0, "differs": 1,
+                           "not run": 1, "not measured": 0, "not counted": 0}
     # every case run: the status is the marks' verdict
     groups.append(_group(3, 0.8))
     t1 = {c["item"]: c for c in marks.coverage(tables, groups, [])}["Table 1"]
-    assert t1["status"] == "differs (1 of 2 compared values differ)"
+    assert t1["status"] == ("differs: of 2 independent values 1 reproduced, 0 differ "
+                            "explained, 1 differ")
+    # a derived value (the mixture tau) is shown, not counted
+    tables["timescale"].rows.append({"species": "mixture", "tau_mark": marks.mark(
+        500.0, 1000.0, 10.0, counted=False)})
+    t1 = {c["item"]: c for c in marks.coverage(tables, groups, [])}["Table 1"]
+    assert t1["marks"]["differs"] == 1 and t1["marks"]["not counted"] == 1
+    assert t1["status"].endswith("(1 more shown, not counted)")
     tables["timescale"].rows = tables["timescale"].rows[:1]
     t1 = {c["item"]: c for c in marks.coverage(tables, groups, [])}["Table 1"]
-    assert t1["status"] == "reproduced"
+    assert t1["status"] == "reproduced (1 independent values)"
     # no case of Table 4 (rho = 1.5 per composition) but f_L = 0.5; none of Fig. 8
     cover = {c["item"]: c for c in marks.coverage(tables, groups, [])}
     assert cover["Table 4"]["status"].startswith("partial (1 of 5 cases run)")
     assert cover["Fig. 8"]["status"] == "not run"
-    assert len(cover) == 5 + 14  # Tables 1-4, S1; Figs. 2-14, S1
+    assert len(cover) == 5 + 14 + 1  # Tables 1-4, S1; Figs. 2-14, S1; section 5's RMSDs
     # a figure the report drew from one of its cases (Fig. 2: centres of mass, rho = 3 at
     # f_L = 0.2, 0.5, 0.8, all three run); a drawing of another content does not count
     drawn = [("com_rho3_fL0.2", [(3.0, 0.2, 25.0, "mixed")])]
@@ -348,8 +458,8 @@ def test_report_marks_use_the_replicate_spread_and_the_depth_flag(replicated, tm
     root, out, doc = replicated
     two = _row(doc, "rho=3 f_L=0.5 theta=25 mixed")
     one = _row(doc, "rho=3 f_L=0.2 theta=25 mixed")
-    assert two["tau_mark"]["spread_source"] == "replicate std (n = 2)"
-    assert one["tau_mark"]["spread_source"] == "standard error"
+    assert "replicate std (n = 2)" in two["tau_mark"]["spread_source"]
+    assert one["tau_mark"]["spread_source"].startswith("standard error")
     assert one["tau_mark"]["spread"] == pytest.approx(one["tau"]["stderr"])
     # the replicate spread is the std of each replicate's own report
     taus = []
@@ -360,7 +470,9 @@ def test_report_marks_use_the_replicate_spread_and_the_depth_flag(replicated, tm
         d = report.build_report(str(sub), str(tmp_path / f"out{seed}"))
         taus.append(_row(d, "rho=3 f_L=0.5 theta=25 mixed")["tau"]["value"])
     assert taus[0] != taus[1]
-    assert two["tau_mark"]["spread"] == pytest.approx(np.std(taus, ddof=1), rel=1e-9)
+    # never below the averaged group's own fit error
+    assert two["tau_mark"]["spread"] == pytest.approx(
+        max(np.std(taus, ddof=1), two["tau"]["stderr"]), rel=1e-9)
     # synthetic tau = 270 against the study's 858: differs, X as defined, flagged (H = 12 d)
     m = two["tau_mark"]
     assert m["mark"] == "differs" and m["published"] == pytest.approx(857.5)

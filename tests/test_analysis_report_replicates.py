@@ -1,5 +1,8 @@
 """Replicate groups: their steady windows, the drag c seed by seed, the RMSD's seed-to-seed noise."""
+import math
+
 import numpy as np
+import pytest
 
 from analysis import calibration, synthetic
 from analysis.report.rendering import drag_spread
@@ -161,11 +164,13 @@ def test_a_single_runs_rmsd_mark_borrows_the_seed_spread_of_its_angle():
     assert noise[25.0]["quadratic"][1].startswith("borrowed") and "(n = 3)" in \
         noise[25.0]["quadratic"][1]
     sd = float(np.std(quad25, ddof=1))
-    rows = [{"group": "near theta=25 mixed", "quadratic": {"value": 0.06 + 1.5 * sd},
+    # the study's "0.06" is 0.055..0.065: its rounding 0.005 enters beside our seed spread
+    both = math.hypot(sd, 0.005)
+    rows = [{"group": "near theta=25 mixed", "quadratic": {"value": 0.06 + 1.9 * both},
              "quadratic_published": 0.06},
-            {"group": "far theta=25 mixed", "quadratic": {"value": 0.06 + 3 * sd},
+            {"group": "far theta=25 mixed", "quadratic": {"value": 0.06 + 2.1 * both},
              "quadratic_published": 0.06},
-            {"group": "steep theta=29 mixed", "quadratic": {"value": 0.06 + 1.5 * sd},
+            {"group": "steep theta=29 mixed", "quadratic": {"value": 0.06 + 2.1 * 0.005},
              "quadratic_published": 0.06}]
     T = Table("rmsd", "", [], rows=rows)
     theta = {"near theta=25 mixed": 25.0, "far theta=25 mixed": 25.0,
@@ -174,8 +179,10 @@ def test_a_single_runs_rmsd_mark_borrows_the_seed_spread_of_its_angle():
     near, far, steep = (r["quadratic_mark"] for r in rows)
     assert near["mark"] == "reproduced" and near["spread_source"].startswith("borrowed")
     assert far["mark"] == "differs" and far["text"].endswith(", borrowed)")
-    # no replicate group at 29 degrees: nothing to borrow, equal only
-    assert steep["mark"] == "differs" and "spread unknown" in steep["text"]
+    np.testing.assert_allclose(far["sigma"], both)
+    # no replicate group at 29 degrees: nothing to borrow, the printed value's rounding alone
+    assert steep["mark"] == "differs" and steep["spread"] is None
+    assert steep["published_source"] == "rounding" and steep["sigma"] == pytest.approx(0.005)
 
 
 def test_a_single_runs_tau_and_d_marks_borrow_the_replicates_relative_spread():
@@ -220,7 +227,7 @@ def test_a_single_runs_tau_and_d_marks_borrow_the_replicates_relative_spread():
     assert near["mark"] == "reproduced" and near["spread_source"].startswith("borrowed")
     assert "tau (light) of rep theta=25 mixed" in near["spread_source"]
     # a standard error larger than the borrowed spread stays
-    assert own["spread"] == 400.0 and own["spread_source"] == "standard error"
+    assert own["spread"] == 400.0 and own["spread_source"].startswith("standard error")
     # nothing to borrow at 29 degrees: the fit's standard error, so 1.5 borrowed spreads differ
     assert steep["mark"] == "differs" and steep["spread_source"] == "standard error"
     # the replicate group's own seeds
@@ -229,3 +236,39 @@ def test_a_single_runs_tau_and_d_marks_borrow_the_replicates_relative_spread():
     d_mark = d_rows[0]["D_mark"]
     np.testing.assert_allclose(d_mark["spread"], 0.02 * rel_d)
     assert d_mark["mark"] == "reproduced"  # 0.001 off, 2 x 0.02 x 0.067 = 0.0027 allowed
+
+
+def test_a_pooled_s_d_borrows_its_familys_seed_spread_over_the_square_root_of_the_pool():
+    """A pooled S_D or A, B has no replicate of its own (the replicate analyses pool other sets
+    of compositions): it takes the absolute seed spread of the family's replicated composition,
+    divided by sqrt(n) for the n independent runs pooled; another family lends nothing."""
+    from analysis.report import marks
+    from analysis.report.rendering import family_level_noise
+    from analysis.report.tables import Table
+
+    fam = "rho=3 theta=25 mixed"
+    heavy = [-0.019, -0.021, -0.023]  # signed as the analysis gives them; |S_D| is compared
+    replicates = {("segregation_length", (fam, "f_L=0.5", "1.0"), "S_D_heavy"): heavy,
+                  ("segregation_length", ("rho=5 theta=25 mixed", "f_L=0.5", "1.0"),
+                   "S_D_heavy"): [-0.01, -0.05]}
+    borrowed = family_level_noise(replicates)
+    sd = float(np.std(np.abs(heavy), ddof=1))
+    pooled = {"family": fam, "scope": "pooled 0.2,0.4,0.5,0.6,0.8", "t_f": 1.0}
+    got, src = borrowed("segregation_length", pooled, "S_D_heavy")
+    np.testing.assert_allclose(got, sd / math.sqrt(5))
+    assert src.startswith("borrowed") and "sqrt(5)" in src
+    single = {"family": fam, "scope": "f_L=0.2", "t_f": 1.0}
+    np.testing.assert_allclose(borrowed("segregation_length", single, "S_D_heavy")[0], sd)
+    assert borrowed("segregation_length", {**pooled, "t_f": 2.0}, "S_D_heavy") is None
+    assert borrowed("segregation_length", {**pooled, "family": "rho=2 theta=25 mixed"},
+                    "S_D_heavy") is None
+    # in a mark: the borrowed spread beats the smaller fit error, and sets the study's noise
+    rows = [{**pooled, "S_D_heavy": {"value": -0.0208, "stderr": 1e-4}, "pub_heavy": 0.031}]
+    T = Table("segregation_length", "", [], rows=rows)
+    marks.apply_marks({"segregation_length": T}, lambda key, row: None, replicates,
+                      lambda key, row, col: borrowed(key, row, col))
+    m = rows[0]["mark_heavy"]
+    np.testing.assert_allclose(m["spread"], sd / math.sqrt(5))
+    np.testing.assert_allclose(m["published_spread"],
+                               max(5e-4, sd / math.sqrt(5) / 0.031 * 0.031))
+    assert m["mark"] == "differs"

@@ -739,6 +739,22 @@ def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
 
 
 
+def _own_quadratic_parameter(g: Group, quad: Dict, opts: Options):
+    """Quadratic coefficients (species order) fitted on g's own steady data alone, the study's
+    "parameters corresponding to the mixture composition" (Fig. 14b, Fig. 10c): in sample by
+    construction. (None, reason) when g has no steady sample in its family's fit."""
+    pooled = _widest_per_family(quad).get(g.family)
+    own = (pooled or {}).get("per_group", {}).get(g.slug)
+    if own is None:
+        return None, "no steady sample of its own in the quadratic fits"
+    try:
+        q = _fit_quad([own], g.light, g.heavy, opts.bin_width, "per-species")
+    except Exception as e:  # noqa: BLE001
+        return None, f"own-composition fit failed ({_reason(e)})"
+    coef_by = {g.light: (q["A_LH"], q["B_LH"]), g.heavy: (q["A_HL"], q["B_HL"])}
+    return [v for s in g.species for v in coef_by[s]], None
+
+
 def _pair_quadratic_parameters(g: Group, quad: Dict, mode: str = "per-species"):
     """A_ij, B_ij (N x N) of an N-species group from the binary fits of each pair's density
     ratio (the study's way for its ternary mixtures: 'A_ij and B_ij for the specific
@@ -1011,4 +1027,24 @@ def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
                 res["sample"][m] = label
             except Exception as e:  # noqa: BLE001
                 res["reason"][m] = _reason(e)
+        # Kept apart from the three models (no profile drawn, no claim about models): the
+        # study's second RMSD, quadratic with the composition's own parameters
+        if g.binary and float(g.ratio) != 1.0 and g.arrangement == "mixed":
+            coeffs, why = _own_quadratic_parameter(g, quad, opts)
+            res["rmsd_own"] = {}
+            if coeffs is None:
+                res["reason_own"] = why
+                continue
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    p = continuum.quadratic_profile(**kw, coefficients=coeffs)
+                    r = compare.rmsd(p, st["window"], height=H)
+                    seeds = [compare.rmsd(p, w, height=H) for w in st.get("seed_windows", [])]
+                res["rmsd_own"] = {s: float(r.sel(species=s)) for s in g.species}
+                if len(seeds) > 1:
+                    res["seed_rmsd"]["quadratic-own"] = {
+                        s: [float(x.sel(species=s)) for x in seeds] for s in g.species}
+            except Exception as e:  # noqa: BLE001
+                res["reason_own"] = _reason(e)
     return out

@@ -17,7 +17,7 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .published import COVERAGE, DEPTH_TOLERANCE, NA, STUDY_DEPTH
+from .published import COVERAGE, DEPTH_TOLERANCE, NA, STUDY_DEPTH, rounding_spread
 
 try:
     import tomllib
@@ -29,25 +29,33 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 ERROR_BOUNDS = os.path.join(REPO, "benchmarks", "results", "segregation_error.json")
 
 MARK_RULE = (
-    "Every comparison with a published value is marked. spread = the standard deviation over "
-    "replicates (runs of one group that differ only by seed, each analysed on its own) when the "
-    "group has >= 2 of them, else the quantity's own standard error from the analysis (the ± "
-    "of the table) or, for tau and D_avg, b, the seed-to-seed spread borrowed from the replicate "
-    "group at the same angle (its relative standard deviation, of the same column and species, "
-    "times our value), whichever is larger (marked `borrowed`: a fit's standard error misses "
-    "the seed-to-seed scatter); "
-    "`reproduced` when |ours - published| <= 2 spread, else `differs by X % "
-    "(spread Y %)` with X = 100 (ours - published)/published and Y = 100 spread/|published| "
-    "(so reproduced means |X| <= 2 Y). A quantity with neither replicates nor a standard error "
-    "(the RMSD of one run) borrows the seed-to-seed standard deviation of the same model's RMSD "
-    "at the same angle, from the replicate group, where there is one (marked `borrowed`: the "
-    "noise of an RMSD is taken to be about the same in absolute terms at another composition); "
-    "without it, it has no spread and is reproduced only if equal. |S_D| is compared (the study "
-    "prints magnitudes). `not run`: the study's case has no run here; `not measured`: it has, "
-    "but the analysis gave no value (the row's notes say why). When the runs' depth differs "
-    "from the study's H ~ 24 d by more than {tol:.0f} %, every mark carries the flag "
-    "(H = ours, study 24 d): S_D ~ delta-rho/(mu P) depends on the depth through the pressure "
-    "P, so a differing value there need not be an error.").format(tol=100 * DEPTH_TOLERANCE)
+    "Every comparison with a published value is marked; the rule compares two measurements. "
+    "`reproduced` when |ours - published| <= 2 sqrt(s_ours^2 + s_pub^2), else `differs by X % "
+    "(spread Y %)` with X = 100 (ours - published)/published and Y = 100 sqrt(s_ours^2 + "
+    "s_pub^2)/|published| (so reproduced means |X| <= 2 Y). s_ours: the seed-to-seed standard "
+    "deviation (replicates: runs of one group that differ only by seed, each analysed on its "
+    "own, when the group has >= 2; otherwise borrowed from the replicate group at the same "
+    "angle, marked `borrowed`: its relative standard deviation of the same column and species "
+    "times our value for tau, D_avg, b; for S_D and A, B the standard deviation of the same "
+    "column at the same t_f or fit mode in the family's replicated composition (the family's "
+    "own only: their noise differs by density ratio), divided by sqrt(number of compositions "
+    "pooled) for a pooled value, as independent runs enter the pool; for an RMSD the same "
+    "model's absolute seed spread), never smaller than the quantity's own fit standard error (the ± of "
+    "the table). s_pub: the larger of half the step of the study's last printed digit (its "
+    "rounding: 0.06 is 0.055..0.065) and the study's own seed noise, estimated as our relative "
+    "seed spread of the quantity times the published value (relative to the larger of |ours| "
+    "and |published|, so that a value of ours near zero does not inflate it). Without any "
+    "spread a value is reproduced only if equal. |S_D| is compared (the study prints "
+    "magnitudes). Shown but not counted: inputs (b: the study takes b = 0.041 from earlier "
+    "work) and values derived from other published values (C_D = Table 2's S_D/ln 3; the "
+    "mixture tau = (tau_H + tau_L)/2; Table 2's mean |S_D| = (|S_D,L| + |S_D,H|)/2). "
+    "`differs, explained by X` only where a measured effect in this repository (a run or an "
+    "analysis switch, named X) closes the gap under the same rule. `not run`: the study's case "
+    "has no run here; `not measured`: it has, but the analysis gave no value (the row's notes "
+    "say why). When the runs' depth differs from the study's H ~ 24 d by more than {tol:.0f} %, "
+    "every mark carries the flag (H = ours, study 24 d): S_D ~ delta-rho/(mu P) depends on the "
+    "depth through the pressure P, so a differing value there need not be an error."
+).format(tol=100 * DEPTH_TOLERANCE)
 
 #: Runner defaults of the keys a config may leave out (docs/physics.md): a config written before
 #: a key existed ran with that default.
@@ -339,31 +347,62 @@ def describe_bound(b: Dict[str, Any]) -> str:
 
 
 # ------------------------------------------------------------------------------------ marks
-def spread_of(stderr: Optional[float], replicates: Sequence[float] = ()) -> Tuple[
-        Optional[float], str]:
-    """The spread of a value: the replicates' standard deviation when there are >= 2 of them,
-    else its own standard error; (None, 'none') when neither is known."""
+def seed_spread(replicates: Sequence[float] = ()) -> Tuple[Optional[float], str]:
+    """The seed-to-seed standard deviation of a cell's replicate values (>= 2 of them), or
+    (None, 'none')."""
     reps = [float(v) for v in replicates if v is not None and np.isfinite(v)]
     if len(reps) >= 2:
         return float(np.std(reps, ddof=1)), f"replicate std (n = {len(reps)})"
-    if stderr is not None and np.isfinite(stderr):
-        return float(stderr), "standard error"
     return None, "none"
 
 
+def spread_of(stderr: Optional[float], replicates: Sequence[float] = ()) -> Tuple[
+        Optional[float], str]:
+    """s_ours without a borrowed spread: the replicates' standard deviation (>= 2 of them),
+    never smaller than the fit's standard error; (None, 'none') when neither is known."""
+    seed, src = seed_spread(replicates)
+    se = float(stderr) if stderr is not None and np.isfinite(stderr) else None
+    if seed is None:
+        return (se, "standard error") if se is not None else (None, "none")
+    if se is not None and se > seed:
+        return se, f"standard error (above the {src})"
+    return seed, src
+
+
+def published_spread(ours: Optional[float], published: float, seed: Optional[float],
+                     rounding: Optional[float]) -> Tuple[Optional[float], str]:
+    """s_pub (MARK_RULE): the larger of the printed value's rounding and the study's own seed
+    noise, our seed spread relative to max(|ours|, |published|) times |published|."""
+    noise = None
+    if seed is not None and ours is not None and np.isfinite(ours):
+        scale = max(abs(float(ours)), abs(float(published)))
+        if scale > 0:
+            noise = float(seed) / scale * abs(float(published))
+    if rounding is None and noise is None:
+        return None, "none"
+    if noise is None or (rounding is not None and rounding >= noise):
+        return float(rounding), "rounding"
+    return noise, "seed noise"
+
+
 def mark(ours: Optional[float], published: Optional[float], spread: Optional[float],
-         spread_source: str = "", flag: str = "", missing: str = "not run") -> Optional[
-        Dict[str, Any]]:
-    """The mark of one comparison (see MARK_RULE); None when there is no published value."""
+         spread_source: str = "", flag: str = "", missing: str = "not run",
+         published_spread: Optional[float] = None, published_source: str = "",
+         counted: bool = True) -> Optional[Dict[str, Any]]:
+    """The mark of one comparison (see MARK_RULE); None when there is no published value.
+    ``spread`` is s_ours, ``published_spread`` s_pub; ``counted`` False for an input or a value
+    derived from other published ones (shown, left out of the counts)."""
     if published is None:
         return None
     if ours is None or not np.isfinite(ours):
-        return {"mark": missing, "text": missing}
+        return {"mark": missing, "text": missing, "counted": counted}
     diff = ours - published
     x = 100.0 * diff / published if published != 0 else None
-    y = None if spread is None or published == 0 else 100.0 * spread / abs(published)
-    # a hair of slack so that a value exactly 2 spreads away is not decided by rounding
-    ok = diff == 0 if spread is None else abs(diff) <= 2.0 * spread * (1 + 1e-9)
+    parts = [v for v in (spread, published_spread) if v is not None]
+    sigma = math.sqrt(sum(v * v for v in parts)) if parts else None
+    y = None if sigma is None or published == 0 else 100.0 * sigma / abs(published)
+    # a hair of slack so that a value exactly 2 sigma away is not decided by rounding
+    ok = diff == 0 if sigma is None else abs(diff) <= 2.0 * sigma * (1 + 1e-9)
     if ok:
         text = "reproduced"
     else:
@@ -375,11 +414,15 @@ def mark(ours: Optional[float], published: Optional[float], spread: Optional[flo
         if y is not None and spread_source.startswith("borrowed"):
             ys += ", borrowed"
         text = f"differs by {xs} ({ys})"
+    if not counted:
+        text += " [not counted]"
     if flag:
         text += " " + flag
     return {"mark": "reproduced" if ok else "differs", "text": text, "ours": float(ours),
-            "published": float(published), "x_pct": x, "y_pct": y, "spread": spread,
-            "spread_source": spread_source, "depth_flag": flag or None}
+            "published": float(published), "x_pct": x, "y_pct": y, "sigma": sigma,
+            "spread": spread, "spread_source": spread_source,
+            "published_spread": published_spread, "published_source": published_source,
+            "counted": counted, "depth_flag": flag or None}
 
 
 def _pct(v: float) -> str:
@@ -398,7 +441,28 @@ MARK_SPECS = {
     "quadratic": [(k, f"pub_{k}", f"mark_{k}", False) for k in ("A_LH", "B_LH", "A_HL", "B_HL")],
     "diffusivity": [("D_avg", "D_published", "D_mark", False),
                     ("b", "b_published", "b_mark", False)],
-    "rmsd": [("quadratic", "quadratic_published", "quadratic_mark", False)],
+    "rmsd": [("quadratic", "quadratic_published", "quadratic_mark", False),
+             ("quadratic_own", "quadratic_own_published", "quadratic_own_mark", False)],
+}
+
+
+def is_counted(table: str, row: Dict[str, Any], col: str) -> bool:
+    """False for a mark shown but left out of the counts (MARK_RULE): an input of the study
+    (b) or a value it derives from other published values (C_D from Table 2, the mixture tau,
+    Table 2's mean), which would count one gap twice."""
+    if table == "c_d" or (table == "diffusivity" and col in ("b", "b_short")):
+        return False
+    if table == "timescale" and row.get("species") == "mixture":
+        return False
+    return not (table == "segregation_length" and col == "S_D_mean")
+
+
+#: A mark that differs reads "differs, explained by X" only where the same rule reproduces the
+#: published value with a measured switch of this repository: (table, column) -> (the
+#: switched column, X).
+EXPLAINERS = {
+    ("diffusivity", "D_avg"): ("D_avg_short", "D_avg from the MSD at lags <= 1 (column "
+                                              "D_avg_short; the study does not state its lag)"),
 }
 
 #: Marks of sensitivity columns: filled like MARK_SPECS, left out of the coverage counts (they
@@ -462,14 +526,15 @@ def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict]
 
     ``depth_of_row(table key, row)`` gives the measured depth H of the runs behind a row;
     ``replicates`` the output of :func:`replicate_values`; ``borrowed(table key, row, column)``,
-    optional, a (spread, source) for a cell without replicates of its own, or None (the source
-    should start with "borrowed"); it replaces the cell's standard error where it is larger.
+    optional, a (seed spread, source) for a cell without replicates of its own, or None (the
+    source should start with "borrowed").
     """
     replicates = replicates or {}
     for key, specs in _all_specs():
         T = tables.get(key)
         if T is None:
             continue
+        mcol_of = {col: mcol for col, _, mcol, _ in specs}
         for row in T.rows:
             notes = str(row.get("notes") or "")
             reason = notes[len(NA) + 2:] if notes.startswith(NA) else ""
@@ -485,15 +550,27 @@ def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict]
                 if magnitude:
                     v = None if v is None else abs(v)
                     reps = [abs(r) for r in reps]
-                spread, src = spread_of(se, reps)
-                if borrowed is not None and not src.startswith("replicate"):
-                    # a fit's standard error is no seed-to-seed spread: the larger one counts
-                    b_spread, b_src = borrowed(key, row, col) or (None, None)
-                    if b_spread is not None and (spread is None or b_spread > spread):
-                        spread, src = b_spread, b_src
+                seed, src = seed_spread(reps)
+                if seed is None and borrowed is not None:
+                    seed, src = borrowed(key, row, col) or (None, "none")
+                spread, s_src = spread_of(se, [])
+                if seed is not None and (spread is None or seed >= spread):
+                    spread, s_src = seed, src
+                elif seed is not None:
+                    s_src = f"standard error (above the {src})"
+                s_pub, p_src = published_spread(v, float(pub), seed, rounding_spread(key, col))
                 if flag is None:
                     flag = depth_flag(depth_of_row(key, row))
-                row[mcol] = mark(v, float(pub), spread, src, flag, missing=missing)
+                row[mcol] = mark(v, float(pub), spread, s_src, flag, missing=missing,
+                                 published_spread=s_pub, published_source=p_src,
+                                 counted=is_counted(key, row, col))
+            for (tkey, col), (alt, what) in EXPLAINERS.items():
+                m, m_alt = (row.get(mcol_of.get(c, "")) for c in (col, alt)) if tkey == key \
+                    else (None, None)
+                if m and m_alt and m["mark"] == "differs" and m_alt["mark"] == "reproduced":
+                    m["mark"] = "differs, explained"
+                    m["explained_by"] = what
+                    m["text"] = m["text"].replace(")", f"), explained by {what}", 1)
 
 
 def _case_of_group(g) -> Tuple:
@@ -506,6 +583,18 @@ def _norm_case(c) -> Tuple:
     if isinstance(c[1], tuple):
         return (c[0], tuple(round(x, 4) for x in c[1]), float(c[2]), c[3])
     return (float(c[0]), round(float(c[1]), 6), float(c[2]), c[3])
+
+
+def _item_columns(spec):
+    """The MARK_SPECS columns an item's (table, which) counts: the RMSD table holds two of the
+    study's comparisons, the averaged parameters' (Fig. 10) and each composition's own."""
+    key, which = spec
+    cols = MARK_SPECS[key]
+    if key == "rmsd" and which == "averaged":
+        return [c for c in cols if c[0] == "quadratic"]
+    if key == "rmsd" and which == "own":
+        return [c for c in cols if c[0] == "quadratic_own"]
+    return cols
 
 
 def _item_rows(tables: Dict[str, Any], spec) -> List[Dict[str, Any]]:
@@ -531,14 +620,16 @@ def coverage(tables: Dict[str, Any], groups,
     for item in COVERAGE:
         cases = [_norm_case(c) for c in item["cases"]]
         run = [c for c in cases if c in have]
-        counts = {"reproduced": 0, "differs": 0, "not run": 0, "not measured": 0}
+        counts = {"reproduced": 0, "differs, explained": 0, "differs": 0, "not run": 0,
+                  "not measured": 0, "not counted": 0}
         for spec in item.get("marks", []):
             for row in _item_rows(tables, spec):
-                for *_, mcol, _m in MARK_SPECS[spec[0]]:
+                for *_, mcol, _m in _item_columns(spec):
                     m = row.get(mcol)
-                    if m:
-                        counts[m["mark"]] += 1
-        judged = counts["reproduced"] + counts["differs"]
+                    if not m:
+                        continue
+                    counts[m["mark"] if m.get("counted", True) else "not counted"] += 1
+        judged = counts["reproduced"] + counts["differs"] + counts["differs, explained"]
         k, n = len(run), len(cases)
         wanted = set(cases)
         drew = [name for name, made in drawn
@@ -551,11 +642,15 @@ def coverage(tables: Dict[str, Any], groups,
                 status = f"partial ({k} of {n} cases run); no value compared"
             elif k < n:
                 status = (f"partial ({k} of {n} cases run); {counts['reproduced']} of {judged} "
-                          "compared values reproduced")
-            elif counts["differs"] == 0:
-                status = "reproduced"
+                          "independent values reproduced")
+            elif counts["differs"] + counts["differs, explained"] == 0:
+                status = f"reproduced ({judged} independent values)"
             else:
-                status = f"differs ({counts['differs']} of {judged} compared values differ)"
+                status = (f"differs: of {judged} independent values {counts['reproduced']} "
+                          f"reproduced, {counts['differs, explained']} differ explained, "
+                          f"{counts['differs']} differ")
+            if counts["not counted"]:
+                status += f" ({counts['not counted']} more shown, not counted)"
             if item.get("drawn"):
                 status += "; figure " + ("drawn" if drew else "not drawn")
         elif item.get("drawn"):

@@ -195,14 +195,39 @@ def study_compositions(rho: float, theta: float) -> list:
 
 
 
-def _pub_rmsd(g: Group) -> Optional[float]:
+def _pub_rmsd(g: Group, key: str = "rmsd") -> Optional[float]:
+    """The study's light-species quadratic RMSD of g: ``rmsd`` with the parameters averaged
+    over compositions, ``composition_specific`` with the composition's own."""
     P = PUBLISHED["rmsd"]
     if not (g.binary and g.theta == P["theta"] and g.arrangement == P["arrangement"]):
         return None
     for r in P["rows"]:
         if r["rho"] == g.ratio_value and abs(r["f_L"] - g.f_light) < 1e-6:
-            return r["rmsd"]
+            return r.get(key)
     return None
+
+
+#: The step of the last digit the study prints, per (table, column): a printed "0.06" stands
+#: for 0.055..0.065, so half the step is the published value's own rounding. From the study's
+#: LaTeX source: Table 1 in whole time units, Tables 2-4 to three decimals, Table S1 to four,
+#: b = 0.041, the RMSDs of section 5 to two (0.10). C_D, derived here, is rounded to four.
+PRINTED_STEP = {
+    ("timescale", "tau"): 1.0,
+    ("segregation_length", "S_D_light"): 1e-3, ("segregation_length", "S_D_heavy"): 1e-3,
+    ("segregation_length", "S_D_mean"): 1e-3,
+    ("c_d", "c_d"): 1e-4,
+    ("quadratic", "A_LH"): 1e-3, ("quadratic", "B_LH"): 1e-3, ("quadratic", "A_HL"): 1e-3,
+    ("quadratic", "B_HL"): 1e-3,
+    ("diffusivity", "D_avg"): 1e-4, ("diffusivity", "D_avg_short"): 1e-4,
+    ("diffusivity", "b"): 1e-3, ("diffusivity", "b_short"): 1e-3,
+    ("rmsd", "quadratic"): 1e-2, ("rmsd", "quadratic_own"): 1e-2,
+}
+
+
+def rounding_spread(table: str, column: str) -> Optional[float]:
+    """Half the step of the study's last printed digit of (table, column); None if unknown."""
+    step = PRINTED_STEP.get((table, column))
+    return None if step is None else 0.5 * step
 
 
 
@@ -278,8 +303,13 @@ COVERAGE = [
      "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "drawn": ["profile_"]},
     {"item": "Fig. 10", "what": "light-species RMSD of the three models against composition "
                                 "(rho = 1.5, 2, 3, 5, 25 deg)",
-     "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "marks": [("rmsd", None)],
+     "cases": _cases([1.5, 2, 3, 5], _THREE, [25]), "marks": [("rmsd", "averaged")],
      "drawn": ["rmsd_"]},
+    {"item": "Sec. 5 RMSD", "what": "light-species quadratic RMSD with each composition's own "
+                                    "parameters (Fig. 14b: rho = 1.5, f_L = 0.2, 0.5, 0.8; "
+                                    "Fig. 10c: rho = 3, f_L = 0.8; 25 deg)",
+     "cases": _cases([1.5], _THREE, [25]) + _cases([3], [0.8], [25]),
+     "marks": [("rmsd", "own")]},
     {"item": "Fig. 11", "what": "ternary 3:2:1 at equal composition: profiles of the three species "
                                 "against the three models (25 deg)", "cases": _TERNARY[:1],
      "drawn": ["profile_"]},

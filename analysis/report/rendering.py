@@ -231,6 +231,10 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         where = rel
     doc = {"generated": now, "results_dir": where, "header": header,
            "mark_rule": MARK_RULE, "coverage": cover,
+           "independent_marks": {
+               "total": {k: sum(c["marks"][k] for c in cover) for k in COUNT_KEYS},
+               "per_item": {c["item"]: {k: c["marks"][k] for k in COUNT_KEYS}
+                            for c in cover if "marks" in c and any(c["marks"].values())}},
            "options": {"bin_width": opts.bin_width, "b": opts.b, "derivative": opts.derivative,
                        "min_particles": opts.min_particles, "dilation": opts.dilation,
                        "out_of_sample": opts.out_of_sample, "description": opts.describe()},
@@ -262,6 +266,12 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     md = ["# Reproduction report: density segregation in periodic chute flows", "",
           f"Generated {now} by `python -m analysis.report` from `{where}`.", ""]
     md += _header_md(header)
+    md += ["- **Marking rule**: `reproduced` when |ours - published| <= 2 sqrt(s_ours^2 + "
+           "s_pub^2), s_ours the seed-to-seed spread (never below the fit error), s_pub the "
+           "larger of the published value's rounding and the study's own seed noise (our "
+           "relative seed spread times its value); inputs (b) and derived values (C_D, the "
+           "mixture tau, Table 2's mean) shown but not counted; in full under Coverage.",
+           "- " + headline_counts(cover)]
     md += ["", f"**{len(runs)} run(s) found** in {len(groups)} mixture group(s)"
           + (f" and {len(mono)} monodisperse run(s)" if mono else "")
           + (f"; {len(unreadable)} unreadable" if unreadable else "") + ".", ""]
@@ -351,7 +361,8 @@ def _analyse(groups: List[Group], mono: List[Run], opts: Options):
     return sd, cd, quad, pred, rheo, tables
 
 
-MODEL_COLUMNS = {"linear": "linear", "quadratic": "quadratic", "particle-force": "particle_force"}
+MODEL_COLUMNS = {"linear": "linear", "quadratic": "quadratic", "particle-force": "particle_force",
+                 "quadratic-own": "quadratic_own"}
 
 
 def rmsd_spread(pred: Dict[str, Dict[str, Any]]
@@ -449,10 +460,13 @@ def borrowed_spread(pred: Dict[str, Dict[str, Any]], theta_of: Dict[str, float],
     own value."""
     rmsd = borrowed_rmsd_spread(pred, theta_of)
     noise = replicate_level_noise(replicates, groups)
+    family = family_level_noise(replicates)
 
     def borrowed(key, row, col):
         if key == "rmsd":
             return rmsd(key, row, col)
+        if key in BORROW_FAMILY:
+            return family(key, row, col)
         if key not in BORROW_RELATIVE or row.get("group") not in theta_of:
             return None
         cell = row.get(col)
@@ -462,6 +476,43 @@ def borrowed_spread(pred: Dict[str, Dict[str, Any]], theta_of: Dict[str, float],
         species = row.get("species") if key == "timescale" else None
         got = noise.get((key, float(theta_of[row["group"]]), col, species))
         return None if got is None else (got[0] * abs(float(v)), got[1])
+    return borrowed
+
+
+#: Tables whose cells without replicates borrow the absolute seed spread of the same column in
+#: the replicated composition of the same family (MARK_RULE): S_D and the quadratic
+#: coefficients move little across one family's compositions, and A_HL crosses zero, where a
+#: relative spread would mean nothing.
+BORROW_FAMILY = ("segregation_length", "quadratic")
+
+
+def family_level_noise(replicates: Dict[Tuple, List[float]]):
+    """``borrowed(key, row, col)`` for BORROW_FAMILY: the seed-to-seed standard deviation of
+    the column in the family's single-composition rows with >= 2 replicates (same t_f or fit
+    mode; their mean where several have them), divided by sqrt(n) for a row pooled over n
+    compositions; None where the family has no replicated composition."""
+    def borrowed(key, row, col):
+        if key not in BORROW_FAMILY:
+            return None
+        fam, scope = str(row.get("family")), str(row.get("scope") or "")
+        third = str(row.get("t_f") if key == "segregation_length" else row.get("mode"))
+        found = []
+        for (k, rkey, c), vals in replicates.items():
+            if k != key or c != col or rkey[0] != fam or rkey[2] != third:
+                continue
+            if not rkey[1].startswith("f_L=") or len(vals) < 2:
+                continue
+            v = np.abs(np.asarray(vals, float)) if key == "segregation_length" else \
+                np.asarray(vals, float)
+            if np.all(np.isfinite(v)):
+                found.append((rkey[1], float(np.std(v, ddof=1)), v.size))
+        if not found:
+            return None
+        sd = float(np.mean([f[1] for f in found]))
+        n = len(scope[len("pooled "):].split(",")) if scope.startswith("pooled ") else 1
+        where = ", ".join(f"{f[0]} (n = {f[2]})" for f in found)
+        return sd / math.sqrt(n), (f"borrowed: seed-to-seed std of {col} of {fam} {where}"
+                                   + (f", / sqrt({n}) pooled" if n > 1 else ""))
     return borrowed
 
 
@@ -694,15 +745,28 @@ def _header_md(h: Dict[str, Any]) -> List[str]:
 
 
 
+COUNT_KEYS = ("reproduced", "differs, explained", "differs", "not run", "not measured",
+              "not counted")
+
+
+def headline_counts(cover: List[Dict[str, Any]]) -> str:
+    """The independent marks (MARK_RULE) per table or figure and overall, one line."""
+    def fmt(m):
+        text = (f"{m['reproduced']} reproduced / {m['differs, explained']} differ, explained / "
+                f"{m['differs']} differ")
+        extra = [f"{m[k]} {k}" for k in ("not run", "not measured") if m[k]]
+        return text + (" (" + ", ".join(extra) + ")" if extra else "")
+    per = [(c["item"], c["marks"]) for c in cover
+           if sum(c["marks"][k] for k in COUNT_KEYS if k != "not counted")]
+    total = {k: sum(c["marks"].get(k, 0) for c in cover) for k in COUNT_KEYS}
+    return ("**Independent marks: " + fmt(total) + "**; per item: "
+            + "; ".join(f"{item} {fmt(m)}" for item, m in per)
+            + f". Shown, not counted (inputs and derived values): {total['not counted']}.")
+
+
 def _coverage_md(cover: List[Dict[str, Any]]) -> List[str]:
     md = ["## Coverage of the study's tables and figures", "", MARK_RULE, ""]
-    n = {k: sum(c["marks"][k] for c in cover)
-         for k in ("reproduced", "differs", "not run", "not measured")}
-    md.append(f"Marked comparisons in the tables below: {n['reproduced']} reproduced, "
-              f"{n['differs']} differ, {n['not run']} not run"
-              + (f", {n['not measured']} not measured" if n["not measured"] else "")
-              + ".")
-    md.append("")
+    md += [headline_counts(cover), ""]
     for c in cover:
         md.append(f"- **{c['item']}**: {c['what']}. Needs: {c['needs']}. "
                   f"**Status: {c['status']}**.")

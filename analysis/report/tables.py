@@ -515,7 +515,10 @@ def table_rmsd(pred: Dict) -> Table:
               [("group", "group"), ("species", "species"), ("linear", "linear"),
                ("quadratic", "quadratic"), ("particle_force", "particle force"),
                ("quadratic_published", "study quadratic"),
-               ("quadratic_mark", "quadratic vs study"), ("sample", "fit data"),
+               ("quadratic_mark", "quadratic vs study"),
+               ("quadratic_own", "quadratic, own composition's A, B"),
+               ("quadratic_own_published", "study, own composition's"),
+               ("quadratic_own_mark", "own vs study"), ("sample", "fit data"),
                ("b", "b"), ("height", "H [d]"), ("window", "windows t"), ("notes", "notes")])
     T.notes.append("RMSD_j = sqrt(mean over the strips below H of (f_j^th - f_j^DEM)^2); "
                    "binary rows give the light species (the heavy one is identical). Every "
@@ -527,9 +530,13 @@ def table_rmsd(pred: Dict) -> Table:
                    "density ratio has other compositions; the drag c is fitted on one case "
                    "(its replicates averaged).")
     T.notes.append("Study: " + PUBLISHED["rmsd"]["where"] + " (with the parameters averaged "
-                   "over compositions; with composition-specific parameters: 0.05, 0.04, 0.03 "
-                   "at rho = 1.5 and 0.02 at rho = 3, f_L = 0.8). Qualitative: "
+                   "over compositions; with composition-specific parameters, column 'study, "
+                   "own composition's': 0.05, 0.04, 0.03 at rho = 1.5, f_L = 0.2, 0.5, 0.8, "
+                   "Fig. 14b, and 0.02 at rho = 3, f_L = 0.8, Fig. 10c). Qualitative: "
                    + PUBLISHED["rmsd"]["qualitative"] + ".")
+    T.notes.append("'quadratic, own composition's A, B': the quadratic model with A, B fitted "
+                   "per species on this run's own steady data alone (in sample, as the "
+                   "study's composition-specific values are), the same b and windows.")
     for slug, r in pred.items():
         g = r["group"]
         st = g.steady
@@ -541,9 +548,15 @@ def table_rmsd(pred: Dict) -> Table:
             row = {"group": g.label, "species": s, "height": st["height"],
                    "window": f"{st['start']:g}..{st['end']:g}",
                    "quadratic_published": _pub_rmsd(g) if g.binary else None,
+                   "quadratic_own_published": (_pub_rmsd(g, "composition_specific")
+                                               if g.binary else None),
+                   "quadratic_own": (_val(r["rmsd_own"][s]) if s in r.get("rmsd_own", {})
+                                     else None),
                    "sample": "; ".join(f"{m}: {lab}" for m, lab in r["sample"].items()),
                    "b": f"{g.b_used:.4g} ({g.b_source.split(' (')[0]})",
-                   "notes": "; ".join(x for x in (flags, why, srcs) if x)}
+                   "notes": "; ".join(x for x in (flags, why, srcs, (
+                       f"quadratic, own composition: {NA}: {r['reason_own']}"
+                       if r.get("reason_own") else "")) if x)}
             for m, col in (("linear", "linear"), ("quadratic", "quadratic"),
                            ("particle-force", "particle_force")):
                 row[col] = _val(r["rmsd"][m][s]) if m in r["rmsd"] else None
