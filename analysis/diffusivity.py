@@ -84,6 +84,36 @@ def fit_diffusion_coefficient(diffusivity, shear_rate, d=1.0, min_shear_rate=1e-
                       attrs={"model": "D = b shear_rate d^2"})
 
 
+def measured_b(ds, shear_rate_method=None, min_packing_fraction=0.1):
+    r"""b in :math:`D = b\dot\gamma d^2` measured on ``ds``'s own MSD, as the report measures it
+    on a run's steady windows: D(y) from ``msd_y`` (:func:`diffusivity_from_msd`) and the shear
+    rate, each averaged over the windows of ``ds``, fitted over the strips of the flowing layer
+    (total packing fraction above ``min_packing_fraction`` and at or below the layer height of
+    the time-mean profile). Pass the windows to measure on (e.g. the steady ones).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``b``, ``b_stderr``, ``n``, ``mean_diffusivity`` (:func:`fit_diffusion_coefficient`).
+    """
+    from . import defaults, profiles
+
+    if "msd_y" not in ds:
+        raise ValueError("b='measured' needs msd_y (sampling.fields with 'msd'); pass b as a "
+                         f"number, e.g. the study's b={defaults.STUDY_B}")
+    method = defaults.DERIVATIVE if shear_rate_method is None else shear_rate_method
+    D = diffusivity_from_msd(ds).mean("time")
+    gd = profiles.shear_rate(ds, method=method).mean("time")
+    phi = profiles.total_packing_fraction(ds).mean("time")
+    avg = ds.mean("time", keep_attrs=True)
+    H = float(profiles.layer_height(avg.expand_dims("time")).isel(time=0))
+    mask = (phi > min_packing_fraction) & (ds["y"] <= H)
+    fit = fit_diffusion_coefficient(D, gd, mask=mask)
+    fit.attrs.update({"measured_on": f"{ds.sizes['time']} windows, strips with phi > "
+                      f"{min_packing_fraction:g} up to H = {H:g}", "shear_rate": method})
+    return fit
+
+
 def mixing_diffusivity(separation: xr.DataArray, height: float, start: float | None = None
                        ) -> xr.Dataset:
     r"""D from the mixing of identical particles tagged by height.

@@ -19,12 +19,16 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from . import _checks
+from . import _checks, defaults
 from .profiles import concentration, gradient, mixture_velocity, shear_rate, total_packing_fraction
 
 
 def _diffusivity(ds, diffusivity, b, shear_rate_method, d):
     if diffusivity is None:
+        if isinstance(b, str):
+            _checks.choice("b", b, ("measured",))
+            from .diffusivity import measured_b
+            b = float(measured_b(ds, shear_rate_method)["b"])
         _checks.positive("b", b)
         D = b * shear_rate(ds, method=shear_rate_method) * d ** 2
         D.attrs = {"units": "d^2 sqrt(g/d)", "definition": f"D = b shear_rate d^2, b={b}"}
@@ -84,8 +88,9 @@ def below_floor(ds, min_particles=MIN_PARTICLES):
     return out
 
 
-def diffusional_velocity(ds, diffusivity=None, b=0.041, shear_rate_method="central",
-                         gradient_method="central", d=None, min_packing_fraction=1e-6,
+def diffusional_velocity(ds, diffusivity=None, b=defaults.B,
+                         shear_rate_method=defaults.DERIVATIVE,
+                         gradient_method=defaults.DERIVATIVE, d=None, min_packing_fraction=1e-6,
                          min_particles=MIN_PARTICLES):
     r"""Diffusional velocity :math:`v_{diff,i} = \frac{D}{f_i}\frac{\partial f_i}{\partial y}`.
 
@@ -96,8 +101,11 @@ def diffusional_velocity(ds, diffusivity=None, b=0.041, shear_rate_method="centr
     diffusivity : float or xarray.DataArray, optional
         Measured D (e.g. from :func:`analysis.diffusivity.diffusivity_from_msd`); default
         :math:`D = b\dot\gamma d^2`.
-    b : float
-        Diffusion coefficient in :math:`D = b\dot\gamma d^2` (study: 0.041).
+    b : float or "measured"
+        Diffusion coefficient in :math:`D = b\dot\gamma d^2`: "measured" (the default, the
+        report's) fits it to the MSD of the windows of ``ds``
+        (:func:`analysis.diffusivity.measured_b`: pass the windows to measure on, e.g. the
+        steady ones); a number, e.g. the study's 0.041, is used as given.
     shear_rate_method, gradient_method : {"central", "forward", "smooth"}
         Derivatives of v_x and of f_i along y ("central": at the strip centres; "forward", the
         study's, belongs half a strip higher).
@@ -126,8 +134,9 @@ def diffusional_velocity(ds, diffusivity=None, b=0.041, shear_rate_method="centr
     return v
 
 
-def segregation_velocity(ds, diffusion_correction=False, diffusivity=None, b=0.041,
-                         shear_rate_method="central", gradient_method="central", d=None,
+def segregation_velocity(ds, diffusion_correction=False, diffusivity=None, b=defaults.B,
+                         shear_rate_method=defaults.DERIVATIVE,
+                         gradient_method=defaults.DERIVATIVE, d=None,
                          min_packing_fraction=1e-6, min_particles=MIN_PARTICLES):
     r"""Segregation velocity of each species.
 
@@ -201,7 +210,8 @@ def select_window_tau(ds, tau, start=0.0, end=2.0, t0=None):
 
 
 def scaled_segregation_samples(ds, diffusion_correction=False, partner=None, diffusivity=None,
-                               b=0.041, shear_rate_method="central", gradient_method="central",
+                               b=defaults.B, shear_rate_method=defaults.DERIVATIVE,
+                               gradient_method=defaults.DERIVATIVE,
                                min_shear_rate=1e-3, min_packing_fraction=0.1, y_range=None,
                                run=0, d=None, min_particles=MIN_PARTICLES,
                                quantity="segregation"):

@@ -27,8 +27,10 @@ from .rheology import default_rheology, steady_flow_state
 BOX = 20.0
 
 
-def _base_dataset(times, window, y, names, densities, phi_j, vx, vy, theta, title, truth):
+def _base_dataset(times, window, y, names, densities, phi_j, vx, vy, theta, title, truth,
+                  fractions=None):
     nt, ny, ns = phi_j.shape
+    fractions = np.full(ns, 1.0 / ns) if fractions is None else np.asarray(fractions, float)
     tb = np.column_stack([times - 0.5 * window, times + 0.5 * window])
     yb = np.column_stack([y - 0.5, y + 0.5])
     phi = phi_j.sum(axis=2)
@@ -54,6 +56,8 @@ def _base_dataset(times, window, y, names, densities, phi_j, vx, vy, theta, titl
                 "y": ("y", y, {"units": "d"}),
                 "y_bounds": (("y", "bnds"), yb, {"units": "d"}),
                 "species": names,
+                # the number fractions of the whole bed, as a run's Dataset has them
+                "fraction": ("species", fractions, {"units": "1"}),
                 "density": ("species", np.asarray(densities, float), {"units": "rho_lightest"}),
                 "mass": ("species", np.asarray(densities, float) / min(densities),
                          {"units": "m_lightest"}),
@@ -140,7 +144,7 @@ def segregating_run(densities=(1.0, 3.0), fractions=(0.5, 0.5), height=24, model
     vx = np.broadcast_to(vxp[None, :, None], (nt, ny, n)).copy()
     vy = np.zeros((nt, ny, n))
     ds = _base_dataset(times, window, y, names, rho, phi_j, vx, vy, theta,
-                       "synthetic segregating run", {})
+                       "synthetic segregating run", {}, fractions=fT)
     gdot = shear_rate(ds, method=shear_rate_method).values  # (time, y)
     w = w_of(f)  # (time, y, species)
     v = w * gdot[:, :, None]
@@ -243,4 +247,4 @@ def steady_mixture_run(densities=(1.0, 3.0), fractions=(0.5, 0.5), theta=25.0, d
     return _base_dataset(times, window, y, names, rho, phi_j, vx, np.zeros_like(vx), theta,
                          "synthetic steady mixture (particle force-based profile)",
                          {"drag": drag, "b": b, "theta": theta, "height": H,
-                          "fractions": list(map(float, fractions))})
+                          "fractions": list(map(float, fractions))}, fractions=fractions)

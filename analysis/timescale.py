@@ -19,9 +19,10 @@ Two ways to locate t0:
   shallow layer segregation outruns the dilation, the maximum falls in the first window and the
   fit starts while the bed is still rising (in the reduced runs of this repository: t0 = 10-70
   against a dilation time scale of 22-35, tau_H - tau_L = 24-50).
-* ``"mixture-plateau"`` (needs the composition): fit the mixture centre of mass
-  :math:`y_{mix}(t)` with one exponential of time scale tau_dil and start at
-  t_first + 3 tau_dil, when 95 % of the dilation is done.
+* ``"mixture-plateau"`` (the default, the report's: analysis.defaults): fit the mixture centre
+  of mass :math:`y_{mix}(t)` with one exponential of time scale tau_dil and start at
+  t_first + 3 tau_dil, when 95 % of the dilation is done. The composition comes from the
+  Dataset's ``fraction`` coordinate (analysis.mixture), which ``ds.center_of_mass_y`` carries.
 """
 from __future__ import annotations
 
@@ -29,7 +30,9 @@ import numpy as np
 import xarray as xr
 from scipy.optimize import curve_fit
 
-from . import _checks
+import warnings
+
+from . import _checks, defaults, mixture
 
 
 def center_of_mass_model(t, y0, y_inf, t0, tau):
@@ -42,18 +45,18 @@ DILATION_METHODS = ("sinking-maximum", "mixture-plateau")
 DILATION_SETTLE = 3.0   # dilation time scales after which the bed height is 95 % settled
 
 
-def mixture_center_of_mass(com, fractions):
+def mixture_center_of_mass(com, fractions=None):
     r"""Number-weighted mixture centre of mass :math:`y_{mix}(t) = \sum_i f_i y_i(t)`.
 
     Parameters
     ----------
     com : xarray.DataArray
         ``center_of_mass_y`` (time, species).
-    fractions : sequence of float
-        Number fractions of the species, in the order of ``com.species`` (equal-size species:
-        the config's total fractions).
+    fractions : sequence of float, optional
+        Number fractions of the species, in the order of ``com.species``; default: the
+        ``fraction`` coordinate that ``com`` carries (analysis.mixture.fractions).
     """
-    w = np.asarray(fractions, dtype=float)
+    w = np.asarray(mixture.fractions(com) if fractions is None else fractions, dtype=float)
     if w.shape != (com.sizes["species"],) or np.any(w < 0) or not w.sum() > 0:
         raise ValueError(f"fractions must give one number >= 0 per species "
                          f"({com.sizes['species']}), got {fractions!r}")
@@ -64,7 +67,7 @@ def mixture_center_of_mass(com, fractions):
     return y
 
 
-def fit_dilation(com, fractions, settle=DILATION_SETTLE):
+def fit_dilation(com, fractions=None, settle=DILATION_SETTLE):
     r"""Dilation of the bed after the tilt, from the mixture centre of mass.
 
     Fits :math:`y_{mix} = a + (b - a)(1 - e^{-(t - t_1)/\tau_{dil}})` (t_1 the first window)
@@ -115,12 +118,12 @@ def fit_dilation(com, fractions, settle=DILATION_SETTLE):
     return ds
 
 
-def dilation_time(com, species=None, smooth=3, method="sinking-maximum", fractions=None):
+def dilation_time(com, species=None, smooth=3, method=defaults.DILATION, fractions=None):
     r"""Dilation time t0.
 
     method="sinking-maximum": the time of the maximum of the centre of mass of the sinking
     species; method="mixture-plateau": when the bed's dilation is 95 % done
-    (:func:`fit_dilation`, needs ``fractions``).
+    (:func:`fit_dilation`; ``fractions`` default to the ``fraction`` coordinate).
 
     Parameters
     ----------
@@ -141,8 +144,10 @@ def dilation_time(com, species=None, smooth=3, method="sinking-maximum", fractio
     _checks.choice("method", method, DILATION_METHODS)
     if method == "mixture-plateau":
         if fractions is None:
-            raise ValueError("method='mixture-plateau' needs fractions (number fractions of "
-                             "the species)")
+            try:
+                fractions = mixture.fractions(com)
+            except ValueError as e:
+                raise ValueError(f"method='mixture-plateau' {e}") from None
         fit = fit_dilation(com, fractions)
         return float(fit["t0"]), float(fit["t0_stderr"])
     if "species" not in com.dims:
@@ -160,19 +165,23 @@ def dilation_time(com, species=None, smooth=3, method="sinking-maximum", fractio
     return float(t[k]), 0.5 * dt
 
 
-def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4,
-                       dilation="sinking-maximum", fractions=None):
+def fit_center_of_mass(com, t0=None, t_max=None, stable_start=None,
+                       max_shift=defaults.MAX_SHIFT, dilation=defaults.DILATION, fractions=None):
     r"""Fit :math:`y_{com}(t)` per species; returns values with standard errors.
+
+    Called with the defaults it is the report's fit (analysis.defaults): t0 after the bed's
+    dilation ("mixture-plateau", from the Dataset's fractions), then a stable start.
 
     Parameters
     ----------
-    com : xarray.DataArray
-        ``center_of_mass_y`` (time, species) in d.
+    com : xarray.Dataset or xarray.DataArray
+        A run's Dataset, or its ``center_of_mass_y`` (time, species) in d.
     t0 : float, optional
         Dilation time; located by :func:`dilation_time` if None.
     t_max : float, optional
         Last time used in the fit.
-    stable_start : bool
+    stable_start : bool, optional
+        Default: True when t0 is located here, False when t0 is given (fit from that t0).
         :func:`dilation_time` locates t0 only to a window, and windows that still hold the
         dilation rise bias tau (they do not follow the exponential: on synthetic data with tau =
         300 and t0 between windows, tau came out 314 +- 2.5).  The exponential is memoryless, so
@@ -184,7 +193,9 @@ def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4
     max_shift : int
         Most window steps tried with ``stable_start``.
     dilation, fractions
-        How t0 is located when not given (:func:`dilation_time`).
+        How t0 is located when not given (:func:`dilation_time`). Where the mixture's dilation
+        cannot be fitted, "mixture-plateau" falls back to "sinking-maximum" with a warning, as
+        the report does; the result's ``dilation`` attribute says which was used.
 
     Returns
     -------
@@ -193,14 +204,32 @@ def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4
         ``t0_stderr``, ``tau_mixture``, ``tau_mixture_stderr``.  Standard errors are from the
         least-squares covariance scaled by the residual variance.
     """
+    if isinstance(com, xr.Dataset):
+        _checks.has_vars(com, ["center_of_mass_y"])
+        com = mixture.with_mixture(com)["center_of_mass_y"]
     if not isinstance(com, xr.DataArray) or "time" not in com.dims:
-        raise ValueError("com must be a DataArray with a 'time' dimension "
+        raise ValueError("com must be a Dataset or a DataArray with a 'time' dimension "
                          "(the Dataset's center_of_mass_y)")
+    _checks.choice("dilation", dilation, DILATION_METHODS)
+    if stable_start is None:
+        stable_start = defaults.STABLE_START and t0 is None
+    if t0 is None and dilation == "mixture-plateau":
+        if fractions is None:
+            fractions = mixture.fractions(com)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                fit_dilation(com, fractions)
+        except (ValueError, RuntimeError) as e:
+            warnings.warn(f"the bed's dilation could not be fitted ({e}); t0 by "
+                          "sinking-maximum instead", RuntimeWarning, stacklevel=2)
+            dilation = "sinking-maximum"
     if stable_start:
         return _fit_stable_start(com, t0, t_max, int(max_shift), dilation, fractions)
     if "species" not in com.dims:
         com = com.expand_dims(species=["s0"])
     t0_se = 0.0
+    t0_located = t0 is None
     if t0 is None:
         t0, t0_se = dilation_time(com, method=dilation, fractions=fractions)
     t = com["time"].values.astype(float)
@@ -242,7 +271,8 @@ def fit_center_of_mass(com, t0=None, t_max=None, stable_start=False, max_shift=4
     ds["tau_mixture_stderr"] = ((), float(np.sqrt(np.sum(tse ** 2)) / tau.size),
                                 {"units": "sqrt(d/g)"})
     ds.attrs = {"model": "y(t) = y0 + (y_inf - y0)(1 - exp(-(t - t0)/tau))",
-                "fit_range": f"{t0}..{t[sel].max()}"}
+                "fit_range": f"{t0}..{t[sel].max()}",
+                "dilation": dilation if t0_located else "t0 given"}
     return ds
 
 
@@ -255,7 +285,8 @@ def _fit_stable_start(com, t0, t_max, max_shift, dilation="sinking-maximum", fra
     tried = []
     for k in range(max_shift + 2):
         try:
-            tried.append(fit_center_of_mass(com, t0=t0 + k * step, t_max=t_max))
+            tried.append(fit_center_of_mass(com, t0=t0 + k * step, t_max=t_max,
+                                            stable_start=False))
         except (ValueError, RuntimeError):  # too few windows left, or no convergence
             break
     if not tried:

@@ -22,7 +22,9 @@ def linear_runs():
 def test_timescale_recovered(linear_runs):
     ds = linear_runs[1]
     tr = synthetic.truth(ds)
-    fit = timescale.fit_center_of_mass(ds["center_of_mass_y"])
+    # the sinking species' maximum locates the synthetic t0 (a plain fit from it)
+    fit = timescale.fit_center_of_mass(ds["center_of_mass_y"], dilation="sinking-maximum",
+                                       stable_start=False)
     for s in fit.species.values:
         p = fit.sel(species=s)
         assert within(p.tau, p.tau_stderr, tr["tau"])
@@ -154,8 +156,8 @@ def test_stable_start_removes_dilation_bias():
     stable start recovers tau within its error and keeps the located dilation time."""
     ds = synthetic.segregating_run(tau=300.0, t0=40.0, t_end=1500.0, seed=1)
     com = ds["center_of_mass_y"]
-    plain = timescale.fit_center_of_mass(com)
-    stable = timescale.fit_center_of_mass(com, stable_start=True)
+    plain = timescale.fit_center_of_mass(com, dilation="sinking-maximum", stable_start=False)
+    stable = timescale.fit_center_of_mass(com, stable_start=True, dilation="sinking-maximum")
     assert not within(plain.tau_mixture, plain.tau_mixture_stderr, 300.0)
     assert within(stable.tau_mixture, stable.tau_mixture_stderr, 300.0)
     assert float(stable.t0) >= float(stable.dilation_time)

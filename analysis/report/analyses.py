@@ -9,7 +9,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 import xarray as xr
 
-from .. import calibration, compare, continuum, fits, profiles, rheology, timescale
+from .. import calibration, compare, continuum, defaults, fits, profiles, rheology, timescale
 from .. import diffusivity as diffusivity_mod
 from .. import segregation as sg
 from .published import (
@@ -32,10 +32,11 @@ RHEOLOGY_MIN_PRESSURE = 1.0
 class Options:
     """The analysis choices of one report (see the module docstring)."""
     bin_width: float = 0.02
-    b: Any = "measured"             # "measured" or a number
-    derivative: str = "central"     # "central" or "forward" (shear rate and df/dy)
+    # the library's defaults (analysis.defaults), so both give the same numbers
+    b: Any = defaults.B             # "measured" or a number
+    derivative: str = defaults.DERIVATIVE  # "central" or "forward" (shear rate and df/dy)
     min_particles: float = sg.MIN_PARTICLES
-    dilation: str = "mixture-plateau"
+    dilation: str = defaults.DILATION
     out_of_sample: bool = True
 
     def describe(self) -> str:
@@ -95,7 +96,8 @@ def assign_reference_windows(groups: List[Group]) -> None:
 
 
 
-def _fit_timescale(com: xr.DataArray, max_shift: int = 4, dilation: str = "sinking-maximum",
+def _fit_timescale(com: xr.DataArray, max_shift: int = defaults.MAX_SHIFT,
+                   dilation: str = "sinking-maximum",
                    fractions=None) -> Tuple[xr.Dataset, Tuple[float, float]]:
     """Centre-of-mass fit started past the dilation period (``stable_start``); returns the fit
     and the located dilation time with its resolution."""

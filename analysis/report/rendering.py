@@ -12,7 +12,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .. import _checks, timescale
+from .. import _checks, defaults, timescale
 from .. import segregation as sg
 from .published import NA, PUBLISHED
 from .published import STUDY_DEPTH
@@ -101,8 +101,8 @@ class ReportError(RuntimeError):
 
 
 
-def make_options(bin_width=0.02, b="measured", derivative="central",
-                 min_particles=sg.MIN_PARTICLES, dilation="mixture-plateau",
+def make_options(bin_width=0.02, b=defaults.B, derivative=defaults.DERIVATIVE,
+                 min_particles=sg.MIN_PARTICLES, dilation=defaults.DILATION,
                  out_of_sample=True) -> Options:
     """Validated analysis choices (ValueError naming the option and its allowed values)."""
     if b != "measured":
@@ -120,8 +120,8 @@ def make_options(bin_width=0.02, b="measured", derivative="central",
 
 
 def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
-                 b: Any = "measured", derivative: str = "central",
-                 min_particles: float = sg.MIN_PARTICLES, dilation: str = "mixture-plateau",
+                 b: Any = defaults.B, derivative: str = defaults.DERIVATIVE,
+                 min_particles: float = sg.MIN_PARTICLES, dilation: str = defaults.DILATION,
                  out_of_sample: bool = True, error_bounds: Optional[str] = None) -> Dict[str, Any]:
     """Analyse every run under ``results_dir`` and write report.md, tables.json and figures.
 
@@ -785,17 +785,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where report.md, tables.json and figures/ are written")
     p.add_argument("--bin-width", type=float, default=0.02,
                    help="f_j bin width for S_D and quadratic fits (default 0.02, the study's)")
-    p.add_argument("--b", type=_b_arg, default="measured",
+    p.add_argument("--b", type=_b_arg, default=defaults.B,
                    help="b in D = b shear_rate d^2: 'measured' (default: each run's own, from "
                         "its MSD) or a number, e.g. 0.041 (the study's)")
-    p.add_argument("--derivative", choices=["central", "forward"], default="central",
+    p.add_argument("--derivative", choices=["central", "forward"], default=defaults.DERIVATIVE,
                    help="shear rate and df/dy: central (default, at the strip centres) or "
                         "forward (the study's, half a strip off)")
     p.add_argument("--min-particles", type=float, default=sg.MIN_PARTICLES,
                    help="floor of the diffusional correction: particles of the species per "
                         f"strip (default {sg.MIN_PARTICLES:g}; 0 switches it off)")
     p.add_argument("--dilation", choices=list(timescale.DILATION_METHODS),
-                   default="mixture-plateau",
+                   default=defaults.DILATION,
                    help="start of the centre-of-mass fits (default mixture-plateau)")
     p.add_argument("--in-sample", action="store_true",
                    help="fit the empirical laws on all compositions, including the one "
