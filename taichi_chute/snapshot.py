@@ -5,14 +5,22 @@ written atomically; OVITO and ParaView load a numbered series as one animation. 
 carries::
 
     Lattice="Lx 0 0 0 Ly 0 0 0 Lz" Origin="0 y0 0" pbc="T F T" Time=... step=... theta=...
-    Properties=id:I:1:type:S:1:pos:R:3:velo:R:3:omega:R:3:radius:R:1:mass:R:1
+    Properties=id:I:1:type:S:1:pos:R:3:velo:R:3:omega:R:3:radius:R:1:mass:R:1:masses:R:1:momenta:R:3
 
 x (flow) and z (neutral) are periodic with the box lengths; the cell's y extent covers every
-particle written (y is not periodic). The columns use the names OVITO maps to its standard
-properties (``type`` -> Particle Type by species name, ``velo`` -> Velocity, ``omega`` ->
-Angular Velocity, ``radius``, ``mass``, ``id``). The species name goes in ``type`` rather than
-``species`` because ASE reads a ``species`` column as chemical symbols and rejects names such as
-"light"; with ``type``, ``ase.io.read`` gives ``atoms.arrays["type"]`` and every atom is "X".
+particle written (y is not periodic). OVITO and ASE name the same quantities differently, so the
+mass and the velocity are written in both readers' names:
+
+* OVITO's XYZ importer maps ``id`` -> Particle Identifier, ``type`` -> Particle Type (by species
+  name), ``pos`` -> Position, ``velo`` -> Velocity, ``omega`` -> Angular Velocity, ``radius`` ->
+  Radius and ``mass`` -> Mass; ``masses`` and ``momenta`` become custom properties.
+* ``ase.io.read`` maps ``pos`` -> positions and keeps every other column under its own name in
+  ``atoms.arrays``; ``Atoms.get_masses`` reads ``masses`` and ``get_velocities`` is
+  ``momenta / masses`` (m v written exactly, so v comes back to the last bit or one ulp), and
+  ``arrays["omega"]``, ``arrays["radius"]``, ``arrays["type"]`` hold spin, radius and species.
+
+The species name goes in ``type`` rather than ``species`` because ASE reads a ``species``
+column as chemical symbols and rejects names such as "light"; with ``type`` every atom is "X".
 Fixed base particles (optional) have type ``base``, zero velocity and ids after the flowing ones.
 Units as everywhere: d, sqrt(d/g), sqrt(g d), masses of the lightest particle.
 """
@@ -27,7 +35,16 @@ import numpy as np
 from .io import write_text_atomic
 
 SNAPSHOT_DIR = "snapshots"
-PROPERTIES = "id:I:1:type:S:1:pos:R:3:velo:R:3:omega:R:3:radius:R:1:mass:R:1"
+PROPERTIES = ("id:I:1:type:S:1:pos:R:3:velo:R:3:omega:R:3:radius:R:1:mass:R:1:masses:R:1:"
+              "momenta:R:3")
+#: Properties name -> the standard property OVITO's XYZ importer maps it to (its column names,
+#: ovito XYZImporter::mapVariableToProperty); the others are custom properties there
+OVITO_PROPERTIES = {"id": "Particle Identifier", "type": "Particle Type", "pos": "Position",
+                    "velo": "Velocity", "omega": "Angular Velocity", "radius": "Radius",
+                    "mass": "Mass"}
+#: Properties name -> what ase.io.read makes of it (ase.io.extxyz; Atoms getters)
+ASE_PROPERTIES = {"pos": "positions (get_positions)", "masses": "masses (get_masses)",
+                  "momenta": "momenta (get_momenta; get_velocities = momenta / masses)"}
 BASE_TYPE = "base"
 
 
@@ -77,7 +94,7 @@ def extxyz_text(positions, velocities, omegas, species, species_names: Sequence[
               f"units=d,sqrt(d/g),m_lightest")
     buf = io.StringIO()
     buf.write(f"{n + nb}\n{header}\n")
-    cols = np.column_stack([allpos, allvel, allom, rad, m])
+    cols = np.column_stack([allpos, allvel, allom, rad, m, m, m[:, None] * allvel])
     for i in range(n + nb):
         r = cols[i]
         buf.write(f"{ids[i]} {types[i]} " + " ".join(repr(float(x)) for x in r) + "\n")
@@ -102,4 +119,5 @@ def write_snapshot(directory: str, index: int, sim, *, include_base: bool = Fals
     return path
 
 
-__all__ = ["extxyz_text", "write_snapshot", "snapshot_path", "SNAPSHOT_DIR", "PROPERTIES"]
+__all__ = ["extxyz_text", "write_snapshot", "snapshot_path", "SNAPSHOT_DIR", "PROPERTIES",
+           "OVITO_PROPERTIES", "ASE_PROPERTIES"]

@@ -8,7 +8,8 @@ import pytest
 
 import ase.io as ase_io  # noqa: E402  (a test dependency: pyproject [test])
 
-from taichi_chute.snapshot import PROPERTIES, extxyz_text, snapshot_path  # noqa: E402
+from taichi_chute.snapshot import (OVITO_PROPERTIES, PROPERTIES, extxyz_text,  # noqa: E402
+                                   snapshot_path)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -51,6 +52,58 @@ def test_extxyz_round_trips_through_ase(tmp_path):
     assert y0 + lengths[1] == pytest.approx(np.max(a.positions[:, 1] + r))
     assert a.info["Time"] == 12.5 and a.info["step"] == 777 and a.info["theta"] == 25.0
     assert f"Properties={PROPERTIES}" in text.splitlines()[1]
+    # ASE's own getters: masses from `masses`, velocities = momenta / masses
+    m = np.concatenate([np.where(sp == 0, 1.0, 3.0), np.ones(nb)])
+    np.testing.assert_array_equal(a.get_masses(), m)
+    v = np.concatenate([vel, np.zeros((nb, 3))])
+    np.testing.assert_allclose(a.get_velocities(), v, rtol=2.3e-16, atol=0)  # m v / m: 1 ulp
+    np.testing.assert_array_equal(a.get_momenta(), m[:, None] * v)
+
+
+def _ovito_columns(text):
+    """The frame as OVITO's XYZ importer maps it: each Properties column under the standard
+    property its name maps to (OVITO_PROPERTIES), the rest as custom properties."""
+    lines = text.splitlines()
+    spec = lines[1].split("Properties=")[1].split()[0].split(":")
+    rows = [ln.split() for ln in lines[2:2 + int(lines[0])]]
+    out, col = {}, 0
+    for name, kind, width in zip(spec[::3], spec[1::3], spec[2::3]):
+        w = int(width)
+        cells = [r[col:col + w] for r in rows]
+        conv = str if kind == "S" else int if kind == "I" else float
+        vals = np.array([[conv(c) for c in cs] for cs in cells], dtype=object if kind == "S"
+                        else float)
+        out[OVITO_PROPERTIES.get(name, name)] = vals[:, 0] if w == 1 else vals
+        col += w
+    return out
+
+
+def test_ovito_and_ase_read_the_same_particles(tmp_path):
+    """OVITO's documented column names (its XYZ importer: `velo` -> Velocity, `mass` -> Mass,
+    `radius` -> Radius, `omega` -> Angular Velocity, `type` -> Particle Type, `pos` -> Position,
+    `id` -> Particle Identifier) and ASE's reserved ones (`pos`, `masses`, `momenta`) give the
+    same positions, velocities, masses, radii, species and spins."""
+    assert OVITO_PROPERTIES == {"id": "Particle Identifier", "type": "Particle Type",
+                                "pos": "Position", "velo": "Velocity",
+                                "omega": "Angular Velocity", "radius": "Radius", "mass": "Mass"}
+    names = PROPERTIES.split(":")[::3]
+    assert set(OVITO_PROPERTIES) <= set(names) and {"pos", "masses", "momenta"} <= set(names)
+    rng = np.random.default_rng(5)
+    pos, vel, om, sp, base = _frame(rng)
+    text = extxyz_text(pos, vel, om, sp, ["light", "heavy"], radius=[0.5, 0.6], mass=[1.0, 3.0],
+                       box_x=5.0, box_z=4.0, time=1.0, step=10, theta=25.0,
+                       base_positions=base)
+    path = tmp_path / "f.xyz"
+    path.write_text(text)
+    a = ase_io.read(str(path), format="extxyz")
+    o = _ovito_columns(text)
+    np.testing.assert_array_equal(o["Position"], a.get_positions())
+    np.testing.assert_allclose(o["Velocity"], a.get_velocities(), rtol=2.3e-16, atol=0)
+    np.testing.assert_array_equal(o["Mass"], a.get_masses())
+    np.testing.assert_array_equal(o["Radius"], a.arrays["radius"])
+    np.testing.assert_array_equal(o["Angular Velocity"], a.arrays["omega"])
+    assert list(o["Particle Type"]) == list(a.arrays["type"])
+    np.testing.assert_array_equal(o["Particle Identifier"], a.arrays["id"])
 
 
 def test_extxyz_refuses_names_it_cannot_write():
@@ -95,6 +148,7 @@ def test_run_writes_snapshots_matching_the_final_state(tmp_path):
     assert last.info["step"] == meta["simulation"]["step_count"]
     np.testing.assert_array_equal(last.positions[:n], ck["positions"])
     np.testing.assert_array_equal(last.arrays["velo"][:n], ck["velocities"])
+    np.testing.assert_allclose(last.get_velocities()[:n], ck["velocities"], rtol=2.3e-16, atol=0)
     np.testing.assert_array_equal(last.arrays["omega"][:n], ck["omegas"])
     assert list(last.arrays["type"][:n]) == [["light", "heavy"][s] for s in ck["species"]]
     assert set(last.arrays["type"][n:]) == {"base"}
