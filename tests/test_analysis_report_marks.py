@@ -117,11 +117,14 @@ def test_the_published_spread_is_rounding_or_our_relative_seed_noise():
     assert s == pytest.approx(0.0015)
 
 
-def test_opposite_signs_near_zero_differ():
-    """A_HL at 29 degrees: ours +0.0007, the study -0.004. With ours +- 0.0015 the old rule's
-    2 x 0.0015 = 0.003 and the two-sided 2 sqrt(0.0015^2 + 0.0015^2) = 0.00424 both fall
-    short of the 0.0047 gap; a spread relative to our near-zero value (0.0015/0.0007 = 214 %)
-    would have given the study a noise of 0.0086 and passed the opposite sign."""
+def test_opposite_signs_near_zero_differ_only_beyond_both_spreads():
+    """A_HL at 29 degrees: ours +0.0007, the study -0.004, a gap of 0.0047. A sign is no
+    verdict by itself: with ours +- 0.0015 the two-sided 2 sqrt(0.0015^2 + 0.0015^2) = 0.00424
+    falls short of the gap, and it differs; a spread relative to our near-zero value
+    (0.0015/0.0007 = 214 %) would have given the study a noise of 0.0086 and passed it. With
+    the report's fit error of the pooled fit, 0.0028 (above its seeds' spread / sqrt(5)), the
+    gap is inside 2 sqrt(0.0028^2 + 0.0005^2) = 0.0057: our value is not known to be
+    positive."""
     s_pub, _ = marks.published_spread(0.0007, -0.004, 0.0015, marks.rounding_spread(
         "quadratic", "A_HL"))
     m = marks.mark(0.0007, -0.004, 0.0015, published_spread=s_pub)
@@ -130,6 +133,14 @@ def test_opposite_signs_near_zero_differ():
     assert abs(0.0007 + 0.004) > 2 * m["sigma"]
     naive = 0.0015 / 0.0007 * 0.004
     assert abs(0.0007 + 0.004) <= 2 * math.hypot(0.0015, naive)
+    s_pub, src = marks.published_spread(0.0007, -0.004, 0.0028, 5e-4)
+    assert src == "seed noise" and s_pub == pytest.approx(0.0028)
+    # the report's case: its seeds' borrowed spread (0.0004 here) is below the rounding
+    s_pub, src = marks.published_spread(0.0007, -0.004, 0.0004, 5e-4)
+    assert (s_pub, src) == (5e-4, "rounding")
+    m = marks.mark(0.0007, -0.004, 0.0028, published_spread=s_pub)
+    assert m["mark"] == "reproduced" and 2 * m["sigma"] == pytest.approx(
+        2 * math.hypot(0.0028, 0.0005))
 
 
 def test_inputs_and_derived_values_are_shown_not_counted():
