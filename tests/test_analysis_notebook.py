@@ -9,16 +9,17 @@ from nbclient import NotebookClient
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _execute(name):
-    """Run examples/<name> with the repository on the kernel's path; the executed notebook, its
-    code outputs and the error outputs (allow_errors: a failing cell is recorded in its
-    outputs, with its traceback, instead of nbclient raising on the first one)."""
+def _execute(name, cwd):
+    """Run examples/<name> in the working directory ``cwd`` with the repository on the kernel's
+    path; the executed notebook, its code outputs and the error outputs (allow_errors: a
+    failing cell is recorded in its outputs, with its traceback, instead of nbclient raising on
+    the first one)."""
     nb = nbformat.read(ROOT / "examples" / name, as_version=4)
     env_path = os.environ.get("PYTHONPATH", "")
     os.environ["PYTHONPATH"] = str(ROOT) + (os.pathsep + env_path if env_path else "")
     try:
         NotebookClient(nb, timeout=300, kernel_name="python3", allow_errors=True,
-                       resources={"metadata": {"path": str(ROOT)}}).execute()
+                       resources={"metadata": {"path": str(cwd)}}).execute()
     finally:
         if env_path:
             os.environ["PYTHONPATH"] = env_path
@@ -35,7 +36,8 @@ def _stream_text(outputs):
 
 @pytest.mark.slow
 def test_walkthrough_notebook_executes(tmp_path):
-    outputs, errors = _execute("analysis_walkthrough.ipynb")
+    # from a directory that is not the repository's: the notebooks find what they read
+    outputs, errors = _execute("analysis_walkthrough.ipynb", tmp_path)
     assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
     assert "mass-constraint error" in _stream_text(outputs)
 
@@ -46,7 +48,8 @@ def test_report_from_datasets_notebook_rebuilds_table_1(tmp_path):
     Datasets, replicate cases as window-by-window ensemble means with their replicate spread,
     within the fit's convergence tolerance (its own assert) and draws the centre-of-mass
     figure."""
-    outputs, errors = _execute("report_from_datasets.ipynb")
+    # from examples/, as `jupyter nbconvert --execute examples/...` run there does
+    outputs, errors = _execute("report_from_datasets.ipynb", ROOT / "examples")
     assert not errors, "\n".join(f"{o.get('ename')}: {o.get('evalue')}" for o in errors)
     text = _stream_text(outputs)
     assert "largest relative difference from the report: tau" in text
