@@ -725,3 +725,60 @@ def test_two_sweep_processes_on_one_file_share_its_runs(tmp_path):
            for out, _ in outs]
     assert ran[0] and ran[1] and not ran[0] & ran[1] and ran[0] | ran[1] == set(names), outs
     assert all(e["status"] == "finished" for e in _index(root).values())
+
+
+def test_index_paths_are_relative_to_the_repository_holding_the_root(tmp_path):
+    """A committed index names its runs by paths inside the repository, whatever machine made
+    it; a root outside any repository keeps absolute paths."""
+    from taichi_chute.sweep.index import Index
+    repo = tmp_path / "checkout"
+    (repo / ".git").mkdir(parents=True)
+    root = repo / "results" / "set"
+    path = repo / "runs" / "s.toml"
+    path.parent.mkdir()
+    path.write_text(f'root = "{root}"\n' + textwrap.dedent(THREE))
+    s = sw.load_sweep(str(path))
+    ix = Index(s)
+    ix.write()
+    with open(root / "index.json") as fh:
+        doc = json.load(fh)
+    assert doc["paths_relative_to"] == "repository root"
+    assert doc["sweep"] == os.path.join("runs", "s.toml")
+    assert doc["root"] == os.path.join("results", "set")
+    for name, e in doc["runs"].items():
+        assert e["directory"] == os.path.join("results", "set", name)
+        assert e["output"] == os.path.join("results", "set", name, "profiles.nc")
+        assert e["log"] == os.path.join("results", "set", name, "sweep.log")
+    with open(root / "index.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["output"] for r in rows] == [os.path.join("results", "set", n, "profiles.nc")
+                                           for n in NAMES]
+    # outside a repository: absolute, as before
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    out, _ = _write_sweep(plain, THREE)
+    ix = Index(sw.load_sweep(out))
+    ix.write()
+    with open(tmp_path / "plain" / "out" / "index.json") as fh:
+        doc = json.load(fh)
+    assert doc["paths_relative_to"] is None
+    assert doc["runs"]["theta20"]["output"] == str(tmp_path / "plain" / "out" / "theta20" /
+                                                   "profiles.nc")
+
+
+def test_committed_indexes_hold_relative_paths():
+    import glob
+    files = glob.glob(os.path.join(ROOT, "results", "**", "index.json"), recursive=True)
+    assert files
+    for f in files:
+        with open(f) as fh:
+            doc = json.load(fh)
+        for name, e in doc["runs"].items():
+            for key in ("directory", "output", "log"):
+                if e.get(key):
+                    assert not os.path.isabs(e[key]), (f, name, key, e[key])
+                    assert e[key].startswith("results" + os.sep), (f, name, key, e[key])
+    for f in glob.glob(os.path.join(ROOT, "results", "**", "index.csv"), recursive=True):
+        with open(f) as fh:
+            for row in csv.DictReader(fh):
+                assert not os.path.isabs(row["output"]), (f, row["name"])

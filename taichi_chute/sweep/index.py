@@ -1,7 +1,12 @@
 """``ROOT/index.json`` and ``ROOT/index.csv``: every run of a sweep with its parameters, output
 file, status, wall time, attempts and error, rewritten atomically as runs complete (by each
 sweep process over the root, with its own view: a run another process computes reads "running
-elsewhere" until this one sees it finished)."""
+elsewhere" until this one sees it finished).
+
+Paths in them (``sweep``, ``root``, each run's ``directory``, ``output`` and ``log``) are
+relative to the repository that holds ROOT (the nearest directory above it with a ``.git``), so
+that a committed index names the same files on every checkout; ``paths_relative_to`` says so.
+A root outside any repository keeps absolute paths (``paths_relative_to`` is null)."""
 from __future__ import annotations
 
 import csv
@@ -19,6 +24,28 @@ INDEX_JSON = "index.json"
 INDEX_CSV = "index.csv"
 
 
+def repository_root(path: str):
+    """The nearest directory at or above ``path`` holding ``.git`` (a directory, or the file of a
+    worktree), or None."""
+    d = os.path.abspath(path)
+    while True:
+        if os.path.exists(os.path.join(d, ".git")):
+            return d
+        up = os.path.dirname(d)
+        if up == d:
+            return None
+        d = up
+
+
+def _relative(path, base):
+    if path is None or base is None:
+        return path
+    a = os.path.abspath(path)
+    rel = os.path.relpath(a, base)
+    # a path outside the repository stays absolute rather than climbing out with ../
+    return a if rel == os.pardir or rel.startswith(os.pardir + os.sep) else rel
+
+
 def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
@@ -28,6 +55,8 @@ class Index:
         self.sweep = sweep
         self.path_json = os.path.join(sweep.root, INDEX_JSON)
         self.path_csv = os.path.join(sweep.root, INDEX_CSV)
+        self.base = repository_root(sweep.root)
+        rel = lambda p: _relative(p, self.base)  # noqa: E731
         previous = {}
         try:
             with open(self.path_json, encoding="utf-8") as fh:
@@ -39,15 +68,15 @@ class Index:
             old = previous.get(r.name, {})
             self.runs[r.name] = {
                 "parameters": r.parameters,
-                "directory": r.directory,
-                "output": run_paths(r.directory).profiles,
+                "directory": rel(r.directory),
+                "output": rel(run_paths(r.directory).profiles),
                 "status": "pending",
                 "wall_time": old.get("wall_time"),
                 "attempts": int(old.get("attempts") or 0),
                 "error": None,
                 "returncode": old.get("returncode"),
                 "host": old.get("host"),
-                "log": os.path.join(r.directory, LOG_NAME),
+                "log": rel(os.path.join(r.directory, LOG_NAME)),
             }
 
     def write(self) -> None:
@@ -55,9 +84,10 @@ class Index:
         counts: Dict[str, int] = {}
         for e in self.runs.values():
             counts[e["status"]] = counts.get(e["status"], 0) + 1
-        doc = {"sweep": os.path.abspath(self.sweep.path) if self.sweep.path else None,
-               "root": self.sweep.root, "updated": _now(), "counts": counts,
-               "runs": self.runs}
+        doc = {"sweep": _relative(self.sweep.path, self.base) if self.sweep.path else None,
+               "root": _relative(self.sweep.root, self.base),
+               "paths_relative_to": "repository root" if self.base else None,
+               "updated": _now(), "counts": counts, "runs": self.runs}
         write_text_atomic(self.path_json, json.dumps(doc, indent=2, default=str) + "\n",
                           unique=True)
         keys: List[str] = []
