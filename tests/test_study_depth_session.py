@@ -75,6 +75,38 @@ def test_land_copies_finished_runs_without_their_resume_files(checkout, tmp_path
     assert not (checkout / "results" / "study_depth" / "ternary").exists()
 
 
+def test_land_keeps_the_sweep_indexes_paths_relative_to_the_repository(checkout, tmp_path):
+    """The sweep at the study's commit writes absolute paths into ROOT/index.json and
+    index.csv: the worktree's, and in an index carried over from an earlier machine, that
+    machine's checkout. Landed, each is cut before its results/ or runs/."""
+    wt = tmp_path / "wt"
+    sub = wt / "results" / "study_depth"
+    _run_dir(sub / "slow", "finished", 1200)
+    run = f"{wt}/results/study_depth/slow"
+    (sub / "index.json").write_text(json.dumps({
+        "sweep": f"{wt}/runs/sweeps/study_depth.toml", "root": f"{wt}/results/study_depth",
+        "runs": {"slow": {"directory": run, "output": f"{run}/profiles.nc",
+                          "log": f"{run}/sweep.log", "host": "vm"}}}, indent=2) + "\n")
+    os.makedirs(sub / "replicates")
+    (sub / "replicates" / "index.csv").write_text(
+        "name,status,output,error\n"
+        "a,finished,/work/sd2/results/study_depth/replicates/a/profiles.nc,\n"
+        "b,queued,/elsewhere/x/results/study_depth/replicates/b/results/profiles.nc,\n")
+    _sh(checkout, wt, "land")
+    doc = json.loads((checkout / "results" / "study_depth" / "index.json").read_text())
+    assert doc["sweep"] == "runs/sweeps/study_depth.toml"
+    assert doc["root"] == "results/study_depth"
+    assert doc["runs"]["slow"] == {"directory": "results/study_depth/slow",
+                                   "output": "results/study_depth/slow/profiles.nc",
+                                   "log": "results/study_depth/slow/sweep.log", "host": "vm"}
+    rows = (checkout / "results" / "study_depth" / "replicates" / "index.csv").read_text()
+    assert rows.splitlines()[1:] == [
+        "a,finished,results/study_depth/replicates/a/profiles.nc,",
+        # the shortest prefix goes: a results/ further in stays
+        "b,queued,results/study_depth/replicates/b/results/profiles.nc,"]
+    assert str(tmp_path) not in rows + json.dumps(doc)
+
+
 def _git(root, *args):
     return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
                           check=True).stdout

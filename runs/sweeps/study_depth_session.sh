@@ -128,6 +128,15 @@ resume() {
   fi
 }
 
+# stdin to stdout: "/any/prefix/results/x" -> "results/x" (and runs/) in a JSON string or a CSV
+# cell; the shortest prefix, so a later results/ inside the path stays
+relative_paths() {
+  python3 -c 'import re, sys
+text = sys.stdin.read()
+text = re.sub(r"(?<=[\x22,\n])/[^\x22,\n]*?/(?=(?:results|runs)/)", "", text)
+sys.stdout.write(re.sub(r"^/[^\x22,\n]*?/(?=(?:results|runs)/)", "", text))'
+}
+
 LANDED=()      # runs the last land copied
 AMEND=""       # this process's last save that landed nothing: amended while it is still HEAD
 
@@ -146,13 +155,12 @@ land() {
     echo "landed $rel"
   done
   # the sweep indexes say which runs are finished, queued or under way. The sweep at COMMIT
-  # writes absolute paths into them, which name the worktree of one machine: this checkout
-  # keeps them relative to the repository (the worktree's root, by either spelling of it)
-  local wl wp
-  wl=$(cd "$WT" && pwd -L) wp=$(cd "$WT" && pwd -P)
+  # writes absolute paths into them, which name the worktree of one machine (and an index
+  # carried over from an earlier machine names that one's checkout): this checkout keeps them
+  # relative to the repository, every absolute path cut before its results/ or runs/
   for ix in $(cd "$WT/$SUB" && find . -maxdepth 2 -name 'index.*' | sed 's|^\./||'); do
     mkdir -p "$(dirname "$ROOT/$SUB/$ix")"
-    sed -e "s|$wp/||g" -e "s|$wl/||g" "$WT/$SUB/$ix" > "$ROOT/$SUB/$ix.tmp"
+    relative_paths < "$WT/$SUB/$ix" > "$ROOT/$SUB/$ix.tmp"
     mv "$ROOT/$SUB/$ix.tmp" "$ROOT/$SUB/$ix"
   done
 }
