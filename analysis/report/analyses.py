@@ -38,6 +38,8 @@ class Options:
     min_particles: float = sg.MIN_PARTICLES
     dilation: str = defaults.DILATION
     out_of_sample: bool = True
+    # time units each (f_j, v_seg/shear_rate) sample averages per strip; 0: one window each
+    vseg_average: float = 0.0
 
     def describe(self) -> str:
         b = ("measured on each run (MSD, steady windows)" if self.b == "measured"
@@ -47,7 +49,43 @@ class Options:
                 f"; t0 by {self.dilation}; empirical laws "
                 + ("leave-one-composition-out where the family has other compositions"
                    if self.out_of_sample else "fitted on all compositions (in-sample)")
-                + f"; f_j bins of width {self.bin_width:g}")
+                + f"; f_j bins of width {self.bin_width:g}"
+                + (f"; v_seg averaged over {self.vseg_average:g} time units per strip"
+                   if self.vseg_average else ""))
+
+
+#: The study's own definitions (its section 2-3; the report's ``--definitions study``): t0
+#: where the heavy species' centre of mass starts to fall (the maximum of the sinking species'
+#: centre of mass), forward differences for the shear rate and df/dy, v_seg averaged over 100
+#: time units in every strip, b = 0.041 in D = b shear_rate d^2, the empirical laws fitted on
+#: every composition (in sample). The windows (t0..t_f, 2..4 tau) are the study's in both.
+STUDY_DEFINITIONS = {"dilation": "sinking-maximum", "derivative": "forward", "b": 0.041,
+                     "out_of_sample": False, "vseg_average": 100.0}
+
+
+def block_average(window: xr.Dataset, k: int) -> xr.Dataset:
+    """Consecutive blocks of ``k`` sampling windows averaged into one (a trailing partial block
+    is dropped): velocities per species weighted by the particle count of each window (the
+    mean velocity of the particles that were there), every other field a plain mean, and the
+    blocks' time bounds the first window's start and the last one's end."""
+    if k <= 1 or window.sizes.get("time", 0) < k:
+        return window
+    n = window.sizes["time"] // k * k
+    w = window.isel(time=slice(0, n))
+    out = w.coarsen(time=k, boundary="trim").mean()
+    if "particle_count" in w:
+        cnt = w["particle_count"]
+        tot = cnt.coarsen(time=k, boundary="trim").sum()
+        for v in w.data_vars:
+            if v.startswith("velocity_") and w[v].dims == cnt.dims:
+                num = (w[v].fillna(0.0) * cnt).coarsen(time=k, boundary="trim").sum()
+                out[v] = (num / tot.where(tot > 0)).assign_attrs(w[v].attrs)
+    if "time_bounds" in w.coords or "time_bounds" in w:
+        tb = w["time_bounds"].values
+        out = out.assign_coords(time_bounds=(("time", "bnds"), np.stack(
+            [tb[0::k, 0], tb[k - 1::k, 1]], axis=1)))
+    out.attrs = dict(w.attrs)
+    return out
 
 
 
@@ -407,6 +445,11 @@ def _samples(group: Group, window: xr.Dataset, correction: bool,
     shear rate below 1e-3, where the ratio is noise.
     """
     opts = opts or Options()
+    if opts.vseg_average:
+        t = window["time"].values
+        dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+        if dt > 0:
+            window = block_average(window, int(round(opts.vseg_average / dt)))
     return sg.scaled_segregation_samples(window, diffusion_correction=correction,
                                          b=group.b_used, run=group.slug, partner=None,
                                          shear_rate_method=opts.derivative,

@@ -21,7 +21,7 @@ from .discovery import (
     group_runs, load_run
 )
 from .analyses import (
-    Options, analyse_cd, analyse_diffusion, analyse_predictions, analyse_quadratic,
+    STUDY_DEFINITIONS, Options, analyse_cd, analyse_diffusion, analyse_predictions, analyse_quadratic,
     analyse_rheology, analyse_segregation_length, analyse_steady, analyse_timescale,
     assign_reference_windows
 )
@@ -31,9 +31,9 @@ from .tables import (
 )
 from .figures import _Figures, make_figures, make_study_figures
 from .marks import (
-    MARK_RULE, apply_marks, contact_set, coverage, depth_flag, describe_bound, describe_contacts,
-    describe_material, error_bound, pair_material, replicate_values, same_contacts,
-    surface_height
+    MARK_RULE, MARK_SPECS, ROW_KEYS, apply_marks, contact_set, coverage, depth_flag,
+    describe_bound, describe_contacts, describe_material, error_bound, mark, pair_material,
+    replicate_values, same_contacts, surface_height
 )
 
 
@@ -103,7 +103,7 @@ class ReportError(RuntimeError):
 
 def make_options(bin_width=0.02, b=defaults.B, derivative=defaults.DERIVATIVE,
                  min_particles=sg.MIN_PARTICLES, dilation=defaults.DILATION,
-                 out_of_sample=True) -> Options:
+                 out_of_sample=True, vseg_average=0.0) -> Options:
     """Validated analysis choices (ValueError naming the option and its allowed values)."""
     if b != "measured":
         try:
@@ -116,13 +116,73 @@ def make_options(bin_width=0.02, b=defaults.B, derivative=defaults.DERIVATIVE,
                    derivative=derivative,
                    min_particles=_checks.positive("min_particles", min_particles,
                                                   allow_zero=True),
-                   dilation=dilation, out_of_sample=bool(out_of_sample))
+                   dilation=dilation, out_of_sample=bool(out_of_sample),
+                   vseg_average=_checks.positive("vseg_average", vseg_average,
+                                                 allow_zero=True))
+
+
+DEFINITIONS = ("ours", "study")
+#: The columns a ``--definitions study`` analysis adds beside each compared value, besides the
+#: MARK_SPECS ones: what moves them.
+STUDY_EXTRA_COLUMNS = {"timescale": ["t0"]}
+
+
+def _definition_key(table: str, row: Dict[str, Any]) -> Tuple:
+    # the RMSD row's in/out-of-sample labels differ between the two analyses by design
+    keys = ROW_KEYS[table] if table != "rmsd" else ("group", "species")
+    return tuple(str(row.get(k)) for k in keys)
+
+
+def attach_definitions(tables: Dict[str, Table], other: Dict[str, Table],
+                       suffix: str = "_study", what: str = "study's definitions") -> int:
+    """Put the values of a second analysis (``other``'s tables, the study's definitions) beside
+    ours: for every compared column a column ``<col><suffix>`` and its mark ``<mark><suffix>``
+    under the same rule with our cell's spreads (the seed noise of a quantity is taken to be
+    the same under either definition); those marks are not counted. Returns the cells
+    filled."""
+    n = 0
+    for key, specs in MARK_SPECS.items():
+        T, O = tables.get(key), other.get(key)
+        if T is None or O is None:
+            continue
+        by = {_definition_key(key, r): r for r in O.rows}
+        header = dict(T.columns)
+        added = []
+        for col in STUDY_EXTRA_COLUMNS.get(key, []) + [c for c, *_ in specs]:
+            added.append((col + suffix, f"{header.get(col, col)} ({what})"))
+        for _, _, mcol, _ in specs:
+            added.append((mcol + suffix, f"{header.get(mcol, mcol)} ({what})"))
+        names = [c for c, _ in T.columns]
+        pos = names.index("notes") if "notes" in names else len(names)
+        T.columns[pos:pos] = [c for c in added if c[0] not in names]
+        for row in T.rows:
+            o = by.get(_definition_key(key, row))
+            if o is None:
+                continue
+            for col in STUDY_EXTRA_COLUMNS.get(key, []):
+                row[col + suffix] = o.get(col)
+            for col, pcol, mcol, magnitude in specs:
+                row[col + suffix] = o.get(col)
+                m, pub = row.get(mcol), row.get(pcol)
+                cell = o.get(col)
+                v = cell.get("value") if isinstance(cell, dict) else cell
+                if v is not None and magnitude:
+                    v = abs(v)
+                n += v is not None
+                if pub is None or not isinstance(m, dict) or "spread" not in m:
+                    continue
+                row[mcol + suffix] = mark(v, float(pub), m["spread"], m["spread_source"],
+                                          published_spread=m.get("published_spread"),
+                                          published_source=m.get("published_source", ""),
+                                          counted=False)
+    return n
 
 
 def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                  b: Any = defaults.B, derivative: str = defaults.DERIVATIVE,
                  min_particles: float = sg.MIN_PARTICLES, dilation: str = defaults.DILATION,
-                 out_of_sample: bool = True, error_bounds: Optional[str] = None) -> Dict[str, Any]:
+                 out_of_sample: bool = True, error_bounds: Optional[str] = None,
+                 definitions: str = "ours") -> Dict[str, Any]:
     """Analyse every run under ``results_dir`` and write report.md, tables.json and figures.
 
     Parameters
@@ -150,6 +210,10 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     error_bounds : str, optional
         The segregation-error benchmark's JSON that bounds the error of each contact set
         (default ``benchmarks/results/segregation_error.json`` of this repository).
+    definitions : {"ours", "study"}
+        "study": analyse the runs a second time with the study's definitions
+        (analyses.STUDY_DEFINITIONS) and put each compared value beside ours, with its mark
+        under the same rule (not counted).
 
     Returns
     -------
@@ -162,6 +226,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         When ``results_dir`` does not exist or holds no readable run.
     """
     opts = make_options(bin_width, b, derivative, min_particles, dilation, out_of_sample)
+    _checks.choice("definitions", definitions, DEFINITIONS)
     if not os.path.isdir(results_dir):
         raise ReportError(f"results directory {results_dir!r} does not exist")
     dirs = find_run_dirs(results_dir)
@@ -198,6 +263,24 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     replicates = replicate_values(replicate_docs)
     apply_marks(tables, lambda key, row: _row_depth(key, row, groups, group_depth), replicates,
                 borrowed_spread(pred, theta_of, replicates, groups))
+    study_note = ""
+    if definitions == "study":
+        sopts = make_options(bin_width, min_particles=min_particles, **STUDY_DEFINITIONS)
+        # fresh groups: an analysis leaves its windows, fits and profiles on its groups
+        fresh = [Group(g.ratio, g.composition, g.theta, g.arrangement, g.runs,
+                       fidelity_tag=g.fidelity_tag) for g in groups]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                other = _analyse(fresh, mono, sopts)[-1]
+            n = attach_definitions(tables, other)
+            study_note = (f"Second column '(study's definitions)': {sopts.describe()}; {n} "
+                          "values; marked under the same rule with our cells' spreads, not "
+                          "counted.")
+        except Exception as e:  # noqa: BLE001 - the report stands on our definitions alone
+            study_note = f"The study's definitions could not be analysed: {_reason(e)}."
+        for T in tables.values():
+            T.notes.append(study_note)
     cover = coverage(tables, groups, F.drawn)
     header = _header(runs, depth, error_bounds)
     header["replicates"] = replicate_notes
@@ -237,7 +320,9 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                             for c in cover if "marks" in c and any(c["marks"].values())}},
            "options": {"bin_width": opts.bin_width, "b": opts.b, "derivative": opts.derivative,
                        "min_particles": opts.min_particles, "dilation": opts.dilation,
-                       "out_of_sample": opts.out_of_sample, "description": opts.describe()},
+                       "out_of_sample": opts.out_of_sample, "description": opts.describe(),
+                       "definitions": definitions, "study_definitions": (
+                           dict(STUDY_DEFINITIONS) if definitions == "study" else None)},
            "n_runs": len(runs), "n_groups": len(groups), "n_monodisperse": len(mono),
            "unreadable": unreadable, "fidelity": fidelity,
            "total_wall_time_s": float(sum(walls)) if walls else None,
@@ -286,7 +371,8 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     if n_unsteady:
         md.append(f"**{n_unsteady} group(s) did not reach steady state**: their last windows "
                   "stand in for the steady profile and are flagged NOT STEADY below.")
-    md += ["", "Analysis choices: " + opts.describe() + ".", ""]
+    md += ["", "Analysis choices: " + opts.describe() + "."
+           + (" " + study_note if study_note else ""), ""]
     md += ["Published values: " + PUBLISHED["source"], ""]
     md += _coverage_md(cover)
     md += ["## Runs", ""]
@@ -797,6 +883,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dilation", choices=list(timescale.DILATION_METHODS),
                    default=defaults.DILATION,
                    help="start of the centre-of-mass fits (default mixture-plateau)")
+    p.add_argument("--definitions", choices=list(DEFINITIONS), default="ours",
+                   help="study: analyse a second time with the study's definitions (t0 where "
+                        "the heavy species' centre of mass starts to fall, forward "
+                        "differences, v_seg averaged over 100 time units per strip, b = "
+                        "0.041, in-sample fits) and show each value beside ours")
     p.add_argument("--in-sample", action="store_true",
                    help="fit the empirical laws on all compositions, including the one "
                         "predicted (default: leave that composition out)")
@@ -827,7 +918,8 @@ def main(argv=None) -> int:
     try:
         doc = build_report(args.results_dir, args.out, bin_width=args.bin_width, b=args.b,
                            derivative=args.derivative, min_particles=args.min_particles,
-                           dilation=args.dilation, out_of_sample=not args.in_sample)
+                           dilation=args.dilation, out_of_sample=not args.in_sample,
+                           definitions=args.definitions)
     except ReportError as e:
         print(f"analysis.report: {e}", file=sys.stderr)
         return 2
