@@ -5,6 +5,7 @@ at f_L = 0.5, all at 25 degrees from a mixed start, each a run directory with pr
 config.toml and status.json, generated from known parameters (analysis.synthetic).
 """
 import json
+import math
 import os
 import re
 import subprocess
@@ -18,6 +19,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from analysis import report, synthetic  # noqa: E402
+from analysis.report import marks  # noqa: E402
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 C_D = 0.021
@@ -348,14 +350,19 @@ def test_every_published_value_is_marked_and_no_depth_flag_at_the_study_depth(bu
                 assert m["mark"] == "not run", r
                 continue
             n += 1
-            assert m["mark"] in ("reproduced", "differs") and m["depth_flag"] is None
+            assert m["mark"] in ("reproduced", "differs", "differs, explained")
+            assert m["depth_flag"] is None
             assert m["x_pct"] == pytest.approx(100 * (r[col]["value"] - r[pub_col])
                                                / r[pub_col])
             # one run per group: the spread is the quantity's own standard error
             assert m["spread_source"] == "standard error"
             assert m["spread"] == pytest.approx(r[col]["stderr"])
+            # no seeds: the published value's spread is its printed rounding alone
+            assert m["published_source"] == "rounding"
+            assert m["published_spread"] == pytest.approx(marks.rounding_spread(key, col))
             assert (m["mark"] == "reproduced") == (abs(r[col]["value"] - r[pub_col])
-                                                   <= 2 * r[col]["stderr"])
+                                                   <= 2 * math.hypot(r[col]["stderr"],
+                                                                     m["published_spread"]))
     assert n >= 3 + 4 + 3
     md = (out / "report.md").read_text()
     assert "study 24 d)" not in md.split("## Runs")[1]
