@@ -62,18 +62,24 @@ def test_short_lag_columns_follow_the_msd_shape(tables):
     np.testing.assert_allclose(got_lags, lags)
     np.testing.assert_allclose(vals / vals[-1], _factor(lags) / _factor(lags[-1]), rtol=1e-3)
     assert row["D_short_mark"]["mark"] in ("reproduced", "differs")
+    assert row["D_mark"]["mark"] in ("reproduced", "differs", "differs, explained")
     assert "lags <= 1" in md
 
 
 def test_short_lag_marks_are_not_counted_as_comparisons(tables):
-    """The coverage counts the converged D_avg and b once per row; the short-lag marks are a
-    sensitivity, not a second comparison."""
+    """The coverage counts the converged D_avg once per row; b, an input of the study, is shown
+    and not counted, and the short-lag marks are a sensitivity, not a second comparison."""
     doc, _ = tables
     rows = doc["tables"]["diffusivity"]["rows"]
-    judged = sum(1 for r in rows for c in ("D_mark", "b_mark")
-                 if r.get(c) and r[c]["mark"] in ("reproduced", "differs"))
+    judged = sum(1 for r in rows if r.get("D_mark")
+                 and r["D_mark"]["mark"] in ("reproduced", "differs", "differs, explained"))
+    inputs = sum(1 for r in rows if r.get("b_mark") and r["b_mark"]["mark"] != "not run")
     s1 = next(c for c in doc["coverage"] if c["item"].startswith("Table S1"))
-    assert s1["marks"]["reproduced"] + s1["marks"]["differs"] == judged
+    assert judged > 0
+    assert s1["marks"]["reproduced"] + s1["marks"]["differs"] + \
+        s1["marks"]["differs, explained"] == judged
+    assert s1["marks"]["not counted"] == inputs
+    assert all(r["b_mark"]["counted"] is False for r in rows if r.get("b_mark"))
 
 
 def test_committed_engine_msd_is_diffusive_by_the_longest_lag():

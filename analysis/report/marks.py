@@ -628,7 +628,11 @@ def coverage(tables: Dict[str, Any], groups,
                     m = row.get(mcol)
                     if not m:
                         continue
-                    counts[m["mark"] if m.get("counted", True) else "not counted"] += 1
+                    if m.get("counted", True):
+                        counts[m["mark"]] += 1
+                    elif m["mark"] not in ("not run", "not measured"):
+                        # an input or derived value not run is no comparison shown either
+                        counts["not counted"] += 1
         judged = counts["reproduced"] + counts["differs"] + counts["differs, explained"]
         k, n = len(run), len(cases)
         wanted = set(cases)
