@@ -139,3 +139,109 @@ def np_real():
     """The numpy float type matching ``real()``."""
     import numpy as np
     return np.float64 if real() == ti.f64 else np.float32
+
+
+def _bytes_of(dtype) -> int:
+    for t, size in ((ti.f64, 8), (ti.i64, 8), (ti.u64, 8), (ti.f32, 4), (ti.i32, 4),
+                    (ti.u32, 4), (ti.f16, 2), (ti.i16, 2), (ti.u16, 2), (ti.i8, 1), (ti.u8, 1)):
+        if dtype == t:
+            return size
+    raise TypeError(f"no byte size known for {dtype}")
+
+
+def _made(f, dtype, components: int):
+    f._chute_dtype = dtype
+    f._chute_bytes = _bytes_of(dtype)
+    f._chute_components = components
+    return f
+
+
+def field(dtype):
+    """``ti.field(dtype)`` for a :class:`FieldTree` (a field does not know its type until it
+    is placed, and the tree lays blocks out by it)."""
+    return _made(ti.field(dtype), dtype, 1)
+
+
+def vector_field(n: int, dtype):
+    """``ti.Vector.field(n, dtype)`` for a :class:`FieldTree`."""
+    return _made(ti.Vector.field(n, dtype), dtype, n)
+
+
+def matrix_field(n: int, m: int, dtype):
+    """``ti.Matrix.field(n, m, dtype)`` for a :class:`FieldTree`."""
+    return _made(ti.Matrix.field(n, m, dtype), dtype, n * m)
+
+
+def _scalar_bytes(f) -> int:
+    size = getattr(f, "_chute_bytes", None)
+    if size is None:
+        raise TypeError("a FieldTree places fields made by taichi_chute._ti.field, vector_field "
+                        "or matrix_field (they record their scalar type)")
+    return size
+
+
+class _Block:
+    def __init__(self, tree: "FieldTree", path: list):
+        self._tree, self._path = tree, path
+
+    def dense(self, axes, shape) -> "_Block":
+        return _Block(self._tree, self._path + [(axes, shape)])
+
+    def place(self, *fields) -> "_Block":
+        for f in fields:
+            _scalar_bytes(f)  # a field of unknown size fails here, not at finalize
+        self._tree._placements.append((self._path, fields))
+        return self
+
+
+class FieldTree:
+    """``ti.FieldsBuilder`` with the same ``dense(...).place(...)`` calls (``place`` on the tree
+    itself makes 0-d fields), laid out so that every value is aligned on every backend. Every
+    field of the engine lives in one of these, none in Taichi's implicit root.
+
+    Why: Taichi 1.7.4's SPIR-V struct compiler (the Vulkan backend; Metal and OpenGL share it)
+    lays the blocks of a root, and the fields of a cell, end to end, smallest first, without
+    padding, while an 8-byte value is addressed at its offset rounded down to a multiple of 8.
+    So an f64 block that follows an odd number of 4-byte values is read and written 4 bytes
+    early, over the end of the block before it. On lavapipe a one-particle engine's species
+    index became 3806539 after the first drift; lists missed pairs, base and wall contacts lost
+    their friction, heavy particles took the light species' damping, and a 0-d flag overwrote
+    the last particle's species. Here a ``place`` of mixed sizes becomes one block per size,
+    and a block of narrower values whose size is not a multiple of 8 bytes gets a padding
+    field of its own type: every block then starts at a multiple of 8 in any order. The LLVM
+    backends (CPU, CUDA) align on their own; there the padding only adds a few bytes.
+    """
+
+    def __init__(self):
+        self._placements: list = []
+        self.padding: list = []  # the padding fields (kept alive with the tree)
+
+    def dense(self, axes, shape) -> _Block:
+        return _Block(self, [(axes, shape)])
+
+    def place(self, *fields) -> "FieldTree":
+        # under a dense node of no axes, as ``ti.field(shape=())`` does
+        _Block(self, [(ti.axes(), ())]).place(*fields)
+        return self
+
+    def finalize(self):
+        fb = ti.FieldsBuilder()
+        for path, fields in self._placements:
+            by_size: dict = {}
+            for f in fields:
+                by_size.setdefault(_scalar_bytes(f), []).append(f)
+            cells = 1
+            for _, shape in path:
+                for extent in (shape if isinstance(shape, (tuple, list)) else (shape,)):
+                    cells *= int(extent)
+            for size, group in by_size.items():
+                group = list(group)
+                while cells * size * sum(f._chute_components for f in group) % 8:
+                    pad = field(group[0]._chute_dtype)
+                    self.padding.append(pad)
+                    group.append(pad)
+                node = fb
+                for axes, shape in path:
+                    node = node.dense(axes, shape)
+                node.place(*group)
+        return fb.finalize()

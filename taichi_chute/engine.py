@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from . import physics
-from ._ti import np_real, real, serial_cpu, ti
+from ._ti import FieldTree, field, np_real, real, serial_cpu, ti, vector_field
 from .contact import law_for, law_switches
 from .neighbors import NeighborList
 from .resources import ROWS_PER_TEAM
@@ -134,16 +134,16 @@ class Engine:
                 "neighbour cut-off) for the minimum-image convention")
         R = real()
         n1 = max(self.n, 1)
-        fb = ti.FieldsBuilder()
-        self.x = ti.Vector.field(3, R)
-        self.v = ti.Vector.field(3, R)
-        self.w = ti.Vector.field(3, R)
-        self.f = ti.Vector.field(3, R)
-        self.tq = ti.Vector.field(3, R)
-        self.x_ref = ti.Vector.field(3, R)
-        self.v_half = ti.Vector.field(3, R)
-        self.w_half = ti.Vector.field(3, R)
-        self.species = ti.field(ti.i32)
+        fb = FieldTree()
+        self.x = vector_field(3, R)
+        self.v = vector_field(3, R)
+        self.w = vector_field(3, R)
+        self.f = vector_field(3, R)
+        self.tq = vector_field(3, R)
+        self.x_ref = vector_field(3, R)
+        self.v_half = vector_field(3, R)
+        self.w_half = vector_field(3, R)
+        self.species = field(ti.i32)
         # structure of arrays: one block per quantity (interleaving x, v, w measured no faster
         # on the CPU backend, and separate blocks keep host transfers contiguous)
         for fld in (self.x, self.v, self.w, self.f, self.tq, self.x_ref, self.v_half,
@@ -151,65 +151,67 @@ class Engine:
             fb.dense(ti.i, n1).place(fld)
         if self.track_energy:
             # in the engine's precision: f32 backends (Metal) have no f64
-            self.e_gravity = ti.field(R)  # work done by gravity on i (accumulated)
-            self.e_dissipated = ti.field(R)  # energy dissipated in i's contacts
-            self.e_elastic = ti.field(R)  # i's share of the current elastic energy
+            self.e_gravity = field(R)  # work done by gravity on i (accumulated)
+            self.e_dissipated = field(R)  # energy dissipated in i's contacts
+            self.e_elastic = field(R)  # i's share of the current elastic energy
             fb.dense(ti.i, n1).place(self.e_gravity, self.e_dissipated, self.e_elastic)
-        self.xb = ti.Vector.field(3, R)
+        self.xb = vector_field(3, R)
         fb.dense(ti.i, max(self.n_base, 1)).place(self.xb)
         S = self.n_species
-        self.mass = ti.field(R)
-        self.radius = ti.field(R)
-        self.inv_mass = ti.field(R)
-        self.inv_inertia = ti.field(R)
+        self.mass = field(R)
+        self.radius = field(R)
+        self.inv_mass = field(R)
+        self.inv_inertia = field(R)
         fb.dense(ti.i, S).place(self.mass, self.radius, self.inv_mass, self.inv_inertia)
         # the contact law is compiled in: its parameter fields and its force function
         self.law = law_for(tables)(S, fb, **law_switches(tables))
         self.wall_xi = None
         if self.flat_base and self.friction:
-            self.wall_xi = ti.Vector.field(3, R)
+            self.wall_xi = vector_field(3, R)
             fb.dense(ti.i, n1).place(self.wall_xi)
         self.wall_force = None
         if self.flat_base and self.record_contact_forces:
-            self.wall_force = ti.Vector.field(3, R)
+            self.wall_force = vector_field(3, R)
             fb.dense(ti.i, n1).place(self.wall_force)
-        self.gravity = ti.Vector.field(3, R, shape=())
-        self.dt = ti.field(R, shape=())
+        self.gravity = vector_field(3, R)
+        self.dt = field(R)
         # step (in the current batch) at which the list went stale, -1 while valid; halted: the
         # force pass saw it stale and the remaining steps of the batch hold
-        self.stale_step = ti.field(ti.i32, shape=())
-        self.halted = ti.field(ti.i32, shape=())
-        self.health_i = ti.field(ti.i32, shape=3)  # first non-finite, first below base, worst
-        self.health_f = ti.field(R, shape=())      # largest overlap / min diameter
-        self.y_floor = ti.field(R, shape=())
+        self.stale_step = field(ti.i32)
+        self.halted = field(ti.i32)
+        self.health_f = field(R)      # largest overlap / min diameter
+        self.y_floor = field(R)
+        fb.place(self.gravity, self.dt, self.stale_step, self.halted, self.health_f, self.y_floor)
+        self.health_i = field(ti.i32)  # first non-finite, first below base, worst
+        fb.dense(ti.i, 3).place(self.health_i)
         if self.teams > 1:
             T = self.teams
             # each team's private sums for the rows of higher teams (its rows' shares for partners
             # there; a team's own rows are summed straight into f and tq)
-            self.team_f = ti.Vector.field(3, R)
-            self.team_tq = ti.Vector.field(3, R)
+            self.team_f = vector_field(3, R)
+            self.team_tq = vector_field(3, R)
             fb.dense(ti.ij, (T, n1)).place(self.team_f, self.team_tq)
-            self.team_lo = ti.field(ti.i32)  # team c owns rows team_lo[c] .. team_lo[c + 1]
+            self.team_lo = field(ti.i32)  # team c owns rows team_lo[c] .. team_lo[c + 1]
             fb.dense(ti.i, T + 1).place(self.team_lo)
             # the highest row of team c that a lower team's row has as a partner: only rows
             # up to it have shares in lower teams' sums (rows ordered in space: a thin layer)
-            self.team_recv_hi = ti.field(ti.i32)
+            self.team_recv_hi = field(ti.i32)
             fb.dense(ti.i, T).place(self.team_recv_hi)
             # the sweeps over particles (kicks, drift, sums) split the rows evenly instead: a
             # split of equal pair work gives the team with the denser rows fewer particles,
             # and each barrier would wait for the other team in turn
-            self.team_row_lo = ti.field(ti.i32)
+            self.team_row_lo = field(ti.i32)
             fb.dense(ti.i, T + 1).place(self.team_row_lo)
             # The barrier's counter and the abort flag are spun on with atomic read-modify-
             # writes: each sits alone in its cache line (element SYNC of a 192-byte field).
             # As 0-d fields they shared a line with dt, gravity and the stale flag, which every
             # contact reads, so a waiting team stole that line from the working one on each
             # spin (study scene, two cores, interleaved runs: 1004 -> 953 us per step)
-            self.barrier = ti.field(ti.i32)
-            self.team_abort = ti.field(ti.i32)
+            self.barrier = field(ti.i32)
+            self.team_abort = field(ti.i32)
             fb.dense(ti.i, 3 * self.SYNC).place(self.barrier)
             fb.dense(ti.i, 3 * self.SYNC).place(self.team_abort)
-            self.team_spins = ti.field(ti.i64)  # spins each team waited at barriers, in all
+            self.team_spins = field(ti.i64)  # spins each team waited at barriers, in all
             fb.dense(ti.i, T * self.SYNC).place(self.team_spins)  # one line per team
         self._tree = fb.finalize()
 
@@ -970,8 +972,8 @@ class Engine:
         old_rows = self.nl.export_old()
         self.record_contact_forces = True
         if self.flat_base:
-            fb = ti.FieldsBuilder()
-            self.wall_force = ti.Vector.field(3, real())
+            fb = FieldTree()
+            self.wall_force = vector_field(3, real())
             fb.dense(ti.i, max(self.n, 1)).place(self.wall_force)
             self._wall_tree = fb.finalize()
         cap = self.nl.capacity
@@ -1145,11 +1147,11 @@ class Engine:
     def _sort_buffers(self):
         """Scratch for the re-sort (allocated at the first one)."""
         if self._sort_tree is None:
-            fb = ti.FieldsBuilder()
+            fb = FieldTree()
             R = real()
-            self._perm, self._new_of_old, self._tmp_i = (ti.field(ti.i32) for _ in range(3))
-            self._tmp_s = ti.field(R)
-            self._tmp_v = ti.Vector.field(3, R)
+            self._perm, self._new_of_old, self._tmp_i = (field(ti.i32) for _ in range(3))
+            self._tmp_s = field(R)
+            self._tmp_v = vector_field(3, R)
             fb.dense(ti.i, max(self.n, 1)).place(self._perm, self._new_of_old, self._tmp_i,
                                                  self._tmp_s, self._tmp_v)
             self._sort_tree = fb.finalize()

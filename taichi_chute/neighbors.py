@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from ._ti import np_real, real, serial_cpu, ti
+from ._ti import FieldTree, field, np_real, real, serial_cpu, ti, vector_field
 
 
 @ti.data_oriented
@@ -66,34 +66,34 @@ class NeighborList:
         self.ny = max(1, int(math.ceil((y_hi - y_lo) / cut)))
         self.n_cells = self.nx * self.ny * self.nz
         items = self.n + self.n_base
-        fb = ti.FieldsBuilder()
-        self.cell_count = ti.field(ti.i32)
-        self.cell_fill = ti.field(ti.i32)
+        fb = FieldTree()
+        self.cell_count = field(ti.i32)
+        self.cell_fill = field(ti.i32)
         fb.dense(ti.i, self.n_cells).place(self.cell_count, self.cell_fill)
-        self.cell_start = ti.field(ti.i32)
+        self.cell_start = field(ti.i32)
         fb.dense(ti.i, self.n_cells + 1).place(self.cell_start)
-        self.cell_items = ti.field(ti.i32)
-        self.item_cell = ti.field(ti.i32)
+        self.cell_items = field(ti.i32)
+        self.item_cell = field(ti.i32)
         fb.dense(ti.i, max(items, 1)).place(self.cell_items, self.item_cell)
-        self.nbr = ti.field(ti.i32)
-        self.nbr_old = ti.field(ti.i32)
+        self.nbr = field(ti.i32)
+        self.nbr_old = field(ti.i32)
         n1 = max(self.n, 1)
         # separate blocks: the hot loops stream nbr (and xi) row by row, and interleaving them
         # with the previous list's copies would halve the useful bytes per cache line
         self._place_slots(fb, self.nbr)
         self._place_slots(fb, self.nbr_old)
-        self.count = ti.field(ti.i32)
-        self.count_old = ti.field(ti.i32)
+        self.count = field(ti.i32)
+        self.count_old = field(ti.i32)
         fb.dense(ti.i, n1).place(self.count, self.count_old)
-        self.half = ti.field(ti.i32)  # leading slots of row i hold j > i, the rest j < i
-        self.half_old = ti.field(ti.i32)
+        self.half = field(ti.i32)  # leading slots of row i hold j > i, the rest j < i
+        self.half_old = field(ti.i32)
         # of row i's higher partners, those touching at the build (thread teams balance their
         # rows by it: a touching pair costs several times a listed one)
-        self.touching = ti.field(ti.i32)
+        self.touching = field(ti.i32)
         fb.dense(ti.i, n1).place(self.half, self.half_old, self.touching)
         if self.friction:
-            self.xi = ti.Vector.field(3, real())
-            self.xi_old = ti.Vector.field(3, real())
+            self.xi = vector_field(3, real())
+            self.xi_old = vector_field(3, real())
             self._place_slots(fb, self.xi)
             self._place_slots(fb, self.xi_old)
         else:
@@ -103,17 +103,18 @@ class NeighborList:
         self.contact_force = None
         self.pair_torque = self.mirror = None
         if record_forces or (self.newton and not self.scatter):
-            self.contact_force = ti.Vector.field(3, real())
+            self.contact_force = vector_field(3, real())
             self._place_slots(fb, self.contact_force)
         if self.newton:
             # upper slots: the force on this particle (the stress reads it) and the torque on
             # the partner, which the partner reads through its mirror slot
-            self.mirror = ti.field(ti.i32)
+            self.mirror = field(ti.i32)
             self._place_slots(fb, self.mirror)
             if not self.scatter:
-                self.pair_torque = ti.Vector.field(3, real())
+                self.pair_torque = vector_field(3, real())
                 self._place_slots(fb, self.pair_torque)
-        self.max_count = ti.field(ti.i32, shape=())
+        self.max_count = field(ti.i32)
+        fb.place(self.max_count)
         self._tree = fb.finalize()
 
     def _place_slots(self, fb, fld):
@@ -177,7 +178,11 @@ class NeighborList:
             for a in range(s + 1, e):
                 key = self.cell_items[a]
                 b = a - 1
-                while b >= s and self.cell_items[b] > key:
+                # Taichi's ``and`` does not short-circuit: testing b >= s inside the loop keeps
+                # cell_items[s - 1] (index -1 for the first cell) from being read
+                while b >= s:
+                    if self.cell_items[b] <= key:
+                        break
                     self.cell_items[b + 1] = self.cell_items[b]
                     b -= 1
                 self.cell_items[b + 1] = key

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from ._ti import np_real, ti
+from ._ti import FieldTree, field, matrix_field, np_real, ti, vector_field
 from .resources import REDUCTION_BLOCK_SIZE
 
 PI = math.pi
@@ -54,50 +54,50 @@ class StripReducer:
         self.n_blocks = max(1, -(-n // self.block_size))
         B = self.n_blocks
         R = engine.x.dtype if hasattr(engine.x, "dtype") else ti.f64
-        fb = ti.FieldsBuilder()
+        fb = FieldTree()
         # per-block partial sums
-        self.p_vol = ti.field(R)
-        self.p_mom = ti.Vector.field(3, R)
-        self.p_count = ti.field(R)
+        self.p_vol = field(R)
+        self.p_mom = vector_field(3, R)
+        self.p_count = field(R)
         fb.dense(ti.ijk, (B, K, S)).place(self.p_vol, self.p_mom, self.p_count)
-        self.p_ysum = ti.field(R)
-        self.p_n = ti.field(R)
-        self.p_ke_t = ti.field(R)
-        self.p_ke_r = ti.field(R)
+        self.p_ysum = field(R)
+        self.p_n = field(R)
+        self.p_ke_t = field(R)
+        self.p_ke_r = field(R)
         fb.dense(ti.ij, (B, S)).place(self.p_ysum, self.p_n, self.p_ke_t, self.p_ke_r)
-        self.p_temp = ti.field(R)
-        self.p_stress = ti.Matrix.field(3, 3, R)
+        self.p_temp = field(R)
+        self.p_stress = matrix_field(3, 3, R)
         fb.dense(ti.ij, (B, K)).place(self.p_temp, self.p_stress)
         # per-sample values
-        self.s_vol = ti.field(R)
-        self.s_mom = ti.Vector.field(3, R)
+        self.s_vol = field(R)
+        self.s_mom = vector_field(3, R)
         fb.dense(ti.ij, (K, S)).place(self.s_vol, self.s_mom)
-        self.s_vmix = ti.Vector.field(3, R)
+        self.s_vmix = vector_field(3, R)
         fb.dense(ti.i, K).place(self.s_vmix)
         # window accumulators
-        self.a_vol = ti.field(R)
-        self.a_mom = ti.Vector.field(3, R)
-        self.a_count = ti.field(R)
+        self.a_vol = field(R)
+        self.a_mom = vector_field(3, R)
+        self.a_count = field(R)
         fb.dense(ti.ij, (K, S)).place(self.a_vol, self.a_mom, self.a_count)
-        self.a_temp = ti.field(R)
-        self.a_stress = ti.Matrix.field(3, 3, R)
+        self.a_temp = field(R)
+        self.a_stress = matrix_field(3, 3, R)
         fb.dense(ti.i, K).place(self.a_temp, self.a_stress)
-        self.a_com = ti.field(R)
-        self.a_ke_t = ti.field(R)
-        self.a_ke_r = ti.field(R)
+        self.a_com = field(R)
+        self.a_ke_t = field(R)
+        self.a_ke_r = field(R)
         fb.dense(ti.i, S).place(self.a_com, self.a_ke_t, self.a_ke_r)
         self.n_samples = 0
         if self.want_msd:
             L = len(self.lag_samples)
             self.n_origins = max(self.lag_samples) + 1
-            self.o_y = ti.field(R)
-            self.o_strip = ti.field(ti.i32)
+            self.o_y = field(R)
+            self.o_strip = field(ti.i32)
             fb.dense(ti.ij, (self.n_origins, max(n, 1))).place(self.o_y, self.o_strip)
-            self.a_msd = ti.field(R)
-            self.a_msd_n = ti.field(R)
+            self.a_msd = field(R)
+            self.a_msd_n = field(R)
             fb.dense(ti.ijk, (L, K, S)).place(self.a_msd, self.a_msd_n)
-            self.p_msd = ti.field(R)
-            self.p_msd_n = ti.field(R)
+            self.p_msd = field(R)
+            self.p_msd_n = field(R)
             fb.dense(ti.ijk, (B, K, S)).place(self.p_msd, self.p_msd_n)
             self.origin_valid = np.zeros(self.n_origins, bool)
             self.sample_index = 0

@@ -5,7 +5,7 @@ spring handling as the linear law (numbers and derivations in ``taichi_chute.her
 Antisymmetric under swapping the two particles exactly as the linear law is (R*, m* and every
 scalar are symmetric in the pair), so the engine's both-sides evaluation holds unchanged.
 """
-from .._ti import real, ti
+from .._ti import field, real, ti
 from ._tables import with_base_and_wall
 
 
@@ -76,14 +76,15 @@ class HertzMindlinLaw:
     def __init__(self, n_species: int, fb):
         S = n_species
         R = real()
-        self.m_eff = ti.field(R)
-        self.r_eff = ti.field(R)
+        self.m_eff = field(R)
+        self.r_eff = field(R)
         fb.dense(ti.ij, (S, S + 2)).place(self.m_eff, self.r_eff)
-        self.k_hertz = ti.field(R, shape=())
-        self.k_mindlin = ti.field(R, shape=())
-        self.alpha = ti.field(R, shape=())
-        self.x_t = ti.field(R, shape=())
-        self.mu = ti.field(R, shape=())
+        self.k_hertz = field(R)
+        self.k_mindlin = field(R)
+        self.alpha = field(R)
+        self.x_t = field(R)
+        self.mu = field(R)
+        fb.place(self.k_hertz, self.k_mindlin, self.alpha, self.x_t, self.mu)
 
     def load(self, t, base_radius: float):
         radius = 0.5 * t.diameter

@@ -7,7 +7,7 @@ xi -> -xi, given the same ``spin_sum`` operands in the same order), which is wha
 engine evaluate every pair from both sides over a full neighbour list, without float atomics,
 and still conserve momentum to round-off and keep the two history copies equal and opposite.
 """
-from .._ti import real, ti
+from .._ti import field, real, ti
 from ._tables import with_base_and_wall
 
 
@@ -110,13 +110,14 @@ class LinearLaw:
         R = real()
         self.tangential_damping = bool(tangential_damping)
         self.project = bool(project)
-        self.m_eff = ti.field(R)
-        self.gamma_n = ti.field(R)
+        self.m_eff = field(R)
+        self.gamma_n = field(R)
         fb.dense(ti.ij, (S, S + 2)).place(self.m_eff, self.gamma_n)
-        self.k_n = ti.field(R, shape=())
-        self.k_t = ti.field(R, shape=())
-        self.gamma_t = ti.field(R, shape=())
-        self.mu = ti.field(R, shape=())
+        self.k_n = field(R)
+        self.k_t = field(R)
+        self.gamma_t = field(R)
+        self.mu = field(R)
+        fb.place(self.k_n, self.k_t, self.gamma_t, self.mu)
 
     def load(self, t, base_radius: float):
         self.m_eff.from_numpy(with_base_and_wall(t.m_eff, t.mass, t.mass))
