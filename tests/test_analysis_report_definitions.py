@@ -73,3 +73,28 @@ def test_the_second_column_sits_beside_ours_with_its_own_mark():
     assert ours.rows[0]["tau_mark_study"]["mark"] == "reproduced"
     # a row the second analysis lacks, or without a published value, gets no mark
     assert "tau_mark_study" not in ours.rows[1]
+
+
+def test_an_s_d_mark_is_explained_by_the_definitions_only_where_they_reproduce():
+    from analysis.report.rendering import explain_by_definitions
+    cols = [("family", "family"), ("scope", "scope"), ("t_f", "t_f"),
+            ("S_D_light", "L"), ("S_D_heavy", "H"), ("S_D_mean", "mean"),
+            ("pub_light", "pL"), ("pub_heavy", "pH"), ("pub_mean", "pm"),
+            ("mark_light", "mL"), ("mark_heavy", "mH"), ("mark_mean", "mm"), ("notes", "notes")]
+    cell = lambda v: {"value": v, "stderr": 5e-4}
+    key = {"family": "rho=3 theta=25 mixed", "scope": "pooled 0.2,0.5,0.8", "t_f": 2.0}
+    ours = Table("segregation_length", "", list(cols), rows=[{
+        **key, "S_D_light": cell(0.0176), "S_D_heavy": cell(-0.0178), "S_D_mean": cell(0.0177),
+        "pub_light": 0.023, "pub_heavy": 0.023, "pub_mean": 0.023}])
+    # theirs: heavy 0.0217 within 2 sqrt(0.0005^2 + 0.0005^2) = 0.0014 of 0.023, light not
+    theirs = Table("segregation_length", "", list(cols), rows=[{
+        **key, "S_D_light": cell(0.0195), "S_D_heavy": cell(-0.0217), "S_D_mean": cell(0.0206)}])
+    marks.apply_marks({"segregation_length": ours}, lambda key, row: None, {})
+    attach_definitions({"segregation_length": ours}, {"segregation_length": theirs})
+    assert explain_by_definitions({"segregation_length": ours}) == 1
+    r = ours.rows[0]
+    assert r["mark_heavy"]["mark"] == "differs, explained"
+    assert "explained by the study's definitions" in r["mark_heavy"]["text"]
+    assert r["mark_light"]["mark"] == "differs"
+    # the mean is derived, not counted: never explained
+    assert r["mark_mean"]["counted"] is False and r["mark_mean"]["mark"] == "differs"

@@ -565,12 +565,19 @@ def apply_marks(tables: Dict[str, Any], depth_of_row, replicates: Optional[Dict]
                                  published_spread=s_pub, published_source=p_src,
                                  counted=is_counted(key, row, col))
             for (tkey, col), (alt, what) in EXPLAINERS.items():
-                m, m_alt = (row.get(mcol_of.get(c, "")) for c in (col, alt)) if tkey == key \
-                    else (None, None)
-                if m and m_alt and m["mark"] == "differs" and m_alt["mark"] == "reproduced":
-                    m["mark"] = "differs, explained"
-                    m["explained_by"] = what
-                    m["text"] = m["text"].replace(")", f"), explained by {what}", 1)
+                if tkey == key:
+                    explain(row.get(mcol_of.get(col, "")), row.get(mcol_of.get(alt, "")), what)
+
+
+def explain(m: Optional[Dict[str, Any]], switched: Optional[Dict[str, Any]], what: str) -> bool:
+    """Mark ``m`` "differs, explained by WHAT" when it differs and ``switched``, the same
+    comparison with the measured switch WHAT, is reproduced under the same rule."""
+    if not (m and switched and m["mark"] == "differs" and switched["mark"] == "reproduced"):
+        return False
+    m["mark"] = "differs, explained"
+    m["explained_by"] = what
+    m["text"] = m["text"].replace(")", f"), explained by {what}", 1)
+    return True
 
 
 def _case_of_group(g) -> Tuple:

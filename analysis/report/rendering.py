@@ -32,7 +32,8 @@ from .tables import (
 from .figures import _Figures, make_figures, make_study_figures
 from .marks import (
     MARK_RULE, MARK_SPECS, ROW_KEYS, apply_marks, contact_set, coverage, depth_flag,
-    describe_bound, describe_contacts, describe_material, error_bound, mark, pair_material,
+    describe_bound, describe_contacts, describe_material, error_bound, explain, mark,
+    pair_material,
     replicate_values, same_contacts, surface_height
 )
 
@@ -131,6 +132,35 @@ def _definition_key(table: str, row: Dict[str, Any]) -> Tuple:
     # the RMSD row's in/out-of-sample labels differ between the two analyses by design
     keys = ROW_KEYS[table] if table != "rmsd" else ("group", "species")
     return tuple(str(row.get(k)) for k in keys)
+
+
+#: Tables whose marks may read "differs, explained by the study's definitions" when the study's
+#: definitions reproduce the published value (MARK_RULE). Only |S_D|: it is fitted without the
+#: diffusional correction, so the forward differences enter only through the shear rate; the
+#: quadratic coefficients (and the RMSDs predicted with them) are at steady state almost all
+#: diffusional correction, where a forward df/dy half a strip off sets them
+#: (docs/study_depth.md): that column measures our placement of the difference, not the study's
+#: definition.
+EXPLAINED_BY_DEFINITIONS = ("segregation_length",)
+STUDY_DEFINITIONS_TEXT = ("the study's definitions (t0 where the heavy centre of mass starts "
+                          "to fall, forward differences, v_seg averaged over 100 time units)")
+
+
+def explain_by_definitions(tables: Dict[str, Table], suffix: str = "_study") -> int:
+    """Our marks of EXPLAINED_BY_DEFINITIONS that differ where the second column
+    (:func:`attach_definitions`) reproduces: "differs, explained by the study's definitions".
+    Returns how many."""
+    n = 0
+    for key in EXPLAINED_BY_DEFINITIONS:
+        T = tables.get(key)
+        if T is None:
+            continue
+        for row in T.rows:
+            for _, _, mcol, _ in MARK_SPECS[key]:
+                m = row.get(mcol)
+                if m and m.get("counted", True):
+                    n += explain(m, row.get(mcol + suffix), STUDY_DEFINITIONS_TEXT)
+    return n
 
 
 def attach_definitions(tables: Dict[str, Table], other: Dict[str, Table],
@@ -274,9 +304,11 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                 warnings.simplefilter("ignore")
                 other = _analyse(fresh, mono, sopts)[-1]
             n = attach_definitions(tables, other)
+            k = explain_by_definitions(tables)
             study_note = (f"Second column '(study's definitions)': {sopts.describe()}; {n} "
                           "values; marked under the same rule with our cells' spreads, not "
-                          "counted.")
+                          f"counted; {k} of our marks of |S_D| that differ are reproduced "
+                          "there and read 'differs, explained'.")
         except Exception as e:  # noqa: BLE001 - the report stands on our definitions alone
             study_note = f"The study's definitions could not be analysed: {_reason(e)}."
         for T in tables.values():
