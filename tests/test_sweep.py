@@ -203,7 +203,8 @@ def test_study_sweep_files_dry_run_and_match_runs_configs(name, n, folders, caps
     assert sw.main([path, "--dry-run", "--root", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == f"{n} runs under {tmp_path}"
-    assert len(lines) == n + 1 and all("[new]" in ln for ln in lines[1:])
+    assert len(lines) == n + 4 and all("[new]" in ln for ln in lines[1:n + 1])
+    assert lines[-1].startswith(f"summary: 0 finished, 0 partly done, {n} new, {n} total; ~")
     assert not os.listdir(tmp_path)  # a dry run writes nothing
     # the sweep reproduces the scene files of runs/ (they differ only in seed and directory)
     s = sw.load_sweep(path, root=str(tmp_path))
@@ -506,7 +507,8 @@ def test_dry_run_shows_each_runs_progress_and_whether_it_runs_now(tmp_path, caps
     assert "t = 0.05 of 0.1 (50 %), updated 2026-12-18T18:00:00+00:00" in out["theta25"]
     assert "running now" not in out["theta25"]
     assert out["theta29"].rstrip().endswith("scene.theta=29.0")  # new: nothing to report
-    assert out["1"] == "1 finished, 1 to resume, 1 new"
+    assert out["summary:"].startswith("summary: 1 finished, 1 partly done (1 to resume), 1 new, "
+                                      "3 total; ~")
     with open(root / "theta25" / sw.LOCK_NAME, "w") as fh:  # a worker's lock, as run_one holds it
         fcntl.flock(fh, fcntl.LOCK_EX)
         assert "running now" in lines()["theta25"]
@@ -577,7 +579,8 @@ def test_a_longer_duration_extends_runs_that_ran_to_it_and_nothing_else(tmp_path
     assert sw.main([longer, "--dry-run"]) == 0
     out = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()}
     assert "[extend]" in out["theta20"] and "[finished]" in out["theta25"]
-    assert out["1"] == "1 finished, 0 to resume, 1 to extend, 0 new"
+    assert out["summary:"].startswith("summary: 1 finished, 1 partly done (1 to extend), 0 new, "
+                                      "2 total; ~")
 
     p = _cli(longer, executor="pool")
     assert p.returncode == 0, p.stderr
@@ -648,7 +651,8 @@ def test_runs_kept_without_the_sweep_input_are_compared_through_their_config(tmp
         os.remove(root / name / sw.INPUT_NAME)
     capsys.readouterr()
     assert sw.main([path, "--dry-run"]) == 0
-    assert capsys.readouterr().out.splitlines()[-1] == "2 finished, 0 to resume, 0 new"
+    assert capsys.readouterr().out.splitlines()[-1] == ("summary: 2 finished, 0 partly done, "
+                                                         "0 new, 2 total; ~0 CPU h, ~0 h wall")
 
     def variant(suffix, old, new):
         out = path.replace(".toml", f"_{suffix}.toml")
@@ -658,7 +662,8 @@ def test_runs_kept_without_the_sweep_input_are_compared_through_their_config(tmp
 
     longer = variant("longer", "duration = 0.1", "duration = 0.2")
     assert sw.main([longer, "--dry-run"]) == 0
-    assert "0 finished, 0 to resume, 2 to extend, 0 new" in capsys.readouterr().out
+    assert "summary: 0 finished, 2 partly done (2 to extend), 0 new, 2 total" in \
+        capsys.readouterr().out
     denser = variant("denser", "n_particles = 60", "n_particles = 80")
     assert sw.main([denser, "--dry-run"]) == 2
     err = capsys.readouterr().err

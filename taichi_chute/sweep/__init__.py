@@ -53,7 +53,8 @@ Where things are: ``expand`` (the sweep file, run names, validated configs), ``w
 ``cli`` (the command line; ``__main__`` calls it).
 """
 from .cli import main
-from .driver import MAX_UNSTARTED_LOSSES, changed_keys, execute, plan, print_grid
+from .driver import (MAX_UNSTARTED_LOSSES, changed_keys, execute, list_schedule, plan,
+                     print_grid, print_summary, run_estimate)
 from .executors import DaskExecutor, PoolExecutor, available_cores, have_dask
 from .expand import (BLOCK_KEYS, MAX_NAME, RESERVED_KEYS, SWEEP_KEYS, RunSpec, Sweep,
                      SweepError, build_config, default_label, format_value, load_sweep,
@@ -67,6 +68,6 @@ __all__ = [
     "INPUT_NAME", "Index", "LOCK_NAME", "LOG_NAME", "MAX_NAME", "MAX_UNSTARTED_LOSSES",
     "PoolExecutor", "RESERVED_KEYS", "RunSpec", "SWEEP_KEYS", "Sweep", "SweepError",
     "available_cores", "build_config", "changed_keys", "default_label", "execute",
-    "format_value", "have_dask", "load_sweep", "main", "parse_sweep", "plan", "print_grid",
-    "run_one", "sanitize", "toml_literal",
+    "format_value", "have_dask", "list_schedule", "load_sweep", "main", "parse_sweep", "plan",
+    "print_grid", "print_summary", "run_estimate", "run_one", "sanitize", "toml_literal",
 ]

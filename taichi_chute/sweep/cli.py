@@ -8,7 +8,7 @@ import sys
 from typing import Optional, Sequence
 
 from ..config import ConfigError
-from .driver import execute, plan, print_grid
+from .driver import execute, plan, print_grid, print_summary
 from .executors import DaskExecutor, PoolExecutor, available_cores, have_dask
 from .expand import load_sweep
 
@@ -29,7 +29,9 @@ def _parser() -> argparse.ArgumentParser:
                          "(each keeps its own root and index), so that no worker idles at "
                          "the end of one while the next has runs left")
     ap.add_argument("--dry-run", action="store_true",
-                    help="print the expanded grid (name, state, parameters) and exit")
+                    help="print the expanded grid (name, state, estimated CPU time, parameters, "
+                         "progress), the total, the worker plan with its wall time and a "
+                         "summary line, and exit")
     ap.add_argument("--scheduler", metavar="ADDRESS",
                     help="address (tcp://host:port) or scheduler file of a running Dask "
                          "scheduler (default: an embedded local cluster)")
@@ -57,6 +59,22 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def worker_plan(sweeps, states, workers: Optional[int] = None):
+    """(concurrent runs, threads per run, cores here) as the sweep will use them; the dry run
+    sizes its wall-time estimate with the same numbers."""
+    cores = available_cores()
+    declared = [s.threads_per_run for s in sweeps if s.threads_per_run is not None]
+    threads = max(declared) if declared else None
+    if threads is None:
+        given = [r.config.engine.threads for s in sweeps for r in s.runs
+                 if r.config.engine.threads]
+        threads = max(given) if given else cores
+    workers = workers or max(1, cores // threads)
+    # idle workers would only add start-up time
+    workers = max(1, min(workers, sum(v != "finished" for st in states for v in st.values())))
+    return workers, threads, cores
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parser().parse_args(argv)
     for opt in ("workers", "threads_per_run"):
@@ -78,21 +96,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except ConfigError as exc:
         print(f"sweep: {exc}", file=sys.stderr)
         return 2
+    workers, threads, cores = worker_plan(sweeps, states, args.workers)
     if args.dry_run:
+        estimates = []
         for s, st in zip(sweeps, states):
-            print_grid(s, st)
+            estimates += print_grid(s, st)
+        print_summary(estimates, workers=workers, threads=threads, cores=cores,
+                      scheduler=bool(args.scheduler))
         return 0
 
-    cores = available_cores()
-    declared = [s.threads_per_run for s in sweeps if s.threads_per_run is not None]
-    threads = max(declared) if declared else None
-    if threads is None:
-        given = [r.config.engine.threads for s in sweeps for r in s.runs
-                 if r.config.engine.threads]
-        threads = max(given) if given else cores
-    workers = args.workers or max(1, cores // threads)
-    # idle workers would only add start-up time
-    workers = max(1, min(workers, sum(v != "finished" for st in states for v in st.values())))
     if not args.scheduler and workers * threads > cores:
         # the engine's thread teams spin at barriers: a descheduled partner stalls its team
         print(f"sweep: warning: {workers} runs x {threads} threads on {cores} cores; runs "

@@ -4,10 +4,11 @@ retries, while the index follows."""
 from __future__ import annotations
 
 import contextlib
+import heapq
 import os
 import sys
 import uuid
-from typing import Any, Dict, List, Mapping, Optional
+from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 from ..config import Config, ConfigError, config_to_dict, config_to_toml
 from ..io import read_status, run_paths, write_text_atomic
@@ -221,22 +222,121 @@ def _projection_from_profiles(directory: str):
     return p["relaxation_time"], p["steady_not_before"], float(t[-1])
 
 
-def print_grid(sweep: Sweep, states: Mapping[str, str], out=None) -> None:
+def run_estimate(r: RunSpec, state: str) -> Dict[str, Any]:
+    """A run's CPU time from the runner's own cost estimate (resources.estimate_cost, what
+    ``taichi_chute.run CONFIG --dry-run`` prints as ``cost``): ``cpu_seconds`` for the whole
+    run, ``cpu_seconds_left`` for what remains of it (none when finished; for a run to resume or
+    extend, the simulated time its status.json says is done is taken off), ``wall_seconds_left``
+    on the run's own cores, and ``progress_known`` (False: a partly done run without a status,
+    counted in full)."""
+    from ..resources import estimate_cost
+
+    cost = estimate_cost(r.config)
+    cpu, total_time = float(cost["cpu_seconds_estimate"]), float(cost["simulated_time"])
+    known = True
+    if state == "finished":
+        left = 0.0
+    elif state == "new":
+        left = cpu
+    else:
+        st = read_status(r.directory) or {}
+        tm = r.config.time
+        # "time" runs from the start of settling, as the estimate's simulated time does; an
+        # older runner's status may hold flow_time alone
+        done = st.get("time")
+        if done is None and st.get("flow_time") is not None:
+            done = float(st["flow_time"]) + tm.settle_time + tm.tilt_time
+        if done is None:
+            known, left = False, cpu
+        else:
+            left = cpu * max(total_time - float(done), 0.0) / total_time if total_time else 0.0
+    return {"cpu_seconds": cpu, "cpu_seconds_left": left, "progress_known": known,
+            "wall_seconds_left": left / max(int(cost["cores"]), 1), "cores": int(cost["cores"]),
+            "threads": int(cost["threads"])}
+
+
+def list_schedule(durations: Sequence[float], workers: int) -> float:
+    """Wall time of ``durations`` on ``workers``, each job going to the first worker free, in
+    the order given (the order the executors start runs in)."""
+    free = [0.0] * max(int(workers), 1)
+    heapq.heapify(free)
+    for d in durations:
+        heapq.heappush(free, heapq.heappop(free) + d)
+    return max(free)
+
+
+def _span(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.2g} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.3g} min"
+    return f"{seconds / 3600:.3g} h"
+
+
+def print_grid(sweep: Sweep, states: Mapping[str, str], out=None) -> List[Dict[str, Any]]:
+    """The dry run's listing of one sweep: each run's state, CPU estimate, parameters and
+    progress, then the sweep's total; returns the runs' estimates (run_estimate, with "name"
+    and "state") in the sweep's order."""
     out = out or sys.stdout
     print(f"{len(sweep.runs)} runs under {sweep.root}", file=out)
     width = max((len(r.name) for r in sweep.runs), default=0)
+    estimates = []
     for r in sweep.runs:
         state = states.get(r.name, "new")
+        est = {"name": r.name, "state": state, **run_estimate(r, state)}
+        estimates.append(est)
+        if state == "finished":
+            cost = "done"
+        elif state == "new":
+            cost = f"~{_span(est['cpu_seconds'])} CPU"
+        elif est["progress_known"]:
+            cost = f"~{_span(est['cpu_seconds_left'])} of {_span(est['cpu_seconds'])} CPU left"
+        else:
+            cost = f"~{_span(est['cpu_seconds'])} CPU (no status: counted in full)"
         params = " ".join(f"{k}={toml_literal(v)}" for k, v in r.parameters.items())
         progress = run_progress(r, state) if state != "new" else ""
-        print(f"{r.name:<{width}}  [{state}]  {params}" + (f"  ({progress})" if progress else ""),
-              file=out)
-    counts = {k: sum(v == k for v in states.values())
-              for k in ("finished", "resume", "extend", "new")}
-    if counts["finished"] or counts["resume"] or counts["extend"]:
-        extend = f", {counts['extend']} to extend" if counts["extend"] else ""
-        print(f"{counts['finished']} finished, {counts['resume']} to resume{extend}, "
-              f"{counts['new']} new", file=out)
+        print(f"{r.name:<{width}}  [{state}]  {cost}  {params}"
+              + (f"  ({progress})" if progress else ""), file=out)
+    left = sum(e["cpu_seconds_left"] for e in estimates)
+    whole = sum(e["cpu_seconds"] for e in estimates)
+    capped = any(r.config.time.stop_at_steady for r in sweep.runs)
+    print(f"total: ~{_span(left)} CPU to run ({_span(whole)} for all {len(estimates)} runs from "
+          "the start" + ("; to each run's cap, a run that stops at its steady state takes less"
+                         if capped else "") + ")", file=out)
+    return estimates
+
+
+def print_summary(estimates: Sequence[Mapping[str, Any]], *, workers: int, threads: int,
+                  cores: int, scheduler: bool = False, out=None) -> Dict[str, float]:
+    """The dry run's worker plan and summary line over every run of the queue (all sweep
+    files, in order); returns the totals (cpu_seconds_left, wall_seconds)."""
+    out = out or sys.stdout
+    todo = [e for e in estimates if e["state"] != "finished"]
+    walls = [e["wall_seconds_left"] for e in todo]
+    wall = list_schedule(walls, workers) if walls else 0.0
+    best = list_schedule(sorted(walls, reverse=True), workers) if walls else 0.0
+    cpu = sum(e["cpu_seconds_left"] for e in todo)
+    plural = lambda n, w: f"{n} {w}" + ("" if n == 1 else "s")  # noqa: E731
+    where = ("on the scheduler's workers, sized here by --workers" if scheduler
+             else f"on {cores} cores here")
+    line = (f"plan: {plural(workers, 'worker')} x {plural(threads, 'thread')} per run {where}: "
+            f"~{_span(wall)} wall, each run starting in queue order when a worker is free")
+    if not todo:
+        line = "plan: nothing to run"
+    elif best < 0.99 * wall:
+        line += f" (longest first: ~{_span(best)}; reorder the sweep file's runs for that)"
+    if todo and not scheduler and workers * threads > cores:
+        # the estimate's per-core rate assumes a core per thread
+        line += f"; {workers * threads} threads on {cores} cores: slower than this"
+    print(line, file=out)
+    n = {k: sum(e["state"] == k for e in estimates) for k in ("finished", "resume", "extend",
+                                                               "new")}
+    part = n["resume"] + n["extend"]
+    detail = ", ".join(f"{n[k]} to {k}" for k in ("resume", "extend") if n[k])
+    print(f"summary: {n['finished']} finished, {part} partly done"
+          + (f" ({detail})" if detail else "") + f", {n['new']} new, {len(estimates)} total; "
+          f"~{cpu / 3600:.3g} CPU h, ~{wall / 3600:.3g} h wall", file=out)
+    return {"cpu_seconds_left": cpu, "wall_seconds": wall}
 
 
 def execute(sweep, *, executor, retries: int = 1, runner: Optional[List[str]] = None,
