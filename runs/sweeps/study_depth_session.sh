@@ -117,12 +117,19 @@ resume() {
   carry_checkpoints
   if [ "$start" = 1 ]; then
     # the redirections on the whole job, and exec: no shell is left holding the caller's output
-    (cd "$WT" && close_inherited && exec setsid nohup nice -n "$NICE" python -m taichi_chute.sweep $SWEEPS \
+    # setsid starts a new session, and with the kernel's autogroup scheduling
+    # (/proc/sys/kernel/sched_autogroup_enabled = 1) a session competes as a whole with the others
+    # whatever its processes' niceness: the group's own niceness has to be set from inside it
+    # (measured: niced runs in their own session took ~37 % of a core each beside the tests, 11 %
+    # once their group was niced too)
+    (cd "$WT" && close_inherited && exec setsid nohup sh -c \
+      'echo "$0" > /proc/self/autogroup 2> /dev/null; exec nice -n "$0" "$@"' "$NICE" python -m taichi_chute.sweep $SWEEPS \
       --workers 2 --threads-per-run 1) > "$LOG" 2>&1 < /dev/null &
     echo "sweep started in $WT, log $LOG"
   fi
   if [ "$auto" = 1 ]; then
-    (close_inherited && exec setsid nohup nice -n "$NICE" "$ROOT/runs/sweeps/study_depth_session.sh" autosave) \
+    (close_inherited && exec setsid nohup sh -c \
+      'echo "$0" > /proc/self/autogroup 2> /dev/null; exec nice -n "$0" "$@"' "$NICE" "$ROOT/runs/sweeps/study_depth_session.sh" autosave) \
       > "$WT/autosave.log" 2>&1 < /dev/null &
     echo "autosave every 25 min, log $WT/autosave.log"
   fi
