@@ -18,17 +18,11 @@ STUDY = os.path.join(ROOT, "results", "study_depth")
 RUN = os.path.join(STUDY, "rho3_fL0.5_theta25")
 TABLES = os.path.join(ROOT, "results", "report_study_depth", "tables.json")
 
-#: the README's analysis snippet (its "## Analysis" section), on a committed study run
-SNIPPET = '''
-import xarray as xr
-from analysis import profiles, segregation, timescale
-ds = xr.open_dataset("out/default/profiles.nc")
-f = profiles.concentration(ds)                      # f_j(time, y, species)
-gdot = profiles.shear_rate(ds)                      # central differences, at the strip centres
-vseg = segregation.segregation_velocity(ds, diffusion_correction=True)  # b measured on ds's MSD
-fit = timescale.fit_center_of_mass(ds)              # t0 after the bed's dilation; tau per species
-print({str(s): round(float(fit.tau.sel(species=s)), 1) for s in fit.species.values}, round(float(fit.t0), 1))
-'''
+#: the README's analysis snippet: the first python block of its "## Analysis" section, read from
+#: the README itself so that the text a user copies is the text tested
+with open(os.path.join(ROOT, "README.md"), encoding="utf-8") as _f:
+    _analysis = _f.read().split("\n## Analysis\n", 1)[1]
+SNIPPET = re.search(r"```python\n(.*?)```", _analysis, re.S).group(1)
 
 
 def _exec_snippet(path):
