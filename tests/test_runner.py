@@ -190,8 +190,14 @@ def test_cli_bad_config_is_one_line_and_writes_nothing(tmp_path):
     assert p.returncode == 2 and "scene.thetaa" in p.stderr and not out.exists()
 
 
+def _on(arch: str) -> list:
+    """TINY on the test backend (the GPU-path tier runs the resume tests with --arch vulkan)."""
+    return [*TINY, "--set", f"engine.arch={arch}"]
+
+
 @pytest.mark.slow
-def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
+def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path, test_arch):
+    TINY = _on(test_arch)
     ref = tmp_path / "ref"
     p = _run([*TINY, "--quiet", "--output", str(ref)], cwd=tmp_path)
     assert p.returncode == 0, p.stderr
@@ -241,9 +247,10 @@ def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_finished_run_extended_with_resume_equals_longer_run(tmp_path):
+def test_finished_run_extended_with_resume_equals_longer_run(tmp_path, test_arch):
     """A finished run continued with --resume and a longer time.duration gives the same record
     as running the longer duration at once, and its wall time adds up both invocations."""
+    TINY = _on(test_arch)
     longer = [a if a != "time.duration=1.2" else "time.duration=1.8" for a in TINY]
     ref = tmp_path / "long"
     assert _run([*longer, "--quiet", "--output", str(ref)], cwd=tmp_path).returncode == 0
