@@ -108,8 +108,13 @@ def test_dry_run_rows():
                           "heavy-base"}
     assert all(p["restitution"] == pytest.approx(0.9) for p in pairs.values())
     assert pairs["light-light"]["contact_time"] < pairs["heavy-heavy"]["contact_time"]
-    assert out["dt"] == pytest.approx(pairs["light-light"]["contact_time"]
-                                      / cfg.time.steps_per_contact)
+    # the contact rule on the shortest contact, then lowered to a whole number of steps per
+    # sample interval (the Dataset's times are then the requested ones)
+    rule = pairs["light-light"]["contact_time"] / cfg.time.steps_per_contact
+    assert out["dt_contact_rule"] == pytest.approx(rule)
+    steps = cfg.sampling.sample_interval / out["dt"]
+    assert steps == pytest.approx(round(steps), abs=1e-9)
+    assert rule * (1 - 1 / steps) <= out["dt"] <= rule
 
 
 # ---- engine ---------------------------------------------------------------------------------
