@@ -90,10 +90,12 @@ def advance(case: str, path: str, arch: str, precision: str, steps: int, out: st
                         slot_major=True, newton=False, scatter=False)
     engine.set_theta(25.0)
     engine.restore({k[6:]: v for k, v in saved.items() if k.startswith("state_")})
+    # the compared steps' own rebuilds and re-sorts (an engine counts its set-up's too)
+    rebuilds, sorts = engine.rebuilds, engine.sorts
     engine.step(steps)
     final = engine.get_state(history=True)
     np.savez(out, **scene, **{"state_" + k: v for k, v in final.items()},
-             rebuilds=engine.rebuilds, sorts=engine.sorts)
+             rebuilds=engine.rebuilds - rebuilds, sorts=engine.sorts - sorts)
 
 
 if __name__ == "__main__":
