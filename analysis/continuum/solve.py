@@ -42,14 +42,6 @@ class ConvergenceError(RuntimeError):
     """The mass constraints could not be met to the requested tolerance."""
 
 
-def lse(z):
-    """log(sum(exp(z))) for a 1-D array without scipy's per-call overhead (hot loops)."""
-    m = z.max()
-    if not np.isfinite(m):
-        return m
-    return m + np.log(np.exp(z - m).sum())
-
-
 def log_base(u):
     """Log base concentrations from N-1 logits (the last logit is fixed at 0)."""
     z = np.append(np.asarray(u, dtype=float), 0.0)
@@ -273,14 +265,6 @@ def integrate_shear_scaled(w_func, logf0, height, bd2, closure, dense=False, met
         atol = np.concatenate([np.full(nz + n, atol), np.full(s0.size - nz - n, 1e-3)])
     return solve_ivp(rhs, (0.0, height), s0, method=method, rtol=rtol, atol=atol,
                      dense_output=dense)
-
-
-def _concentrations_from_logs(z, n, closure, all_logs=False):
-    if closure == "volume-mean" or all_logs:
-        return np.exp(z[:n])
-    fh = np.exp(z[:n - 1])
-    fN = -np.expm1(logsumexp(z[:n - 1], axis=0))
-    return np.vstack([fh, fN[None, :]]) if fh.ndim == 2 else np.append(fh, fN)
 
 
 def solve_shear_scaled(w_func, fractions, height, y, b, d, closure, tol, jw_func=None):
