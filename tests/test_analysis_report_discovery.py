@@ -28,3 +28,21 @@ def test_a_root_of_links_to_runs_kept_elsewhere_finds_each_run_once(tmp_path):
     # the first name in sorted order stands for a run reached twice
     assert sorted(found) == ["rho2_again", "rho3_fL0.5_theta25",
                              os.path.join("ternary", "L0.2_M0.1_H0.7_theta25")]
+
+
+def test_index_paths_resolve_against_the_indexs_repository(tmp_path, monkeypatch):
+    """Sweeps record run directories relative to the repository that holds the index; the
+    report finds them from any working directory."""
+    import os
+    from analysis.report.discovery import index_directory
+    repo = tmp_path / "repo"
+    (repo / ".git").mkdir(parents=True)
+    root = repo / "results" / "sweep"
+    root.mkdir(parents=True)
+    monkeypatch.chdir(tmp_path)  # not the repository
+    assert index_directory("results/sweep/run_a", str(root)) == str(root / "run_a")
+    assert index_directory(str(tmp_path / "elsewhere"), str(root)) == str(tmp_path / "elsewhere")
+    # no repository above the index: the path is taken as the sweep wrote it (its cwd)
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    assert index_directory("run_b", str(lone)) == os.path.abspath("run_b")

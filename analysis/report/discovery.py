@@ -180,6 +180,22 @@ def _sweep_indexes(root: str) -> List[Dict[str, Any]]:
 
 
 
+def index_directory(directory: str, index_dir: str) -> str:
+    """A run directory as a sweep index records it, made absolute: sweeps write paths relative
+    to the git repository that holds the index (so that a committed index is the same on every
+    machine), absolute ones only outside a repository. A relative path is resolved against that
+    repository, not against the working directory the report happens to run from."""
+    if os.path.isabs(directory):
+        return os.path.abspath(directory)
+    d = os.path.abspath(index_dir)
+    while not os.path.exists(os.path.join(d, ".git")):
+        up = os.path.dirname(d)
+        if up == d:  # no repository above the index: as the sweep would have written it
+            return os.path.abspath(directory)
+        d = up
+    return os.path.abspath(os.path.join(d, directory))
+
+
 def _parse_config(text: str) -> Dict[str, Any]:
     try:
         return tomllib.loads(text) if text and text.strip() else {}

@@ -18,7 +18,7 @@ from .published import NA, PUBLISHED
 from .published import STUDY_DEPTH
 from .discovery import (
     Group, Run, _ensemble, _family_label, _get, _reason, _sweep_indexes, find_run_dirs,
-    group_runs, load_run
+    group_runs, index_directory, load_run
 )
 from .analyses import (
     STUDY_DEFINITIONS, Options, analyse_cd, analyse_diffusion, analyse_predictions, analyse_quadratic,
@@ -265,7 +265,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     for ix in indexes:
         for name, e in (ix["doc"].get("runs") or {}).items():
             if e.get("directory"):
-                index_entries[os.path.abspath(e["directory"])] = {**e, "name": name}
+                index_entries[index_directory(e["directory"], ix["path"])] = {**e, "name": name}
     runs, unreadable = [], []
     for d in dirs:
         try:
