@@ -150,8 +150,8 @@ def _bytes_of(dtype) -> int:
 
 
 def _made(f, dtype, components: int):
+    _bytes_of(dtype)  # a type of unknown size fails where the field is made
     f._chute_dtype = dtype
-    f._chute_bytes = _bytes_of(dtype)
     f._chute_components = components
     return f
 
@@ -173,11 +173,11 @@ def matrix_field(n: int, m: int, dtype):
 
 
 def _scalar_bytes(f) -> int:
-    size = getattr(f, "_chute_bytes", None)
-    if size is None:
+    dtype = getattr(f, "_chute_dtype", None)
+    if dtype is None:
         raise TypeError("a FieldTree places fields made by taichi_chute._ti.field, vector_field "
                         "or matrix_field (they record their scalar type)")
-    return size
+    return _bytes_of(dtype)
 
 
 class _Block:
