@@ -90,7 +90,7 @@ def plot_segregation_length_vs_log_density(density_ratio, segregation_length, st
     return fig
 
 
-def _dem_profile(dem):
+def dem_profile(dem):
     avg = dem.mean("time", keep_attrs=True) if "time" in dem.dims else dem
     f = concentration(avg)
     return f.where(total_packing_fraction(avg) > 0.1)
@@ -100,7 +100,7 @@ def plot_profiles(dem, predictions, species=None, ax=None):
     """DEM concentration profile (symbols) with model predictions (lines: dashed linear,
     dotted quadratic, solid particle force-based).  ``predictions``: {label: Dataset}."""
     fig, ax = _fig_ax(ax)
-    f = _dem_profile(dem) if dem is not None else None
+    f = dem_profile(dem) if dem is not None else None
     names = species or [str(s) for s in (f["species"].values if f is not None else
                                          next(iter(predictions.values()))["species"].values)]
     for s in names:

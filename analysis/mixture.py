@@ -6,15 +6,10 @@ them, and only here, the composition is read from the config embedded in ``ds.at
 """
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import xarray as xr
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from ._toml import tomllib
 
 COORDS = ("fraction", "density", "diameter")
 #: scene.species when a config does not set it (taichi_chute.config.schema.SceneConfig)

@@ -37,11 +37,11 @@ def _exec_snippet(path):
 
 def _report_group(dirs):
     from analysis.report.analyses import Options, analyse_timescale
-    from analysis.report.discovery import _ensemble, group_runs, load_run
+    from analysis.report.discovery import ensemble, group_runs, load_run
     runs = [load_run(d, STUDY) for d in dirs]
     groups, _ = group_runs(runs)
     (g,) = groups
-    g.ds, _ = _ensemble(g.runs)  # as the report's _analyse does
+    g.ds, _ = ensemble(g.runs)  # as the report's _analyse does
     analyse_timescale(g, Options())
     return g
 

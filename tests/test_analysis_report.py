@@ -370,7 +370,7 @@ def test_every_published_value_is_marked_and_no_depth_flag_at_the_study_depth(bu
 
 
 def test_the_run_table_names_the_code_of_every_window():
-    from analysis.report.rendering import _revision
+    from analysis.report.header import _revision
     a, b = "a5eb62dff7d5af894292703a680ff24506ae7e42", "83be2d611e37daa4f09c822ac3795fafa4f47b46"
     assert _revision({}) is None
     assert _revision({"git_revision": a + "-dirty"}) == "a5eb62d-dirty"

@@ -50,10 +50,16 @@ identical particles: their windows (and steady state) count in the tau of the we
 of the same mixture (rho = 3 for the tagged control), as the study sets them beside it; their
 own centre-of-mass fits stay in Table 1.
 
-Modules: ``published`` (the study's values), ``discovery`` (run directories and groups),
-``analyses``, ``tables``, ``figures``, ``rendering`` (report.md, tables.json, the command line),
-``marks`` (depth, contact sets and their error bound, the marking rule, coverage),
-``effects`` (``python -m analysis.report.effects``: what each analysis choice changes).
+Modules, each importing only those above it: ``published`` (the study's values),
+``discovery`` (run directories and groups), ``analyses`` (the options, time scales, steady
+windows, diffusivity, rheology), ``segregation_fits`` (S_D, C_D, quadratic coefficients),
+``predictions`` (the continuum models and their RMSD), ``tables``, ``contacts`` (comparing and
+describing contact sets), ``marks`` (depth, contact sets and their error bound, the marking
+rule, coverage), ``figures``, ``header`` (the runs, depth and contact sets of the header),
+``spreads`` (the seed-to-seed spreads of the marks), ``definitions`` (the study's definitions
+beside ours), ``rendering`` (:func:`build_report`: tables.json and report.md), ``cli`` (the
+command line), ``effects`` (``python -m analysis.report.effects``: what each analysis choice
+changes).
 
 Nothing here imports Taichi: the report needs only the Datasets (docs/dataset.md) and the
 analysis package.  Replicate runs of one group (e.g. different seeds) are averaged window by
@@ -68,7 +74,8 @@ from .published import (  # noqa: F401
 from .discovery import Group, Run, find_run_dirs, group_runs, load_run  # noqa: F401
 from .analyses import Options  # noqa: F401
 from .tables import Table  # noqa: F401
-from .rendering import ReportError, build_parser, build_report, main  # noqa: F401
+from .rendering import ReportError, build_report  # noqa: F401
+from .cli import build_parser, main  # noqa: F401
 
 __all__ = ["CALIBRATION_CASE", "NA", "PUBLISHED", "QUADRATIC_WINDOW", "STEADY_AFTER_TAU",
            "STEADY_DRIFT_ATOL", "STUDY_B", "TAU_REL_STDERR_FLAG",

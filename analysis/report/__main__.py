@@ -1,6 +1,6 @@
 """``python -m analysis.report RESULTS_DIR --out REPORT_DIR``."""
 import sys
 
-from .rendering import main
+from .cli import main
 
 sys.exit(main())

@@ -1,7 +1,9 @@
-"""The analyses of the report: time scales, steady windows, diffusivity, S_D, C_D, quadratic fits, predictions."""
+"""The analyses of each group of the report: the analysis choices (Options), time scales,
+steady windows, diffusivity, and the rheology of the monodisperse runs. The fits on pooled
+samples (S_D, C_D, quadratic) are in ``segregation_fits``, the continuum predictions in
+``predictions``."""
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Tuple
@@ -9,14 +11,13 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 import xarray as xr
 
-from .. import calibration, compare, continuum, defaults, fits, profiles, rheology, timescale
+from .. import defaults, profiles, rheology, timescale
 from .. import diffusivity as diffusivity_mod
 from .. import segregation as sg
 from .published import (
-    CALIBRATION_CASE, NA, PUBLISHED, QUADRATIC_WINDOW, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU,
-    STEADY_DRIFT_ATOL, STUDY_B, T_F, TAU_REL_STDERR_FLAG
+    NA, RUNNER_PLATEAU_WINDOWS, STEADY_AFTER_TAU, STEADY_DRIFT_ATOL, STUDY_B, TAU_REL_STDERR_FLAG
 )
-from .discovery import Group, Run, _families, _ratio_label, _reason, _scope
+from .discovery import Group, Run, reason_of
 
 #: Strips that enter the rheology fit: from 3 d above the base (the base perturbs the flow) and
 #: with pressure above 1 m g/d^2 (the dilute free surface is left out).
@@ -89,7 +90,7 @@ def block_average(window: xr.Dataset, k: int) -> xr.Dataset:
 
 
 
-def _tau(group: Group) -> Tuple[Optional[float], Optional[float]]:
+def group_tau(group: Group) -> Tuple[Optional[float], Optional[float]]:
     """(tau, dilation time t0) that count a group's observation windows: its own mixture fit,
     or the mixed case's for the starts that the study measures in those units (see
     :func:`assign_reference_windows`); (None, None) when there is neither."""
@@ -127,7 +128,7 @@ def assign_reference_windows(groups: List[Group]) -> None:
                 g.notes.append("no well-mixed case of this mixture: windows in units of its own "
                                "tau")
             continue
-        g.window_tau, g.window_source = _tau(ref), ref.label
+        g.window_tau, g.window_source = group_tau(ref), ref.label
         tau, t0 = g.window_tau
         g.notes.append(f"windows in units of the mixed case's tau = {tau:.0f} (t0 = {t0:.0f}; "
                        f"{ref.label})")
@@ -157,7 +158,7 @@ def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
             warnings.simplefilter("ignore")
             group.dilation = timescale.fit_dilation(com, group.composition)
     except Exception as e:  # noqa: BLE001 - a diagnostic; the sinking-maximum t0 still works
-        group.notes.append(f"dilation fit failed ({_reason(e)})")
+        group.notes.append(f"dilation fit failed ({reason_of(e)})")
     method = opts.dilation if group.dilation is not None else "sinking-maximum"
     try:
         with warnings.catch_warnings():
@@ -165,7 +166,7 @@ def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
             group.tau_fit, group.t0 = _fit_timescale(com, dilation=method,
                                                      fractions=group.composition)
     except Exception as e:  # noqa: BLE001 - reported in the table
-        group.tau_reason = f"centre-of-mass fit failed ({_reason(e)})"
+        group.tau_reason = f"centre-of-mass fit failed ({reason_of(e)})"
         return
     if group.binary:
         # The separation y_L - y_H has no common-mode (bed height) part: one tau per mixture.
@@ -177,7 +178,7 @@ def analyse_timescale(group: Group, opts: Optional[Options] = None) -> None:
                 group.tau_separation = timescale.fit_center_of_mass(
                     sep, t0=float(group.tau_fit["t0"]))
         except Exception as e:  # noqa: BLE001
-            group.notes.append(f"separation fit failed ({_reason(e)})")
+            group.notes.append(f"separation fit failed ({reason_of(e)})")
     tau = float(group.tau_fit["tau_mixture"])
     t_end = float(ds["time"].max())
     if not np.isfinite(tau) or tau <= 0:
@@ -208,7 +209,7 @@ def analyse_steady(group: Group) -> None:
     # the decision to the centre-of-mass fit; an explicit null means "not reached".
     verdicts = [r.status for r in group.runs if r.status and "steady_state_time" in r.status]
     not_reached = any(v["steady_state_time"] is None for v in verdicts)
-    tau, t0 = _tau(group)
+    tau, t0 = group_tau(group)
     t_tau = t0 + STEADY_AFTER_TAU * tau if tau is not None else None
     starts, flags = [], []
     if verdicts and not not_reached:
@@ -361,7 +362,7 @@ def analyse_diffusion(group: Group, opts: Optional[Options] = None) -> None:
                    "b": float(fb["b"]), "b_se": float(fb["b_stderr"])}
             res.update(_short_lag_diffusion(w, gd, mask))
         except Exception as e:  # noqa: BLE001
-            res = {"reason": _reason(e)}
+            res = {"reason": reason_of(e)}
     if "D_avg" in res and group.binary and group.ratio_value == 1.0:
         res["mixing"] = _mixing(group, st["height"])
     group.diffusion = res
@@ -387,7 +388,7 @@ def _mixing(group: Group, height: float) -> Dict[str, Any]:
     try:
         fit = diffusivity_mod.mixing_diffusivity(b - a, height)
     except Exception as e:  # noqa: BLE001 - a diagnostic beside D_avg
-        return {"reason": _reason(e)}
+        return {"reason": reason_of(e)}
     return {k: float(fit[k]) for k in ("mixing_time", "mixing_time_stderr", "diffusivity",
                                        "diffusivity_stderr", "fit_start", "height")}
 
@@ -421,455 +422,6 @@ def _short_lag_diffusion(w: xr.Dataset, shear_rate: xr.DataArray,
     out["b_short"], out["b_short_se"] = float(fb["b"]), float(fb["b_stderr"])
     return out
 
-
-
-def _window(group: Group, lo_tau: float, hi_tau: float, *, from_t0: bool) -> Tuple[xr.Dataset, str]:
-    """Windows ``max(t0, lo tau) .. hi tau`` with a note when the record is shorter."""
-    tau, t0 = _tau(group)
-    ds = group.ds
-    t_end = float(ds["time"].max())
-    w = sg.select_window_tau(ds, tau, start=lo_tau, end=hi_tau, t0=t0 if from_t0 else None)
-    note = ""
-    if hi_tau * tau > t_end + 1e-9:
-        note = f"record ends at t = {t_end:g} < {hi_tau:g} tau = {hi_tau * tau:.0f}: truncated"
-    return w, note
-
-
-
-def _samples(group: Group, window: xr.Dataset, correction: bool,
-             opts: Optional[Options] = None, quantity: str = "segregation") -> xr.Dataset:
-    """(f_j, v_seg,i/shear_rate) samples of one group's windows, labelled with the group, with
-    the group's b.
-
-    The library's defaults drop the dilute strips above the layer (phi < 0.1) and strips with
-    shear rate below 1e-3, where the ratio is noise.
-    """
-    opts = opts or Options()
-    if opts.vseg_average:
-        t = window["time"].values
-        dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-        if dt > 0:
-            window = block_average(window, int(round(opts.vseg_average / dt)))
-    return sg.scaled_segregation_samples(window, diffusion_correction=correction,
-                                         b=group.b_used, run=group.slug, partner=None,
-                                         shear_rate_method=opts.derivative,
-                                         gradient_method=opts.derivative,
-                                         min_particles=opts.min_particles, quantity=quantity)
-
-
-
-def _fit_linear(samples: List[xr.Dataset], light: str, heavy: str,
-                width: float) -> Dict[str, Any]:
-    pooled = sg.pool_runs(samples)
-    binned = sg.bin_by_concentration(pooled, width=width)
-    fit = fits.fit_segregation_length(binned)
-    S = {s: float(fit["segregation_length"].sel(species=s)) for s in (light, heavy)}
-    se = {s: float(fit["segregation_length_stderr"].sel(species=s)) for s in (light, heavy)}
-    mean = 0.5 * (abs(S[light]) + abs(S[heavy]))
-    mean_se = 0.5 * math.hypot(se[light], se[heavy])
-    return {"S": S, "se": se, "mean": mean, "mean_se": mean_se, "fit": fit, "samples": pooled,
-            "binned": binned, "n_samples": int(pooled.sizes["sample"])}
-
-
-
-def _fit_quad(samples: List[xr.Dataset], light: str, heavy: str, width: float,
-              mode: str) -> Dict[str, Any]:
-    pooled = sg.pool_runs(samples)
-    binned = sg.bin_by_concentration(pooled, width=width)
-    fit = fits.fit_quadratic(binned, mode=mode,
-                             species=(light, heavy) if mode == "consistent" else None)
-    get = lambda v, s: float(fit[v].sel(species=s))
-    return {"A_LH": get("A", light), "B_LH": get("B", light), "A_HL": get("A", heavy),
-            "B_HL": get("B", heavy), "A_LH_se": get("A_stderr", light),
-            "B_LH_se": get("B_stderr", light), "A_HL_se": get("A_stderr", heavy),
-            "B_HL_se": get("B_stderr", heavy), "fit": fit, "samples": pooled, "binned": binned,
-            "dropped": sg.dropped_bins(binned)}
-
-
-
-def analyse_segregation_length(groups: List[Group], width: float,
-                               opts: Optional[Options] = None) -> Dict:
-    """S_D per family (pooled over compositions) and per group, for every t_f."""
-    opts = opts or Options()
-    out: Dict[Tuple, Dict[float, Dict[str, Any]]] = {}
-    for fam, members in _families(groups).items():
-        if float(fam[0]) == 1.0:
-            continue  # equal densities (tagged control): no density segregation to measure
-        units = [[g] for g in members] + ([members] if len(members) > 1 else [])
-        for unit in units:
-            key = (fam, tuple(g.slug for g in unit))
-            res: Dict[float, Dict[str, Any]] = {}
-            for tf in T_F:
-                samples, used, notes, why = [], [], [], None
-                for g in unit:
-                    tau, t0 = _tau(g)
-                    if tau is None:
-                        why = f"{g.label}: no tau ({g.tau_reason})"
-                        break
-                    if tf * tau <= t0:
-                        # Times count from the tilt, as in the study: a dilation that outlasts
-                        # t_f tau (a fast-segregating mixture on a steep slope) leaves no window.
-                        gap = (f"no window t0..{tf:g} tau: the dilation time t0 = {t0:.0f} "
-                               f">= {tf:g} tau = {tf * tau:.0f}")
-                        if len(unit) == 1:
-                            why = f"{g.label}: {gap}"
-                            break
-                        notes.append(f"{g.comp_label}: left out of the pool ({gap})")
-                        continue
-                    try:
-                        w, note = _window(g, 0.0, tf, from_t0=True)
-                        samples.append(_samples(g, w, False, opts))
-                        used.append(g)
-                        if note:
-                            notes.append(f"{g.comp_label}: {note}")
-                    except Exception as e:  # noqa: BLE001
-                        why = f"{g.label}: {_reason(e)}"
-                        break
-                if why is None and not samples:
-                    why = "no composition has a window: " + "; ".join(notes)
-                if why is None:
-                    try:
-                        r = _fit_linear(samples, unit[0].light, unit[0].heavy, width)
-                        r["notes"] = notes
-                        r["per_group"] = {g.slug: smp for g, smp in zip(used, samples)}
-                        res[tf] = r
-                        continue
-                    except Exception as e:  # noqa: BLE001
-                        why = f"fit failed ({_reason(e)})"
-                res[tf] = {"reason": why}
-            out[key] = {"family": fam, "groups": unit, "by_tf": res}
-    return out
-
-
-
-def _widest_per_family(entries: Dict) -> Dict[Tuple, Dict[str, Any]]:
-    """The widest pooling available per family (all its compositions), of the S_D or the
-    quadratic analyses (entries with "family" and "groups")."""
-    best: Dict[Tuple, Dict] = {}
-    for entry in entries.values():
-        fam = entry["family"]
-        if fam not in best or len(entry["groups"]) > len(best[fam]["groups"]):
-            best[fam] = entry
-    return best
-
-
-_family_sd = _widest_per_family
-
-
-
-def _single_composition_sd(sd: Dict) -> Dict[Tuple[float, str, str], List]:
-    """(theta, start, composition label) -> [(rho, that composition's own S_D fits by t_f)]."""
-    out: Dict[Tuple[float, str, str], List] = {}
-    for entry in sd.values():
-        if len(entry["groups"]) != 1:
-            continue
-        g, fam = entry["groups"][0], entry["family"]
-        out.setdefault((fam[1], fam[2], g.comp_label), []).append((float(fam[0]), entry))
-    return out
-
-
-def analyse_cd(sd: Dict) -> Dict[Tuple[float, str], Dict[float, Dict[str, Any]]]:
-    """C_D per (theta, start) and t_f: through the origin of each density ratio's mean abs S_D,
-    pooled over its compositions (the study's Fig. 5), with the compositions behind each ratio
-    (``compositions``) and, where a composition was run at >= 2 ratios, C_D from that
-    composition alone (``by_composition``): S_D depends on the composition too, so a pooled
-    C_D over ratios run at different compositions mixes the two."""
-    best = _family_sd(sd)
-    single = _single_composition_sd(sd)
-    series: Dict[Tuple[float, str], List] = {}
-    for fam, entry in best.items():
-        series.setdefault((fam[1], fam[2]), []).append((float(fam[0]), entry))
-    out = {}
-    for (theta, arr), items in series.items():
-        items.sort(key=lambda x: x[0])
-        res = {}
-        for tf in T_F:
-            pts = [(rho, e["by_tf"][tf]) for rho, e in items if "reason" not in e["by_tf"][tf]]
-            rhos = [p[0] for p in pts]
-            if len(pts) < 2:
-                res[tf] = {"reason": f"C_D needs S_D at >= 2 density ratios, have "
-                                     f"{len(pts)} ({', '.join(f'{r:g}' for r in rhos) or 'none'})",
-                           "rhos": rhos, "points": pts}
-                continue
-            S = np.array([p[1]["mean"] for p in pts])
-            se = np.array([p[1]["mean_se"] for p in pts])
-            try:
-                fit = fits.fit_cd(S, np.log(rhos))
-                res[tf] = {"c_d": float(fit["c_d"]), "c_d_se": float(fit["c_d_stderr"]),
-                           "rhos": rhos, "S": S, "se": se, "fit": fit}
-            except Exception as e:  # noqa: BLE001
-                res[tf] = {"reason": f"fit failed ({_reason(e)})", "rhos": rhos, "points": pts}
-                continue
-            comps = {}
-            for rho, e in items:
-                r = e["by_tf"][tf]
-                if "reason" not in r:
-                    comps[rho] = [g.comp_label for g in e["groups"]
-                                  if g.slug in r.get("per_group", {})]
-            res[tf]["compositions"] = comps
-            by_comp = {}
-            for (th, a, label), cands in single.items():
-                if th != theta or a != arr:
-                    continue
-                cp = sorted((rho, e["by_tf"][tf]) for rho, e in cands
-                            if "reason" not in e["by_tf"][tf])
-                if len(cp) < 2:
-                    continue
-                try:
-                    f = fits.fit_cd(np.array([c[1]["mean"] for c in cp]),
-                                    np.log([c[0] for c in cp]))
-                except Exception:  # noqa: BLE001 - this composition's row just drops out
-                    continue
-                by_comp[label] = {"c_d": float(f["c_d"]), "c_d_se": float(f["c_d_stderr"]),
-                                  "rhos": [c[0] for c in cp], "fit": f,
-                                  "S": np.array([c[1]["mean"] for c in cp]),
-                                  "se": np.array([c[1]["mean_se"] for c in cp])}
-            res[tf]["by_composition"] = dict(sorted(by_comp.items()))
-        out[(theta, arr)] = res
-    return out
-
-
-
-def analyse_quadratic(groups: List[Group], width: float, opts: Optional[Options] = None) -> Dict:
-    opts = opts or Options()
-    out = {}
-    for fam, members in _families(groups).items():
-        if float(fam[0]) == 1.0:
-            continue
-        units = [[g] for g in members] + ([members] if len(members) > 1 else [])
-        for unit in units:
-            samples, notes, why = [], [], None
-            notes_by: Dict[str, List[str]] = {}
-            for g in unit:
-                if _tau(g)[0] is None:
-                    why = f"{g.label}: no tau ({g.tau_reason})"
-                    break
-                try:
-                    tau, _ = _tau(g)
-                    t_end = float(g.ds["time"].max())
-                    if QUADRATIC_WINDOW[0] * tau < t_end:
-                        w, note = _window(g, *QUADRATIC_WINDOW, from_t0=False)
-                    else:
-                        w = g.steady["window"]
-                        note = (f"record ends before 2 tau = {2 * tau:.0f}: last windows "
-                                f"t = {g.steady['start']:g}..{g.steady['end']:g} used")
-                    if not g.steady["steady"]:
-                        note = "; ".join(x for x in (note, "NOT STEADY") if x)
-                    samples.append(_samples(g, w, True, opts))
-                    if note:
-                        notes.append(f"{g.comp_label}: {note}")
-                        notes_by[g.slug] = [f"{g.comp_label}: {note}"]
-                except Exception as e:  # noqa: BLE001
-                    why = f"{g.label}: {_reason(e)}"
-                    break
-            entry = {"family": fam, "groups": unit, "notes": notes, "notes_by": notes_by,
-                     "per_group": ({g.slug: smp for g, smp in zip(unit, samples)}
-                                   if why is None else {}),
-                     "b": {g.comp_label: (g.b_used, g.b_source) for g in unit}}
-            for mode in ("per-species", "consistent"):
-                if why is not None:
-                    entry[mode] = {"reason": why}
-                    continue
-                try:
-                    entry[mode] = _fit_quad(samples, unit[0].light, unit[0].heavy, width, mode)
-                except Exception as e:  # noqa: BLE001
-                    entry[mode] = {"reason": f"fit failed ({_reason(e)})"}
-            out[(fam, tuple(g.slug for g in unit))] = entry
-    return out
-
-
-
-def _dem_fractions(window: xr.Dataset, H: float) -> np.ndarray:
-    # The mass constraint (1/H) int f dy = f^T is imposed with the DEM's own depth average, so
-    # that a composition offset (particles above H) does not enter the RMSD.
-    avg = window.mean("time", keep_attrs=True)
-    f = profiles.concentration(avg)
-    phi = profiles.total_packing_fraction(avg)
-    ok = ((phi > 0.1) & (avg["y"] <= H)).values
-    fd = f.transpose("y", "species").values[ok]
-    m = np.nanmean(fd, axis=0)
-    m = np.clip(m, 1e-6, None)
-    return m / m.sum()
-
-
-
-def model_inputs(g: Group) -> Dict[str, Any]:
-    """What every continuum prediction of a group shares: its densities, the DEM's
-    depth-averaged composition below H, H, the grid, its b and species names."""
-    H = g.steady["height"]
-    return dict(densities=g.densities, fractions=_dem_fractions(g.steady["window"], H),
-                height=H, points=4 * int(H) + 1, b=g.b_used, species=g.species)
-
-
-
-def _linear_parameter(g: Group, cd: Dict, sd: Dict, opts: Options):
-    """Linear-model parameter for group g, its source, and whether g's data were in the fit.
-
-    Out of sample: C_D through the origin of the mean abs S_D (t_f = 2 tau) of every density
-    ratio, g's family pooled over its other compositions only (one ratio left: C_D = S_D/ln rho).
-    """
-    best = _family_sd(sd)
-    # Every start is predicted with the mixed start's parameters, as in the study ("we use the
-    # parameters for mixed configuration"); another start's own, if no mixed family exists.
-    arrangement = "mixed" if any(f[1] == g.theta and f[2] == "mixed" for f in best) \
-        else g.arrangement
-    if not opts.out_of_sample:
-        c = cd.get((g.theta, arrangement), {}).get(2.0, {})
-        if "c_d" in c:
-            return {"c_d": c["c_d"]}, f"C_D = {c['c_d']:.4g} (ours, 2 tau, all compositions)", \
-                "in-sample"
-        fam_sd = best.get(g.family, {}).get("by_tf", {}).get(2.0, {})
-        if "mean" in fam_sd:
-            S = fam_sd["mean"] * (1 if g.densities[1] > g.densities[0] else -1)
-            return ({"segregation_length": np.array([[0.0, S], [-S, 0.0]])},
-                    f"S_D = {fam_sd['mean']:.4g} (ours, this rho, 2 tau)", "in-sample")
-        return None, None, None
-    pts, used = [], []
-    for fam, e in best.items():
-        if fam[1] != g.theta or fam[2] != arrangement or float(fam[0]) == 1.0:
-            continue
-        r = e["by_tf"].get(2.0, {})
-        if "per_group" not in r:
-            continue
-        if fam == g.family:
-            others = [smp for slug, smp in r["per_group"].items() if slug != g.slug]
-            if not others:
-                continue
-            try:
-                rr = _fit_linear(others, g.light, g.heavy, opts.bin_width)
-            except Exception:  # noqa: BLE001 - this ratio just drops out
-                continue
-            comps = [x.comp_label for x in e["groups"]
-                     if x.slug != g.slug and x.slug in r["per_group"]]
-            pts.append((float(fam[0]), rr["mean"]))
-            used.append(f"rho={fam[0]} ({', '.join(comps)})")
-        else:
-            pts.append((float(fam[0]), r["mean"]))
-            used.append(f"rho={fam[0]}")
-    if not pts:
-        return None, None, None
-    rhos = np.array([p[0] for p in pts])
-    S = np.array([p[1] for p in pts])
-    c = float(fits.fit_cd(S, np.log(rhos))["c_d"]) if len(pts) >= 2 else \
-        float(S[0] / np.log(rhos[0]))
-    return {"c_d": c}, f"C_D = {c:.4g} from {'; '.join(used)}", "out-of-sample"
-
-
-
-def _quadratic_parameter(g: Group, quad: Dict, opts: Options):
-    """Quadratic coefficients for g (species order), source and sample label: left out of the
-    fit when its family has other compositions, else the family's own fit, labelled in-sample."""
-    # The mixed start's fit serves every start (the study's choice); a start's own fit only
-    # where no mixed family was run.
-    widest = _widest_per_family(quad)
-    pooled = widest.get((g.ratio, g.theta, "mixed")) or widest.get(g.family)
-    if pooled is None:
-        return None, None, None, "no quadratic fit for this rho/theta"
-    others = [smp for slug, smp in pooled["per_group"].items() if slug != g.slug]
-    if opts.out_of_sample and others:
-        try:
-            q = _fit_quad(others, g.light, g.heavy, opts.bin_width, "per-species")
-        except Exception as e:  # noqa: BLE001
-            return None, None, None, f"leave-one-out fit failed ({_reason(e)})"
-        comps = [x.comp_label for x in pooled["groups"] if x.slug != g.slug]
-        label, src = "out-of-sample", "A, B (ours, per-species, " + ", ".join(comps) + ")"
-    else:
-        q = pooled.get("per-species", {})
-        if "A_LH" not in q:
-            return None, None, None, q.get("reason", "no steady data")
-        label = "in-sample" if g.slug in pooled["per_group"] else "out-of-sample"
-        src = "A, B (ours, per-species, " + _scope(pooled["groups"]) + ")"
-    coef_by = {g.light: (q["A_LH"], q["B_LH"]), g.heavy: (q["A_HL"], q["B_HL"])}
-    return [v for s in g.species for v in coef_by[s]], src, label, None
-
-
-
-def _own_quadratic_parameter(g: Group, quad: Dict, opts: Options):
-    """Quadratic coefficients (species order) fitted on g's own steady data alone, the study's
-    "parameters corresponding to the mixture composition" (Fig. 14b, Fig. 10c): in sample by
-    construction. (None, reason) when g has no steady sample in its family's fit."""
-    pooled = _widest_per_family(quad).get(g.family)
-    own = (pooled or {}).get("per_group", {}).get(g.slug)
-    if own is None:
-        return None, "no steady sample of its own in the quadratic fits"
-    try:
-        q = _fit_quad([own], g.light, g.heavy, opts.bin_width, "per-species")
-    except Exception as e:  # noqa: BLE001
-        return None, f"own-composition fit failed ({_reason(e)})"
-    coef_by = {g.light: (q["A_LH"], q["B_LH"]), g.heavy: (q["A_HL"], q["B_HL"])}
-    return [v for s in g.species for v in coef_by[s]], None
-
-
-def _pair_quadratic_parameters(g: Group, quad: Dict, mode: str = "per-species"):
-    """A_ij, B_ij (N x N) of an N-species group from the binary fits of each pair's density
-    ratio (the study's way for its ternary mixtures: 'A_ij and B_ij for the specific
-    combinations of density ratios corresponding to the binary mixture of the same density
-    ratio'): ours pooled over the compositions of the binary family at the same theta, mixed
-    start, per-species fits; the study's Table 3 where we have no such family.
-
-    Returns (A, B, source) or (None, None, reason)."""
-    rho = np.asarray(g.densities, float)
-    n = rho.size
-    A, B = np.zeros((n, n)), np.zeros((n, n))
-    used: Dict[str, str] = {}
-    fitted = _widest_per_family({k: e for k, e in quad.items() if "A_LH" in e.get(mode, {})})
-    for i in range(n):
-        for j in range(n):
-            if i == j:
-                continue
-            if rho[i] == rho[j]:
-                return None, None, (f"species {g.species[i]} and {g.species[j]} have equal "
-                                    "densities: no binary segregation parameters")
-            label = _ratio_label(np.array([rho[i], rho[j]]))
-            pooled = fitted.get((label, g.theta, "mixed"))
-            if pooled is not None:
-                q = pooled[mode]
-                used[label] = f"rho={label} (ours, {_scope(pooled['groups'])})"
-            elif mode != "per-species":  # the study tabulates per-species fits only
-                return None, None, f"no {mode} binary fit at rho = {label} of ours"
-            else:
-                pub = [r for r in PUBLISHED["quadratic"]["rows"]
-                       if r["rho"] == float(label) and r["theta"] == g.theta]
-                if not pub:
-                    return None, None, (f"no binary quadratic fit at rho = {label}, theta = "
-                                        f"{g.theta:g}, mixed start, ours or the study's (pair "
-                                        f"{g.species[i]}-{g.species[j]})")
-                q = pub[0]
-                used[label] = f"rho={label} (study, Table 3)"
-            # the lighter species of the pair takes the light species' law
-            key = "LH" if rho[i] < rho[j] else "HL"
-            A[i, j], B[i, j] = float(q[f"A_{key}"]), float(q[f"B_{key}"])
-    src = f"A_ij, B_ij of each pair's binary fit ({mode}): " + "; ".join(
-        used[k] for k in sorted(used, key=float))
-    return A, B, src
-
-
-def _study_closure_outcome(g: Group, kw: Dict, A, B, quad: Dict, window: xr.Dataset,
-                           H: float) -> str:
-    """What the study's N-species closure (species 1..N-1 from their own fluxes, the last from
-    f_N = 1 - sum of the others) gives with the per-species pair parameters (A, B), and with
-    our flux-consistent pair fits where every pair has one: the RMSD per species, or why there
-    is no solution."""
-    last = g.species[-1]
-
-    def outcome(A_, B_):
-        try:
-            with warnings.catch_warnings(), np.errstate(all="ignore"):
-                warnings.simplefilter("ignore")
-                p = continuum.quadratic_profile(**kw, A=A_, B=B_, closure="drop-last")
-                r = compare.rmsd(p, window, height=H)
-        except continuum.ConvergenceError:
-            return f"no solution ({last} is driven through zero inside the layer)"
-        except Exception as e:  # noqa: BLE001
-            return f"failed ({_reason(e)})"
-        return "RMSD " + ", ".join(f"{s} {float(r.sel(species=s)):.3g}" for s in g.species)
-
-    text = (f"the study's closure (drop-last: f_{last} = 1 - the others) with these fits: "
-            + outcome(A, B))
-    Ac, Bc, _ = _pair_quadratic_parameters(g, quad, mode="consistent")
-    if Ac is not None:
-        text += "; with our flux-consistent pair fits: " + outcome(Ac, Bc)
-    return text
 
 
 def _mono_window(r: Run) -> Tuple[xr.Dataset, bool, str]:
@@ -924,7 +476,7 @@ def analyse_rheology(mono: List[Run]) -> Dict[str, Any]:
             out["local"][r.name] = pts
             usable.append((r, w))
         except Exception as e:  # noqa: BLE001
-            row["notes"] = f"{NA}: {_reason(e)}"
+            row["notes"] = f"{NA}: {reason_of(e)}"
         out["runs"].append(row)
     angles = sorted({round(r.theta, 3) for r, _ in usable if np.isfinite(r.theta)})
     if len(angles) >= 3:
@@ -937,159 +489,8 @@ def analyse_rheology(mono: List[Run]) -> Dict[str, Any]:
                            + (" (some NOT STEADY)" if not all(x["steady"] for x in out["runs"]
                                                                if "steady" in x) else ""))
         except Exception as e:  # noqa: BLE001
-            out["note"] += f"; fit to the monodisperse runs failed ({_reason(e)})"
+            out["note"] += f"; fit to the monodisperse runs failed ({reason_of(e)})"
     elif mono:
         out["note"] += (f"; {len(usable)} usable monodisperse run(s) at {len(angles)} angle(s) "
                         "are too few to fit mu(I) (needs >= 3 angles)")
-    return out
-
-
-def analyse_predictions(groups: List[Group], cd: Dict, sd: Dict, quad: Dict,
-                        rheo_result: Dict[str, Any], opts: Options,
-                        notes: List[str],
-                        calibration_out: Optional[Dict[str, Any]] = None
-                        ) -> Dict[str, Dict[str, Any]]:
-    """Steady profiles of the three models for every group, and their RMSD against the DEM.
-
-    Each prediction uses the group's own b (the measured one by default) and is labelled
-    in-sample (the group's data entered the fit of its parameters) or out-of-sample.
-    ``rheo_result``: :func:`analyse_rheology`'s. ``calibration_out``, when given, receives the
-    fitted drag: ``drag``, ``drag_stderr``, ``case`` (the group's label), ``steady``."""
-    rheo, rheo_note = rheo_result["rheology"], rheo_result["note"]
-    notes.append(f"Particle force-based model: {rheo_note}.")
-    # Drag coefficient: fitted on one binary case, used to predict the others (as in the study).
-    steady_binary = [g for g in groups if g.binary and g.steady is not None
-                     and float(g.ratio) > 1.0]
-    ref = None
-    for g in steady_binary:
-        if (g.ratio, round(g.f_light, 6), g.theta, g.arrangement) == CALIBRATION_CASE:
-            ref = g
-    if ref is None:
-        cands = [g for g in steady_binary if g.steady["steady"]] or steady_binary
-        ref = cands[0] if cands else None
-    drag, drag_note = 2.5, "c = 2.5 (default; no binary run to calibrate on)"
-    if ref is not None:
-        try:
-            w = ref.steady["window"]
-            cal = calibration.calibrate_drag(w, theta=ref.theta, b=ref.b_used, rheology=rheo,
-                                          height=ref.steady["height"])
-            drag = float(cal["drag"])
-            drag_note = (f"c = {drag:.3g} ± {float(cal['drag_stderr']):.2g} fitted on "
-                         f"{ref.label}" + ("" if ref.steady["steady"] else " (NOT STEADY)"))
-            if calibration_out is not None:
-                calibration_out.update({"drag": drag, "drag_stderr": float(cal["drag_stderr"]),
-                                        "case": ref.label, "steady": bool(ref.steady["steady"])})
-        except Exception as e:  # noqa: BLE001
-            drag_note = f"c = 2.5 (default; calibration on {ref.label} failed: {_reason(e)})"
-    notes.append(f"Particle force-based drag: {drag_note}; the other groups are predictions.")
-    out = {}
-    for g in groups:
-        st = g.steady
-        res: Dict[str, Any] = {"group": g, "predictions": {}, "rmsd": {}, "source": {},
-                               "reason": {}, "sample": {}, "seed_rmsd": {}}
-        out[g.slug] = res
-        H = st["height"]
-        if not np.isfinite(H) or H <= 1:
-            for m in continuum.MODELS:
-                res["reason"][m] = f"no flowing layer in the steady windows (H = {H})"
-            continue
-        kw = model_inputs(g)
-        jobs = {}
-        lin_kw, src, label = (None, None, None)
-        if g.binary and float(g.ratio) != 1.0:
-            lin_kw, src, label = _linear_parameter(g, cd, sd, opts)
-        elif not g.binary and len(set(np.asarray(g.densities, float))) > 1:
-            # S_D(i,j) = C_D d ln(rho_j/rho_i) serves any pair: the binaries' C_D (2 tau) at
-            # this angle, which no N-species data entered.
-            c = cd.get((g.theta, "mixed"), {}).get(2.0, {})
-            if "c_d" in c:
-                lin_kw = {"c_d": c["c_d"]}
-                src = (f"C_D = {c['c_d']:.4g} (ours, 2 tau, binary mixtures at rho = "
-                       + ", ".join(f"{x:g}" for x in np.asarray(c["rhos"], float)) + ")")
-                label = "out-of-sample"
-        if lin_kw is None and float(g.ratio_value or 2.0) != 1.0:
-            c_pub = PUBLISHED["c_d"]["rows"][2]["c_d"]
-            lin_kw, src, label = ({"c_d": c_pub}, f"C_D = {c_pub} (study, derived; none of ours)",
-                                  "out-of-sample")
-        if lin_kw is not None:
-            jobs["linear"] = (continuum.linear_profile, lin_kw, src, label)
-        else:
-            res["reason"]["linear"] = "equal densities: no segregation parameter"
-        if g.binary:
-            coeffs, qsrc, qlabel, why = _quadratic_parameter(g, quad, opts)
-            if coeffs is not None:
-                jobs["quadratic"] = (continuum.quadratic_profile, {"coefficients": coeffs}, qsrc,
-                                     qlabel)
-            else:
-                pubq = [r for r in PUBLISHED["quadratic"]["rows"]
-                        if r["rho"] == g.ratio_value and r["theta"] == g.theta]
-                if pubq and g.arrangement == "mixed":
-                    r = pubq[0]
-                    coef_by = {g.light: (r["A_LH"], r["B_LH"]), g.heavy: (r["A_HL"], r["B_HL"])}
-                    jobs["quadratic"] = (continuum.quadratic_profile,
-                                         {"coefficients": [v for s in g.species
-                                                           for v in coef_by[s]]},
-                                         "A, B (study, Table 3; none of ours)", "out-of-sample")
-                else:
-                    res["reason"]["quadratic"] = f"no quadratic fit for this rho/theta ({why})"
-        else:
-            A, B, qsrc = _pair_quadratic_parameters(g, quad)
-            if A is not None:
-                # Out of sample: no N-species data enter the binary fits. Per-species pair fits
-                # do not balance the species' fluxes, and the study's closure (the last
-                # species from 1 - sum of the others) then drives that species through zero
-                # inside the layer (3 of the 4 ternary compositions with our fits): the fluxes
-                # are referenced to the volume mean instead. The study's closure is still tried,
-                # so that a reader sees what it gives (or that it has no solution) with our fits.
-                jobs["quadratic"] = (continuum.quadratic_profile,
-                                     {"A": A, "B": B, "closure": "volume-mean"},
-                                     qsrc + "; closure volume-mean; "
-                                     + _study_closure_outcome(g, kw, A, B, quad, st["window"],
-                                                              H),
-                                     "out-of-sample")
-            else:
-                res["reason"]["quadratic"] = qsrc
-        jobs["particle-force"] = (continuum.particle_force_profile,
-                                  {"theta": g.theta, "drag": drag, "rheology": rheo},
-                                  drag_note.split(" fitted")[0] + (" (fitted here)" if g is ref
-                                                                   else ""),
-                                  "in-sample" if g is ref else "out-of-sample")
-        for m, (fn, extra, source, label) in jobs.items():
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    p = fn(**kw, **extra)
-                    r = compare.rmsd(p, st["window"], height=H)
-                res["predictions"][m] = p
-                res["rmsd"][m] = {s: float(r.sel(species=s)) for s in g.species}
-                # the same prediction against each seed's own steady profile: the noise of one
-                # run's RMSD with the model's parameters held fixed
-                seeds = [compare.rmsd(p, w, height=H) for w in st.get("seed_windows", [])]
-                if len(seeds) > 1:
-                    res["seed_rmsd"][m] = {s: [float(x.sel(species=s)) for x in seeds]
-                                           for s in g.species}
-                res["source"][m] = source
-                res["sample"][m] = label
-            except Exception as e:  # noqa: BLE001
-                res["reason"][m] = _reason(e)
-        # Kept apart from the three models (no profile drawn, no claim about models): the
-        # study's second RMSD, quadratic with the composition's own parameters
-        if g.binary and float(g.ratio) != 1.0 and g.arrangement == "mixed":
-            coeffs, why = _own_quadratic_parameter(g, quad, opts)
-            res["rmsd_own"] = {}
-            if coeffs is None:
-                res["reason_own"] = why
-                continue
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    p = continuum.quadratic_profile(**kw, coefficients=coeffs)
-                    r = compare.rmsd(p, st["window"], height=H)
-                    seeds = [compare.rmsd(p, w, height=H) for w in st.get("seed_windows", [])]
-                res["rmsd_own"] = {s: float(r.sel(species=s)) for s in g.species}
-                if len(seeds) > 1:
-                    res["seed_rmsd"]["quadratic-own"] = {
-                        s: [float(x.sel(species=s)) for x in seeds] for s in g.species}
-            except Exception as e:  # noqa: BLE001
-                res["reason_own"] = _reason(e)
     return out

@@ -10,12 +10,8 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 import xarray as xr
 
+from .._toml import tomllib
 from .published import STUDY_B
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
 
 
 @dataclass
@@ -119,22 +115,22 @@ class Group:
     @property
     def slug(self) -> str:
         tag = f"_{self.fidelity_tag}" if self.fidelity_tag else ""
-        return _slug(f"rho{self.ratio}_{self.comp_label}_theta{self.theta:g}_"
+        return slugify(f"rho{self.ratio}_{self.comp_label}_theta{self.theta:g}_"
                      f"{self.arrangement}{tag}")
 
 
 
-def _slug(text: str) -> str:
+def slugify(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text.replace("f_L=", "fL").replace(":", "-")).strip("_")
 
 
 
-def _family_label(fam: Tuple[str, float, str]) -> str:
+def family_label(fam: Tuple[str, float, str]) -> str:
     return f"rho={fam[0]} theta={fam[1]:g} {fam[2]}"
 
 
 
-def _ratio_label(densities: np.ndarray) -> str:
+def ratio_label(densities: np.ndarray) -> str:
     rel = np.sort(np.asarray(densities, float) / float(np.min(densities)))[::-1]
     if rel.size == 2:
         return f"{float(rel[0]):.4g}"
@@ -164,7 +160,7 @@ def find_run_dirs(root: str) -> List[str]:
 
 
 
-def _sweep_indexes(root: str) -> List[Dict[str, Any]]:
+def sweep_indexes(root: str) -> List[Dict[str, Any]]:
     """The sweep indexes (``index.json``) under ``root``: wall times for runs that lack a
     status.json, and the runs a sweep listed but that left no Dataset."""
     found = []
@@ -258,12 +254,12 @@ def _fidelity(r: Run) -> Tuple:
     """What makes two runs of one physical case differ in resolution (not the seed)."""
     c = r.config
     dt = r.ds.attrs.get("dt")
-    return (_get(c, "contact", "k_n"), None if dt is None else float(f"{float(dt):.4g}"),
-            _get(c, "scene", "box_x", default=r.ds.attrs.get("box_x")),
-            _get(c, "scene", "box_z", default=r.ds.attrs.get("box_z")),
-            _get(c, "scene", "n_particles", default=r.ds.attrs.get("n_particles")),
-            _get(c, "contact", "damping", default=r.ds.attrs.get("damping_convention")),
-            _get(c, "contact", "gamma_n"), _get(c, "contact", "restitution"))
+    return (nested_get(c, "contact", "k_n"), None if dt is None else float(f"{float(dt):.4g}"),
+            nested_get(c, "scene", "box_x", default=r.ds.attrs.get("box_x")),
+            nested_get(c, "scene", "box_z", default=r.ds.attrs.get("box_z")),
+            nested_get(c, "scene", "n_particles", default=r.ds.attrs.get("n_particles")),
+            nested_get(c, "contact", "damping", default=r.ds.attrs.get("damping_convention")),
+            nested_get(c, "contact", "gamma_n"), nested_get(c, "contact", "restitution"))
 
 
 
@@ -285,7 +281,7 @@ def group_runs(runs: List[Run]) -> Tuple[List[Group], List[Run]]:
             mono.append(r)
             continue
         comp = tuple(float(f"{x:.4g}") for x in r.fractions)
-        key = (_ratio_label(r.densities), comp, round(r.theta, 3), r.arrangement,
+        key = (ratio_label(r.densities), comp, round(r.theta, 3), r.arrangement,
                tuple(r.species))
         groups.setdefault(key, []).append(r)
     out = []
@@ -306,7 +302,7 @@ def group_runs(runs: List[Run]) -> Tuple[List[Group], List[Run]]:
 
 
 
-def _ensemble(runs: List[Run]) -> Tuple[xr.Dataset, List[str]]:
+def ensemble(runs: List[Run]) -> Tuple[xr.Dataset, List[str]]:
     """Window-by-window mean of replicate runs on the longest run's time grid (a window
     averages the replicates that reach it)."""
     if len(runs) == 1:
@@ -334,7 +330,7 @@ def _ensemble(runs: List[Run]) -> Tuple[xr.Dataset, List[str]]:
 
 
 
-def _get(d: Dict, *path, default=None):
+def nested_get(d: Dict, *path, default=None):
     for k in path:
         if not isinstance(d, dict) or k not in d:
             return default
@@ -343,7 +339,7 @@ def _get(d: Dict, *path, default=None):
 
 
 
-def _families(groups: List[Group]) -> Dict[Tuple[str, float, str], List[Group]]:
+def binary_families(groups: List[Group]) -> Dict[Tuple[str, float, str], List[Group]]:
     fam: Dict[Tuple[str, float, str], List[Group]] = {}
     for g in groups:
         if g.binary:
@@ -352,12 +348,12 @@ def _families(groups: List[Group]) -> Dict[Tuple[str, float, str], List[Group]]:
 
 
 
-def _scope(groups: List[Group]) -> str:
+def scope_label(groups: List[Group]) -> str:
     return "pooled " + ",".join(f"{g.f_light:g}" for g in groups) if len(groups) > 1 else \
         groups[0].comp_label
 
 
 
-def _reason(e: BaseException) -> str:
+def reason_of(e: BaseException) -> str:
     msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     return f"{type(e).__name__}: {msg}"

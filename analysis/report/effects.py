@@ -17,7 +17,7 @@ import os
 import sys
 import tempfile
 
-from . import rendering as report
+from .rendering import ReportError, build_report
 from .. import segregation as sg
 
 #: Cumulative steps: (label, build_report keyword arguments).
@@ -104,7 +104,7 @@ def run(results_dir, out_dir, steps=STEPS):
     for label, change in steps:
         kw.update(change)
         with tempfile.TemporaryDirectory() as tmp:
-            doc = report.build_report(results_dir, tmp, **kw)
+            doc = build_report(results_dir, tmp, **kw)
         results.append((label, summarise(doc)))
         print(f"analysis.report.effects: {label}", file=sys.stderr)
     os.makedirs(out_dir, exist_ok=True)
@@ -126,7 +126,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     try:
         run(a.results_dir, a.out)
-    except report.ReportError as e:
+    except ReportError as e:
         print(f"analysis.report.effects: {e}", file=sys.stderr)
         return 2
     return 0

@@ -10,14 +10,16 @@ import numpy as np
 
 from .. import compare, continuum
 from .. import segregation as sg
-from .published import COVERAGE, QUADRATIC_WINDOW, STUDY_B, _pub_sd
-from .discovery import Group, _family_label, _reason, _scope, _slug
-from .analyses import _family_sd, _widest_per_family
+from .published import COVERAGE, QUADRATIC_WINDOW, STUDY_B, published_sd
+from .discovery import Group, family_label, reason_of, scope_label, slugify
+from .analyses import group_tau
+from .segregation_fits import fit_linear, fit_quad, scaled_samples, tau_window, widest_per_family
+from .predictions import model_inputs
 from .tables import Table
-from .marks import _case_of_group, _norm_case
+from .marks import case_of_group, norm_case
 
 
-class _Figures:
+class Figures:
     def __init__(self, out_dir: str):
         import matplotlib
         if "matplotlib.pyplot" not in sys.modules:
@@ -40,11 +42,11 @@ class _Figures:
                 path = os.path.join(self.dir, name + ".png")
                 fig.savefig(path, dpi=110)
             self.plt.close(fig)
-            self.drawn.append((name, [_case_of_group(g) for g in groups]))
+            self.drawn.append((name, [case_of_group(g) for g in groups]))
             return os.path.join("figures", name + ".png")
         except Exception as e:  # noqa: BLE001
             self.plt.close("all")
-            self.failed.append(f"{name}: {_reason(e)}")
+            self.failed.append(f"{name}: {reason_of(e)}")
             return None
 
 
@@ -62,7 +64,7 @@ def _fig_sd_vs_tf(plt, entry, pub):
         ax.plot(ts, [pub[t]["heavy"] for t in ts], "s:", mfc="none", label="study heavy")
     ax.set_xlabel("t_f / tau")
     ax.set_ylabel("|S_D|  [d]")
-    ax.set_title(_family_label(entry["family"]) + ", " + _scope(unit), fontsize=8)
+    ax.set_title(family_label(entry["family"]) + ", " + scope_label(unit), fontsize=8)
     ax.legend(fontsize=7)
     return fig
 
@@ -84,7 +86,7 @@ def _fig_diffusivity(plt, g: Group):
 
 
 
-def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Table]) -> None:
+def make_figures(F: Figures, groups, sd, cd, quad, pred, tables: Dict[str, Table]) -> None:
     figs = F.figures
     for g in groups:
         if g.tau_fit is not None:
@@ -97,17 +99,17 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
                        groups=[g])
             if p:
                 tables["diffusivity"].figures.append(p)
-    for key, e in _family_sd(sd).items():
+    for key, e in widest_per_family(sd).items():
         fam = e["family"]
         r = e["by_tf"].get(2.0, {})
-        name = _slug(f"vseg_linear_{_family_label(fam)}")
+        name = slugify(f"vseg_linear_{family_label(fam)}")
         if "fit" in r:
             p = F.save(name, lambda r=r: figs.plot_scaled_segregation_velocity(
                 r["samples"], r["binned"], r["fit"]), groups=e["groups"])
             if p:
                 tables["segregation_length"].figures.append(p)
-        p = F.save(_slug(f"sd_vs_tf_{_family_label(fam)}"),
-                   lambda e=e, fam=fam: _fig_sd_vs_tf(F.plt, e, _pub_sd(fam)), groups=e["groups"])
+        p = F.save(slugify(f"sd_vs_tf_{family_label(fam)}"),
+                   lambda e=e, fam=fam: _fig_sd_vs_tf(F.plt, e, published_sd(fam)), groups=e["groups"])
         if p:
             tables["segregation_length"].figures.append(p)
     for (theta, arr), res in cd.items():
@@ -127,16 +129,16 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
                 ax.set_ylim(0.0, 1.5 * top)  # room for the legend above the points
                 ax.legend(fontsize=7, loc="upper left")
                 return fig
-            shown = [g for e in _family_sd(sd).values() for g in e["groups"]
+            shown = [g for e in widest_per_family(sd).values() for g in e["groups"]
                      if e["family"][1] == theta and e["family"][2] == arr
                      and float(e["family"][0]) in r["rhos"]]
-            p = F.save(_slug(f"sd_vs_rho_theta{theta:g}_{arr}"), mk, groups=shown)
+            p = F.save(slugify(f"sd_vs_rho_theta{theta:g}_{arr}"), mk, groups=shown)
             if p:
                 tables["c_d"].figures.append(p)
-    for fam, e in _widest_per_family(quad).items():
+    for fam, e in widest_per_family(quad).items():
         r = e.get("per-species", {})
         if "fit" in r:
-            p = F.save(_slug(f"vseg_quadratic_{_family_label(fam)}"),
+            p = F.save(slugify(f"vseg_quadratic_{family_label(fam)}"),
                        lambda r=r: figs.plot_scaled_segregation_velocity(
                            r["samples"], r["binned"], r["fit"], raw=False), groups=e["groups"])
             if p:
@@ -163,7 +165,7 @@ def make_figures(F: _Figures, groups, sd, cd, quad, pred, tables: Dict[str, Tabl
         data = {m: [r["rmsd"].get(m, {}).get(r["group"].light, np.nan) for r in rs]
                 for m in models}
         comp = [r["group"].f_light for r in rs]
-        p = F.save(_slug(f"rmsd_{_family_label(fam)}"),
+        p = F.save(slugify(f"rmsd_{family_label(fam)}"),
                    lambda comp=comp, data=data: figs.plot_rmsd_vs_composition(comp, data),
                    groups=[r["group"] for r in rs])
         if p:
@@ -275,7 +277,7 @@ def _fig_heavy_by_composition(plt, entries, fam):
     ax.axhline(0, color="0.7", lw=0.5)
     ax.set_xlabel("f_L")
     ax.set_ylabel("v_seg,H / shear_rate  [d]")
-    ax.set_title(_family_label(fam) + ": heavy species per composition", fontsize=8)
+    ax.set_title(family_label(fam) + ": heavy species per composition", fontsize=8)
     ax.legend(fontsize=6)
     return fig
 
@@ -285,7 +287,7 @@ def _fig_constant_d(plt, figs, rows, theta):
     this angle's 50/50 mixture (dashed) and of the other angle's (dotted), against the DEM."""
     fig, ax = plt.subplots(figsize=(5.5, 4.2), constrained_layout=True)
     for g, preds in rows:
-        dem = figs._dem_profile(g.steady["window"])
+        dem = figs.dem_profile(g.steady["window"])
         s = g.light
         h = ax.plot(dem.sel(species=s), dem["y"], "o", ms=4, mfc="none",
                     label=f"DEM {g.comp_label} {s}")[0]
@@ -324,39 +326,38 @@ def _fig_rheology(plt, rheo):
     return fig
 
 
-def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[str, Table],
+def make_study_figures(F: Figures, groups, sd, quad, pred, rheo, tables: Dict[str, Table],
                        opts) -> None:
     """The study's figures that are not one table's plot: the per-window scatter (Fig. 4), the
     diffusional velocity (Fig. 6), the initial arrangements (Fig. 8), the ternary RMSD
     (Fig. 13), the heavy species per composition (Fig. 14), constant diffusivity (Fig. S1) and
     the rheology fit."""
-    from .analyses import _fit_linear, _fit_quad, _samples, _tau, _window, model_inputs
     figs, width = F.figures, opts.bin_width
     notes_rmsd = tables["rmsd"].notes
 
     # Fig. 4: S_D in four observation windows, pooled over the family's compositions.
-    for key, e in _family_sd(sd).items():
+    for key, e in widest_per_family(sd).items():
         unit, fam = e["groups"], e["family"]
         per_window = []
         for lo, hi in FIG4_WINDOWS:
             smp = []
             for g in unit:
-                if _tau(g)[0] is None:
+                if group_tau(g)[0] is None:
                     continue
                 try:
-                    w, _ = _window(g, lo, hi, from_t0=True)
-                    smp.append(_samples(g, w, False, opts))
+                    w, _ = tau_window(g, lo, hi, from_t0=True)
+                    smp.append(scaled_samples(g, w, False, opts))
                 except Exception:  # noqa: BLE001 - the record ends before this window
                     pass
             try:
-                per_window.append(((lo, hi), _fit_linear(smp, unit[0].light, unit[0].heavy,
+                per_window.append(((lo, hi), fit_linear(smp, unit[0].light, unit[0].heavy,
                                                          width) if smp else None))
             except Exception:  # noqa: BLE001
                 per_window.append(((lo, hi), None))
         if any(r is not None for _, r in per_window):
-            p = F.save(_slug(f"vseg_windows_{_family_label(fam)}"),
+            p = F.save(slugify(f"vseg_windows_{family_label(fam)}"),
                        lambda pw=per_window, fam=fam, unit=unit: _fig_windows(
-                           F.plt, figs, pw, _family_label(fam) + ", " + _scope(unit)),
+                           F.plt, figs, pw, family_label(fam) + ", " + scope_label(unit)),
                        groups=unit)
             if p:
                 tables["segregation_length"].figures.append(p)
@@ -364,12 +365,12 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
     # Fig. 6 and Fig. 8: single groups of the study's cases. The tagged control and the
     # heavy-/light-near-base starts count their windows in the mixed case's tau
     # (analyses.assign_reference_windows).
-    fig6 = {_norm_case(c) for item in COVERAGE if item["item"] == "Fig. 6" for c in item["cases"]}
-    fig8 = {_norm_case(c) for item in COVERAGE if item["item"] == "Fig. 8" for c in item["cases"]}
+    fig6 = {norm_case(c) for item in COVERAGE if item["item"] == "Fig. 6" for c in item["cases"]}
+    fig8 = {norm_case(c) for item in COVERAGE if item["item"] == "Fig. 8" for c in item["cases"]}
     for g in groups:
-        case = _case_of_group(g)
+        case = case_of_group(g)
         if case in fig6 and g.steady is not None:
-            tau, t0 = _tau(g)
+            tau, t0 = group_tau(g)
             if g.window_source:
                 own = ("no segregation time of its own" if g.ratio_value == 1.0
                        else "the study's windows for this start")
@@ -385,8 +386,8 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
                         w = g.ds.sel(time=slice(lo_t, hi * tau))
                         if w.sizes["time"] == 0:
                             raise ValueError("no windows")
-                        panels.append(((lo, hi), _samples(g, w, True, opts),
-                                       _samples(g, w, True, opts, quantity="diffusional")))
+                        panels.append(((lo, hi), scaled_samples(g, w, True, opts),
+                                       scaled_samples(g, w, True, opts, quantity="diffusional")))
                     except Exception:  # noqa: BLE001
                         panels.append(((lo, hi), None, None))
                 if any(p[1] is not None for p in panels):
@@ -394,23 +395,23 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
                         F.plt, panels, g, width), groups=[g])
                     if p:
                         tables["quadratic"].figures.append(p)
-        if case in fig8 and _tau(g)[0] is not None:
+        if case in fig8 and group_tau(g)[0] is not None:
             try:
-                w, _ = _window(g, 0.0, 2.0, from_t0=True)
-                r = _fit_linear([_samples(g, w, False, opts)], g.light, g.heavy, width)
+                w, _ = tau_window(g, 0.0, 2.0, from_t0=True)
+                r = fit_linear([scaled_samples(g, w, False, opts)], g.light, g.heavy, width)
             except Exception as ex:  # noqa: BLE001
-                F.failed.append(f"initial_{g.slug}: {_reason(ex)}")
+                F.failed.append(f"initial_{g.slug}: {reason_of(ex)}")
                 continue
             try:  # the study's Fig. 8e-f: the corrected velocity and its quadratic fit, 2..4 tau
-                w, _ = _window(g, *QUADRATIC_WINDOW, from_t0=False)
+                w, _ = tau_window(g, *QUADRATIC_WINDOW, from_t0=False)
                 if w.sizes["time"] == 0:
                     raise ValueError("the record ends before 2 tau")
-                q = _fit_quad([_samples(g, w, True, opts)], g.light, g.heavy, width,
+                q = fit_quad([scaled_samples(g, w, True, opts)], g.light, g.heavy, width,
                               "per-species")
             except Exception:  # noqa: BLE001 - the panel says the record is too short
                 q = None
             p = F.save(f"initial_{g.slug}",
-                       lambda g=g, r=r, q=q: _fig_initial(F.plt, figs, g, r, q, _tau(g)[0]),
+                       lambda g=g, r=r, q=q: _fig_initial(F.plt, figs, g, r, q, group_tau(g)[0]),
                        groups=[g])
             if p:
                 tables["segregation_length"].figures.append(p)
@@ -423,7 +424,7 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
                             []).append(r)
     for (ratio, theta, arr), rs in by_theta.items():
         rs = sorted(rs, key=lambda r: r["group"].composition, reverse=True)
-        p = F.save(_slug(f"rmsd_ternary_rho{ratio}_theta{theta:g}_{arr}"),
+        p = F.save(slugify(f"rmsd_ternary_rho{ratio}_theta{theta:g}_{arr}"),
                    lambda rs=rs: _fig_rmsd_bars(F.plt, rs), groups=[r["group"] for r in rs])
         if p:
             tables["rmsd"].figures.append(p)
@@ -437,7 +438,7 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
         if len(entries) < 2:
             continue
         entries.sort(key=lambda x: x[0].f_light)
-        p = F.save(_slug(f"vseg_heavy_by_composition_{_family_label(fam)}"),
+        p = F.save(slugify(f"vseg_heavy_by_composition_{family_label(fam)}"),
                    lambda entries=entries, fam=fam: _fig_heavy_by_composition(F.plt, entries,
                                                                                fam),
                    groups=[g for g, _ in entries])
@@ -471,13 +472,13 @@ def make_study_figures(F: _Figures, groups, sd, quad, pred, rheo, tables: Dict[s
                         p = continuum.particle_force_profile(**kw, diffusivity=d_half[t_d])
                     preds[f"D = {d_half[t_d]:.4f} ({t_d:g} deg 50/50; RMSD {rm(p):.3f})"] = (p, ls)
                 except Exception as ex:  # noqa: BLE001
-                    F.failed.append(f"constant D {d_half[t_d]:.4g} for {g.label}: {_reason(ex)}")
+                    F.failed.append(f"constant D {d_half[t_d]:.4g} for {g.label}: {reason_of(ex)}")
             notes_rmsd.append(f"Fig. S1, {g.label}: light-species RMSD of the particle "
                               "force-based model with " + "; ".join(preds) + ".")
             rows.append((g, preds))
         if rows:
             rows.sort(key=lambda x: x[0].f_light)
-            p = F.save(_slug(f"constant_diffusivity_rho3_theta{theta:g}"),
+            p = F.save(slugify(f"constant_diffusivity_rho3_theta{theta:g}"),
                        lambda rows=rows, theta=theta: _fig_constant_d(F.plt, figs, rows, theta),
                        groups=[g for g, _ in rows])
             if p:

@@ -3,7 +3,8 @@
 * :func:`surface_height`: the flowing-layer depth H of a run, measured on its Dataset.
 * :func:`contact_set` and :func:`error_bound`: the contact set of a run (from its config and
   Dataset attributes) and the accuracy that ``benchmarks/segregation_error.py`` measured for the
-  same contact set against the stiff reference (``benchmarks/results/segregation_error.json``).
+  same contact set against the stiff reference (``benchmarks/results/segregation_error.json``);
+  two sets are compared, and one is described, by the helpers of ``contacts``.
 * :func:`mark`: the marking rule of every comparison with a published value (see MARK_RULE).
 * :func:`apply_marks`, :func:`coverage`: the marks of the report's tables and the status of every
   table and figure of the study.
@@ -18,11 +19,10 @@ from typing import Any, Dict, Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from .published import COVERAGE, DEPTH_TOLERANCE, NA, STUDY_DEPTH, rounding_spread
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
+# describe_contacts is not used here: it is imported so that ``marks.describe_contacts``, the
+# name it has long had, still finds it
+from .contacts import describe_contacts, same_contacts  # noqa: F401
+from .._toml import tomllib
 
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -209,53 +209,6 @@ def describe_material(cs: Dict[str, Any], species: Sequence[Dict[str, Any]]) -> 
     return (f"densities {dens}: e " + ", ".join(f"{r['pair']} {r['restitution']:.3f}"
                                                 for r in rows)
             + f"; shortest contact {tc:.3g}")
-
-
-def effective_contacts(cs: Dict[str, Any]) -> Dict[str, Any]:
-    """What the engine builds from a contact set: softening s divides k_n by s and the damping
-    rates by sqrt(s) (README, the fast preset), so two sets are the same when these are."""
-    s = cs["softening"]
-    eff = {"model": cs["model"], "damping": cs["damping"], "k_n": cs["k_n"] / s,
-           "k_t": cs.get("k_t", 2.0 / 7.0 * cs["k_n"]) / s,
-           "gamma_t": cs["gamma_t"] / math.sqrt(s), "friction": cs["friction"],
-           "steps_per_contact": cs["steps_per_contact"],
-           "tangential_history": cs.get("tangential_history", "rotate")}
-    if cs["damping"] == "restitution":
-        eff["restitution"] = cs["restitution"]
-    else:
-        eff["gamma_n"] = cs["gamma_n"] / math.sqrt(s)
-    return eff
-
-
-def same_contacts(a: Dict[str, Any], b: Dict[str, Any], rtol: float = 1e-6) -> bool:
-    ea, eb = effective_contacts(a), effective_contacts(b)
-    if ea.keys() != eb.keys():
-        return False
-    for k, v in ea.items():
-        w = eb[k]
-        if isinstance(v, str) or isinstance(w, str):
-            if str(v) != str(w):
-                return False
-        elif not math.isclose(float(v), float(w), rel_tol=rtol, abs_tol=1e-12):
-            return False
-    return True
-
-
-def describe_contacts(cs: Dict[str, Any]) -> str:
-    damp = (f"restitution {cs['restitution']:g}" if cs["damping"] == "restitution"
-            else f"gamma_n {cs['gamma_n']:g}")
-    dt = "n/a" if cs.get("dt") is None else f"{cs['dt']:.4g}"
-    k_t = cs.get("k_t", 2.0 / 7.0 * cs["k_n"])
-    kt = "k_t 2/7 k_n" if cs.get("k_t_rule", True) else f"k_t {k_t:g}"
-    text = (f"{cs['model']}, k_n {cs['k_n']:g}, {kt}, {damp}, gamma_t {cs['gamma_t']:g}, "
-            f"mu {cs['friction']:g}, softening {cs['softening']:g}, steps_per_contact "
-            f"{cs['steps_per_contact']:g}, dt {dt}"
-            + ("" if cs.get("tangential_history", "rotate") == "rotate"
-               else f", tangential spring {cs['tangential_history']}")
-            + f"; preset: {cs['preset']}")
-    if cs.get("defaulted"):
-        text += " (runner defaults for " + ", ".join(cs["defaulted"]) + ")"
-    return text
 
 
 def _setting_contacts(doc: Dict[str, Any], setting: Dict[str, Any], base: str):
@@ -580,13 +533,13 @@ def explain(m: Optional[Dict[str, Any]], switched: Optional[Dict[str, Any]], wha
     return True
 
 
-def _case_of_group(g) -> Tuple:
+def case_of_group(g) -> Tuple:
     if g.binary:
         return (float(g.ratio), round(g.f_light, 6), float(g.theta), g.arrangement)
     return (g.ratio, tuple(round(x, 4) for x in g.composition), float(g.theta), g.arrangement)
 
 
-def _norm_case(c) -> Tuple:
+def norm_case(c) -> Tuple:
     if isinstance(c[1], tuple):
         return (c[0], tuple(round(x, 4) for x in c[1]), float(c[2]), c[3])
     return (float(c[0]), round(float(c[1]), 6), float(c[2]), c[3])
@@ -622,10 +575,10 @@ def coverage(tables: Dict[str, Any], groups,
 
     ``drawn``: (file name, cases it was drawn from) of every figure the report made.
     """
-    have = {_case_of_group(g) for g in groups}
+    have = {case_of_group(g) for g in groups}
     out = []
     for item in COVERAGE:
-        cases = [_norm_case(c) for c in item["cases"]]
+        cases = [norm_case(c) for c in item["cases"]]
         run = [c for c in cases if c in have]
         counts = {"reproduced": 0, "differs, explained": 0, "differs": 0, "not run": 0,
                   "not measured": 0, "not counted": 0}
@@ -645,7 +598,7 @@ def coverage(tables: Dict[str, Any], groups,
         wanted = set(cases)
         drew = [name for name, made in drawn
                 if any(name.startswith(p) for p in item.get("drawn", []))
-                and any(_norm_case(c) in wanted for c in made)]
+                and any(norm_case(c) in wanted for c in made)]
         if k == 0:
             status = "not run"
         elif "marks" in item:

@@ -1,11 +1,11 @@
-"""The study's published values, and the lookups that pair a group with them."""
+"""The study's published values, and the lookups that pair a group with them.
+
+Nothing of the report is imported here (discovery's groups take their default b from this
+module): a lookup reads a group by its attributes only."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Dict, Optional
-
-if TYPE_CHECKING:  # annotations only: discovery imports this module
-    from .discovery import Group
+from typing import Any, Dict, Optional
 
 
 _LN3 = math.log(3.0)
@@ -143,7 +143,9 @@ STUDY_B = 0.041                     # the study's b in D = b shear_rate d^2
 
 
 
-def _pub_timescale(group: Group) -> Dict[str, Optional[float]]:
+def published_timescale(group) -> Dict[str, Optional[float]]:
+    """The study's tau (Table 1) of a group (:class:`~analysis.report.discovery.Group`) per
+    species and for the mixture; empty where the study has no such case."""
     P = PUBLISHED["timescale"]
     if not (group.binary and group.ratio_value == P["rho"] and group.theta == P["theta"]
             and group.arrangement == P["arrangement"]):
@@ -156,7 +158,7 @@ def _pub_timescale(group: Group) -> Dict[str, Optional[float]]:
 
 
 
-def _pub_sd(fam) -> Dict[float, Dict[str, float]]:
+def published_sd(fam) -> Dict[float, Dict[str, float]]:
     P = PUBLISHED["segregation_length"]
     if float(fam[0]) == P["rho"] and fam[1] == P["theta"] and fam[2] == P["arrangement"]:
         return {r["t_f"]: r for r in P["rows"]}
@@ -164,7 +166,7 @@ def _pub_sd(fam) -> Dict[float, Dict[str, float]]:
 
 
 
-def _pub_quad(fam, unit) -> Dict[str, float]:
+def published_quadratic(fam, unit) -> Dict[str, float]:
     if fam[2] != PUBLISHED["quadratic"]["arrangement"]:
         return {}
     if len(unit) == 1:
@@ -195,8 +197,9 @@ def study_compositions(rho: float, theta: float) -> list:
 
 
 
-def _pub_rmsd(g: Group, key: str = "rmsd") -> Optional[float]:
-    """The study's light-species quadratic RMSD of g: ``rmsd`` with the parameters averaged
+def published_rmsd(g, key: str = "rmsd") -> Optional[float]:
+    """The study's light-species quadratic RMSD of group g (a
+    :class:`~analysis.report.discovery.Group`): ``rmsd`` with the parameters averaged
     over compositions, ``composition_specific`` with the composition's own."""
     P = PUBLISHED["rmsd"]
     if not (g.binary and g.theta == P["theta"] and g.arrangement == P["arrangement"]):

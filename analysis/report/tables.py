@@ -8,10 +8,11 @@ from typing import Any, Dict, List, Optional, Tuple
 import numpy as np
 
 from ..continuum import MODELS
-from .published import (NA, PUBLISHED, _pub_quad, _pub_rmsd, _pub_sd, _pub_timescale,
-                        study_compositions)
-from .discovery import Group, _family_label, _scope
-from .analyses import SHORT_MSD_LAG, Options, _family_sd
+from .published import (NA, PUBLISHED, published_quadratic, published_rmsd, published_sd,
+                        published_timescale, study_compositions)
+from .discovery import Group, family_label, scope_label
+from .analyses import SHORT_MSD_LAG, Options
+from .segregation_fits import widest_per_family
 
 
 @dataclass
@@ -35,11 +36,11 @@ class Table:
 def _val(v, se=None) -> Optional[Dict[str, Optional[float]]]:
     if v is None:
         return None
-    return {"value": _finite(v), "stderr": _finite(se)}
+    return {"value": finite_or_none(v), "stderr": finite_or_none(se)}
 
 
 
-def _finite(v):
+def finite_or_none(v):
     if v is None:
         return None
     v = float(v)
@@ -59,7 +60,7 @@ def _fmt_num(v: float) -> str:
 
 
 
-def _fmt(cell) -> str:
+def format_cell(cell) -> str:
     if cell is None:
         return "n/a"
     if isinstance(cell, dict) and "mark" in cell:
@@ -81,7 +82,7 @@ def _fmt(cell) -> str:
     if isinstance(cell, float):
         return _fmt_num(cell) if math.isfinite(cell) else "n/a"
     if isinstance(cell, (list, tuple)):
-        return ", ".join(_fmt(c) for c in cell)
+        return ", ".join(format_cell(c) for c in cell)
     return str(cell).replace("|", "\\|").replace("\n", " ")
 
 
@@ -127,7 +128,7 @@ def table_timescale(groups: List[Group], opts: Optional[Options] = None) -> Tabl
     T.notes.append("Study: " + PUBLISHED["timescale"]["where"] + ".")
     covered = set()
     for g in groups:
-        pub = _pub_timescale(g)
+        pub = published_timescale(g)
         if pub:
             covered.add(round(g.f_light, 6))
         if g.tau_fit is None:
@@ -195,7 +196,7 @@ def table_segregation_length(sd: Dict, groups: List[Group],
                       else " (the study's: they belong half a strip above v_seg)."))
     T.notes.append("Study: " + PUBLISHED["segregation_length"]["where"] + ".")
     have_pub = False
-    best = _family_sd(sd)
+    best = widest_per_family(sd)
     own: Dict[Tuple, List[Dict]] = {}  # family -> its single-composition entries' by_tf
     for entry in sd.values():
         if len(entry["groups"]) == 1:
@@ -203,11 +204,11 @@ def table_segregation_length(sd: Dict, groups: List[Group],
     for key, entry in sd.items():
         fam, unit = entry["family"], entry["groups"]
         # The study's Table 2 pools compositions: compare only the widest pooling.
-        pub = _pub_sd(fam) if best.get(fam) is entry else {}
+        pub = published_sd(fam) if best.get(fam) is entry else {}
         have_pub |= bool(pub)
         for tf, r in entry["by_tf"].items():
             p = pub.get(tf, {})
-            base = {"family": _family_label(fam), "scope": _scope(unit), "t_f": tf,
+            base = {"family": family_label(fam), "scope": scope_label(unit), "t_f": tf,
                     "pub_light": p.get("light"), "pub_heavy": p.get("heavy"),
                     "pub_mean": p.get("mean")}
             if "reason" in r:
@@ -348,14 +349,14 @@ def table_quadratic(quad: Dict) -> Table:
     covered, covered_single = set(), set()
     for key, e in quad.items():
         fam, unit = e["family"], e["groups"]
-        pub = _pub_quad(fam, unit)
+        pub = published_quadratic(fam, unit)
         if pub and len(unit) > 1:
             covered.add((float(fam[0]), fam[1]))
         if pub and len(unit) == 1:
             covered_single.add(round(float(unit[0].f_light), 6))
         for mode in ("per-species", "consistent"):
             r = e[mode]
-            base = {"family": _family_label(fam), "scope": _scope(unit), "mode": mode}
+            base = {"family": family_label(fam), "scope": scope_label(unit), "mode": mode}
             if mode == "per-species":
                 base.update({f"pub_{k}": pub.get(k) for k in ("A_LH", "B_LH", "A_HL", "B_HL")})
             if "reason" in r:
@@ -547,8 +548,8 @@ def table_rmsd(pred: Dict) -> Table:
         for s in species:
             row = {"group": g.label, "species": s, "height": st["height"],
                    "window": f"{st['start']:g}..{st['end']:g}",
-                   "quadratic_published": _pub_rmsd(g) if g.binary else None,
-                   "quadratic_own_published": (_pub_rmsd(g, "composition_specific")
+                   "quadratic_published": published_rmsd(g) if g.binary else None,
+                   "quadratic_own_published": (published_rmsd(g, "composition_specific")
                                                if g.binary else None),
                    "quadratic_own": (_val(r["rmsd_own"][s]) if s in r.get("rmsd_own", {})
                                      else None),
@@ -627,12 +628,12 @@ def _is_mark(column: str) -> bool:
 
 
 
-def _markdown_table(T: Table) -> List[str]:
+def markdown_table(T: Table) -> List[str]:
     cols = [c for c in T.columns]
     lines = ["| " + " | ".join(h for _, h in cols) + " |",
              "|" + "|".join("---" for _ in cols) + "|"]
     for row in T.rows:
         lines.append("| " + " | ".join(
-            "" if (k == "notes" or _is_mark(k)) and not row.get(k) else _fmt(row.get(k))
+            "" if (k == "notes" or _is_mark(k)) and not row.get(k) else format_cell(row.get(k))
             for k, _ in cols) + " |")
     return lines
