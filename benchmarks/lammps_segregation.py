@@ -1,6 +1,6 @@
 """The segregation benchmark's reference setting in LAMMPS: same scene, same contact set, own seeds.
 
-``python benchmarks/lammps_segregation.py [--seeds 101 102 103] [--cores 2] [--root DIR]``
+``python benchmarks/lammps_segregation.py [--seeds 101 102 103] [--cores 2] [--root DIR] [--dump]``
 
 Each seed's scene is built exactly as the runner builds it (``taichi_chute.scene.build_scene``
 with the config's seed: the same bumpy base, lattice, species and initial velocities), written
@@ -15,6 +15,13 @@ side. The config is the reference run's (``runs/sweeps/segregation_error.toml``,
 Restart files are written at window boundaries every ``output.checkpoint_interval`` (rounded to
 whole windows); a killed run continues from the newest one, losing at most that interval.
 Finished runs (``status.json`` state "finished") are skipped.
+
+``--dump`` also writes the flowing particles every sample interval of the flow phase as
+``dump custom`` files, one gzipped file per timestep (``RUN/dump/dump.STEP.gz``, columns ``id type
+x y z vx vy vz radius mass omegax omegay omegaz``, 10 significant digits), for
+``python -m analysis.ingest`` (docs/ingest.md). Step 0 is the tilt; a resumed run rewrites the
+frames after its restart. At the reference setting a seed's dumps take ~0.7 GB: give them a
+``--root`` outside ``results/`` (``out/`` is not tracked).
 
 Differences from the Taichi engine that remain by construction: LAMMPS projects the tangential
 spring onto the tangent plane (its length shrinks) where this engine rotates it keeping its
@@ -43,6 +50,9 @@ from benchmarks.lammps_peer import _write_data, lammps_executable, parse_log  # 
 
 SWEEP = os.path.join(REPO, "runs", "sweeps", "segregation_error.toml")
 COM_FILE = "com.txt"
+DUMP_DIR = "dump"
+#: the columns of ``--dump``: what analysis.ingest reads from a LAMMPS dump
+DUMP_COLUMNS = "id type x y z vx vy vz radius mass omegax omegay omegaz"
 
 
 def reference_config(seed: int):
@@ -58,7 +68,7 @@ def reference_config(seed: int):
     return ref
 
 
-def _script(cfg, t, dt, species, *, resume_from=None, data_file="scene.data"):
+def _script(cfg, t, dt, species, *, resume_from=None, data_file="scene.data", dump=False):
     sc, tm, sa = cfg.scene, cfg.time, cfg.sampling
     S = len(species)
     th = math.radians(sc.theta)
@@ -99,6 +109,11 @@ def _script(cfg, t, dt, species, *, resume_from=None, data_file="scene.data"):
     s.append(f"fix grav flow gravity 1.0 vector {math.sin(th)!r} {-math.cos(th)!r} 0")
     cols = " ".join(f"c_com_{n}[2]" for n in species)
     mode = "append" if resume_from else "file"
+    if dump:
+        # dumps are not kept in a restart file: a resumed run defines the dump again; 10
+        # significant digits keep positions to 1e-8 d, well inside a strip's resolution
+        s += [f"dump snap flow custom/gz {every} {DUMP_DIR}/dump.*.gz {DUMP_COLUMNS}",
+              'dump_modify snap format float %.10g pad 10 sort id']
     s += [f"fix ave all ave/time {every} {nrep} {nfreq} {cols} c_vx {mode} {COM_FILE}",
           f"restart {ck} restart.a restart.b", f"run {flow} upto", "write_restart restart.final"]
     return "\n".join(s) + "\n", {"every": every, "nrep": nrep, "nfreq": nfreq, "flow_steps": flow,
@@ -110,7 +125,7 @@ def _newest_restart(wd: Path):
     return max(c, key=lambda p: p.stat().st_mtime) if c else None
 
 
-def run_seed(seed: int, root: str, cores: int, overrides=()) -> dict:
+def run_seed(seed: int, root: str, cores: int, overrides=(), dump: bool = False) -> dict:
     from taichi_chute.config import pair_tables, default_dt
     from taichi_chute.scene import build_scene
     from taichi_chute.io import write_text_atomic
@@ -142,7 +157,10 @@ def run_seed(seed: int, root: str, cores: int, overrides=()) -> dict:
         for f in (wd / COM_FILE,):
             if f.exists():
                 f.unlink()
-    text, sched = _script(cfg, t, dt, species, resume_from=resume.name if resume else None)
+    if dump:
+        (wd / DUMP_DIR).mkdir(exist_ok=True)
+    text, sched = _script(cfg, t, dt, species, resume_from=resume.name if resume else None,
+                          dump=dump)
     write_text_atomic(str(wd / "in.chute"), text)
     exe = lammps_executable()
     if exe is None or exe["mpirun"] is None:
@@ -166,7 +184,11 @@ def run_seed(seed: int, root: str, cores: int, overrides=()) -> dict:
               "cores": cores, "dt": dt, "n_particles": cfg.scene.n_particles, **sched,
               "lammps_version": info["lammps_version"],
               "neighbor_builds_last_run": info["neighbor_builds"],
-              "resumed": bool(resume), "species": species}
+              "resumed": bool(resume), "species": species,
+              "theta_deg": cfg.scene.theta, "box_x": cfg.scene.box_x, "box_z": cfg.scene.box_z,
+              "sample_interval": sched["every"] * dt, "window": sched["nfreq"] * dt,
+              "densities": [s.density for s in cfg.scene.species],
+              "dump": f"{DUMP_DIR}/dump.*.gz" if dump else None}
     write_text_atomic(str(st_path), json.dumps(status, indent=1) + "\n")
     print(f"lammps_ref_s{seed}: finished in {wall:.0f} s")
     return status
@@ -198,9 +220,12 @@ def main(argv=None) -> int:
     ap.add_argument("--root", default=os.path.join(REPO, "results", "segregation_error_lammps"))
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="KEY=VALUE", help="config override (e.g. a short smoke test)")
+    ap.add_argument("--dump", action="store_true",
+                    help="also write the particles every sample interval (gzipped dump custom "
+                         "files under RUN/dump/, for python -m analysis.ingest)")
     args = ap.parse_args(argv)
     for seed in args.seeds:
-        run_seed(seed, args.root, args.cores, args.overrides)
+        run_seed(seed, args.root, args.cores, args.overrides, dump=args.dump)
     return 0
 
 

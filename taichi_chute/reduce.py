@@ -11,7 +11,9 @@ backend's thread layout, the work is O(n + blocks x strips), and a resumed run r
 uninterrupted one bit for bit.
 
 Partial volumes: a sphere of radius R centred at y_c and a strip [y1, y2], with
-a = max(y1 - y_c, -R), b = min(y2 - y_c, R): V = pi (R^2 (b - a) - (b^3 - a^3)/3) if b > a.
+a = max(y1 - y_c, -R), b = min(y2 - y_c, R): V = pi (R^2 (b - a) - (b^3 - a^3)/3) if b > a. The
+formula is ``taichi_chute/strips.py``'s, compiled here as a ``ti.func``; analysis.ingest runs the
+same definition on numpy arrays.
 
 Stress (compressive positive): sigma = (1/V_strip) [sum_i f_ik m_i dv dv + sum_c g_ck F_ij r_ij],
 with f_ik the fraction of particle i's volume in strip k, dv = v_i - v_mix(strip), F_ij the force on
@@ -26,8 +28,10 @@ import numpy as np
 
 from ._ti import FieldTree, field, matrix_field, np_real, ti, vector_field
 from .resources import REDUCTION_BLOCK_SIZE
+from .strips import slab_volume_function
 
 PI = math.pi
+_slab_volume = ti.func(slab_volume_function(ti.max, ti.min, ti.select))
 
 
 @ti.data_oriented
@@ -110,12 +114,7 @@ class StripReducer:
     # ------------------------------------------------------------ kernels
     @ti.func
     def slab_volume(self, yc, R, y1, y2):
-        a = ti.max(y1 - yc, -R)
-        b = ti.min(y2 - yc, R)
-        v = 0.0
-        if b > a:
-            v = PI * (R * R * (b - a) - (b * b * b - a * a * a) / 3.0)
-        return v
+        return _slab_volume(yc, R, y1, y2)
 
     @ti.func
     def strip_of(self, y):
