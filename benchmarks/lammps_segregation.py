@@ -188,7 +188,10 @@ def run_seed(seed: int, root: str, cores: int, overrides=(), dump: bool = False)
               "theta_deg": cfg.scene.theta, "box_x": cfg.scene.box_x, "box_z": cfg.scene.box_z,
               "sample_interval": sched["every"] * dt, "window": sched["nfreq"] * dt,
               "densities": [s.density for s in cfg.scene.species],
-              "dump": f"{DUMP_DIR}/dump.*.gz" if dump else None}
+              "dump": f"{DUMP_DIR}/dump.*.gz" if dump else None,
+              "requested_sample_interval": cfg.sampling.sample_interval,
+              "requested_window": cfg.sampling.window,
+              "msd_lags": list(cfg.sampling.msd_lags), "arrangement": cfg.scene.arrangement}
     write_text_atomic(str(st_path), json.dumps(status, indent=1) + "\n")
     print(f"lammps_ref_s{seed}: finished in {wall:.0f} s")
     return status
@@ -213,6 +216,135 @@ def read_com(run_dir: str) -> dict:
     return out
 
 
+def ingest_seed(seed: int, root: str, out_root: str) -> str | None:
+    """Ingest a finished ``--dump`` run into ``OUT_ROOT/runs/lammps_ref_sSEED/profiles.nc``
+    (python -m analysis.ingest, docs/ingest.md) beside its status, input script and com.txt;
+    None when the run has not finished or wrote no dumps."""
+    import shutil
+
+    from analysis.ingest.__main__ import main as ingest_main
+
+    wd = Path(root) / f"lammps_ref_s{seed}"
+    st_path = wd / "status.json"
+    st = json.loads(st_path.read_text()) if st_path.exists() else {}
+    if st.get("state") != "finished" or not st.get("dump"):
+        return None
+    ref = reference_config(seed)
+    si = st.get("requested_sample_interval", ref.sampling.sample_interval)
+    window = st.get("requested_window", ref.sampling.window)
+    lags = st.get("msd_lags", list(ref.sampling.msd_lags))
+    species = [f"{i + 1}={name}:{dens!r}" for i, (name, dens) in
+               enumerate(zip(st["species"], st.get("densities",
+                                                   [x.density for x in ref.scene.species])))]
+    out = Path(out_root) / "runs" / f"lammps_ref_s{seed}"
+    args = [str(wd / st["dump"]), "--species", *species, "--theta", repr(float(st["theta_deg"])),
+            "--dt", repr(float(st["dt"])), "--sample-interval", repr(float(si)),
+            "--window", repr(float(window)), "--arrangement",
+            st.get("arrangement", ref.scene.arrangement),
+            "--title", f"LAMMPS gran/hooke/history, the segregation benchmark's reference set, "
+                       f"seed {seed} (benchmarks/lammps_segregation.py --dump)",
+            "--out", str(out)]
+    if lags:
+        args += ["--msd-lags", *(repr(float(x)) for x in lags)]
+    if ingest_main(args) != 0:
+        raise RuntimeError(f"ingesting {wd} failed")
+    for name in ("status.json", "in.chute", COM_FILE):
+        shutil.copy2(wd / name, out / name)
+    return str(out)
+
+
+def build_report(seeds, root: str, out_root: str, ours_root: str) -> dict:
+    """The LAMMPS runs beside ours: link our runs of the same setting (``ref_sSEED`` under
+    ``ours_root``) next to the ingested ones, run ``python -m analysis.report`` on both and write
+    ``comparison.{md,json}``: benchmarks/segregation_error.py's metrics of each engine, now
+    including what the peer's com.txt could not give (D_avg, S_D, profiles)."""
+    from benchmarks.segregation_error import run_metrics
+
+    runs = Path(out_root) / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    have = {"lammps": [], "ours": []}
+    for seed in seeds:
+        if ingest_seed(seed, root, out_root):
+            have["lammps"].append(seed)
+        ours = Path(ours_root) / f"ref_s{seed}"
+        if (ours / "profiles.nc").exists():
+            link = runs / f"ours_ref_s{seed}"
+            if not link.is_symlink():
+                link.symlink_to(os.path.relpath(ours, runs))
+            have["ours"].append(seed)
+    rep = subprocess.run([sys.executable, "-m", "analysis.report", str(runs), "--out",
+                          str(Path(out_root) / "report")], cwd=REPO, capture_output=True,
+                         text=True)
+    if rep.returncode != 0:
+        raise RuntimeError(f"analysis.report failed: {rep.stderr[-2000:]}")
+    metrics = {eng: {s: run_metrics(str(runs / f"{pre}_ref_s{s}")) for s in have[eng]}
+               for eng, pre in (("lammps", "lammps"), ("ours", "ours"))}
+    doc = {"seeds": have, "metrics": {e: {str(s): {k: v for k, v in m.items()
+                                                  if not isinstance(v, list)}
+                                          for s, m in ms.items()}
+                                      for e, ms in metrics.items()}}
+    from taichi_chute.io import write_text_atomic
+    write_text_atomic(str(Path(out_root) / "comparison.json"), json.dumps(doc, indent=1) + "\n")
+    write_text_atomic(str(Path(out_root) / "comparison.md"), _comparison_md(metrics, have))
+    return doc
+
+
+_QUANTITIES = (("segregation_rate", "d(y_L - y_H)/dt over 20 <= t <= 600", "d/sqrt(d/g)"),
+               ("separation_final", "y_L - y_H, last 100 time units", "d"),
+               ("diffusivity_avg", "D_avg (MSD lags <= 1, dense strips, t >= 100)",
+                "d^2 sqrt(g/d)"),
+               ("segregation_length_mean", "mean |S_D| (20 <= t <= 600)", "d"),
+               ("depth_averaged_velocity", "depth-averaged v_x, last 100", "sqrt(g d)"),
+               ("mean_velocity_x", "mean v_x of all particles, last 100", "sqrt(g d)"),
+               ("surface_velocity", "largest mixture v_x in the dense layer, last 100",
+                "sqrt(g d)"))
+
+
+def _comparison_md(metrics, have) -> str:
+    def stats(eng, key):
+        v = np.array([m[key] for m in metrics[eng].values() if m.get(key) is not None], float)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return None, None, 0
+        return float(v.mean()), (float(v.std(ddof=1)) if v.size > 1 else None), int(v.size)
+
+    lines = ["# LAMMPS peer beside this engine: the segregation benchmark's reference set",
+             "",
+             "rho = 3, f_L = 0.5, theta = 25, 2500 particles in 10 d x 10 d (H ~ 24 d), mixed "
+             "start, k_n 2e5, gamma_n 50, t_c/50, 600 time units after the tilt; the same scenes "
+             "(bumpy base, lattice, velocities) per seed. LAMMPS: `gran/hooke/history`, dumps "
+             "every sample interval ingested by `python -m analysis.ingest` (docs/ingest.md); "
+             "ours: `results/segregation_error/ref_sSEED`. Metrics: "
+             "`benchmarks/segregation_error.py`'s `run_metrics`, on each engine's Dataset.",
+             "",
+             f"Seeds: LAMMPS {', '.join(map(str, have['lammps'])) or 'none'}; ours "
+             f"{', '.join(map(str, have['ours'])) or 'none'}.",
+             "",
+             "| quantity | unit | LAMMPS mean | spread | ours mean | spread | LAMMPS - ours | "
+             "within 2 x combined spread |",
+             "|---|---|---|---|---|---|---|---|"]
+    for key, what, unit in _QUANTITIES:
+        lm, ls, ln = stats("lammps", key)
+        om, os_, on = stats("ours", key)
+        if lm is None or om is None:
+            verdict, diff = "n/a", "n/a"
+        else:
+            diff = f"{lm - om:+.4g}"
+            spreads = [x for x in (ls, os_) if x is not None]
+            if len(spreads) < 2:
+                verdict = "n/a (one seed)"
+            else:
+                comb = math.sqrt(ls ** 2 / ln + os_ ** 2 / on)
+                verdict = "yes" if abs(lm - om) <= 2 * comb else "no"
+        cells = [what, unit] + [("n/a" if x is None else f"{x:.4g}") for x in (lm, ls, om, os_)]
+        lines.append("| " + " | ".join(cells + [diff, verdict]) + " |")
+    lines += ["", "Spread: the seed-to-seed standard deviation; the combined spread is that of "
+              "the difference of the two means (s_L^2/n_L + s_ours^2/n_ours)^(1/2). The full "
+              "report of both (every table and figure the runs allow, each engine its own "
+              "group): `report/report.md`.", ""]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[101, 102, 103])
@@ -223,9 +355,22 @@ def main(argv=None) -> int:
     ap.add_argument("--dump", action="store_true",
                     help="also write the particles every sample interval (gzipped dump custom "
                          "files under RUN/dump/, for python -m analysis.ingest)")
+    ap.add_argument("--report", metavar="DIR",
+                    help="after the runs: ingest every finished --dump seed into DIR/runs/, link "
+                         "our runs of the same seeds beside them and write DIR/report/ "
+                         "(python -m analysis.report) and DIR/comparison.{md,json}; with "
+                         "--no-run only this")
+    ap.add_argument("--ours", default=os.path.join(REPO, "results", "segregation_error"),
+                    help="our runs of the reference setting (ref_sSEED), for --report")
+    ap.add_argument("--no-run", action="store_true", help="run nothing, only --report")
     args = ap.parse_args(argv)
-    for seed in args.seeds:
-        run_seed(seed, args.root, args.cores, args.overrides, dump=args.dump)
+    if not args.no_run:
+        for seed in args.seeds:
+            run_seed(seed, args.root, args.cores, args.overrides, dump=args.dump)
+    if args.report:
+        doc = build_report(args.seeds, args.root, args.report, args.ours)
+        print(f"report: {args.report} (LAMMPS seeds {doc['seeds']['lammps']}, ours "
+              f"{doc['seeds']['ours']})")
     return 0
 
 
