@@ -16,7 +16,8 @@ DENSITY = {1: 1.0, 2: 3.0}
 
 def trajectory(n=60, frames=7, seed=0):
     """``(types, frames)``: types 1 and 2 alternating; each frame a dict with step, ids
-    (shuffled, as a parallel dump writes them), pos (y in [0.5, 7.5], whole spheres above the base), vel, omega."""
+    (shuffled, as a parallel dump writes them), pos (y in [0.5, 7.5]: whole spheres above the
+    base), vel, omega."""
     rng = np.random.default_rng(seed)
     types = np.where(np.arange(n) % 2 == 0, 1, 2)
     out = []
@@ -58,7 +59,8 @@ def lammps_text(frames, *, columns=("id", "type", "x", "y", "z", "vx", "vy", "vz
         cols = {"id": fr["ids"], "type": fr["types"], "x": pos[:, 0], "y": pos[:, 1],
                 "z": pos[:, 2], "vx": vel[:, 0], "vy": vel[:, 1], "vz": vel[:, 2],
                 "radius": np.full(len(pos), 0.5 * length),
-                "mass": np.array([DENSITY.get(t, 1.0) * math.pi / 6 for t in fr["types"]]) * mass_unit,
+                "mass": mass_unit * np.array([DENSITY.get(t, 1.0) * math.pi / 6
+                                              for t in fr["types"]]),
                 "omegax": om[:, 0], "omegay": om[:, 1], "omegaz": om[:, 2]}
         out.append(f"ITEM: TIMESTEP\n{fr['step']}\nITEM: NUMBER OF ATOMS\n{len(pos)}\n")
         out.append(f"ITEM: BOX BOUNDS {flags}\n" + "".join(

@@ -14,7 +14,7 @@ import os
 from dataclasses import dataclass, field
 from decimal import Decimal
 from types import SimpleNamespace
-from typing import Any, Dict, Iterator, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -577,6 +577,7 @@ def _dataset(o: Options, st, files, fmt, windows, bounds, centres):
            f"{len(files)} files, {os.path.basename(files[0])} ... {os.path.basename(files[-1])}")
     rev = tio.git_revision()
     code = f"taichi-chute {tio.package_version()}" + (f" (git {rev})" if rev else "")
+    now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     attrs: Dict[str, Any] = {
         "title": o.title or f"{FORMAT_NAMES[fmt]} particle data, ingested: theta = "
                             f"{o.theta:g} deg, {desc}",
@@ -592,8 +593,8 @@ def _dataset(o: Options, st, files, fmt, windows, bounds, centres):
             "exact: the requested sample interval, window and lags" if st.exact else
             "step-rounded: sample interval, window and lags are whole numbers of the file's "
             "steps of dt"),
-        "history": f"{_dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')}: created by python -m analysis.ingest from "
-                   f"{FORMAT_NAMES[fmt]} ({src}); {code}",
+        "history": f"{now}: created by python -m analysis.ingest from {FORMAT_NAMES[fmt]} "
+                   f"({src}); {code}",
         "ingest_format": fmt,
         "ingest_files": json.dumps([os.path.abspath(f) for f in files[:1]] +
                                    ([os.path.abspath(files[-1])] if len(files) > 1 else [])),
