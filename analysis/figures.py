@@ -91,6 +91,8 @@ def plot_segregation_length_vs_log_density(density_ratio, segregation_length, st
 
 
 def dem_profile(dem):
+    """The DEM's time-averaged concentration profile, blank in the dilute strips (phi <= 0.1)
+    above the layer."""
     avg = dem.mean("time", keep_attrs=True) if "time" in dem.dims else dem
     f = concentration(avg)
     return f.where(total_packing_fraction(avg) > 0.1)

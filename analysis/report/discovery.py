@@ -116,21 +116,24 @@ class Group:
     def slug(self) -> str:
         tag = f"_{self.fidelity_tag}" if self.fidelity_tag else ""
         return slugify(f"rho{self.ratio}_{self.comp_label}_theta{self.theta:g}_"
-                     f"{self.arrangement}{tag}")
+                       f"{self.arrangement}{tag}")
 
 
 
 def slugify(text: str) -> str:
+    """A file-name-safe form of a label (figure names, run labels)."""
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text.replace("f_L=", "fL").replace(":", "-")).strip("_")
 
 
 
 def family_label(fam: Tuple[str, float, str]) -> str:
+    """A family (density ratio, theta, start) as the tables print it."""
     return f"rho={fam[0]} theta={fam[1]:g} {fam[2]}"
 
 
 
 def ratio_label(densities: np.ndarray) -> str:
+    """The densities relative to the lightest, heaviest first: "3" for a binary, "3:2:1" beyond."""
     rel = np.sort(np.asarray(densities, float) / float(np.min(densities)))[::-1]
     if rel.size == 2:
         return f"{float(rel[0]):.4g}"
@@ -331,6 +334,8 @@ def ensemble(runs: List[Run]) -> Tuple[xr.Dataset, List[str]]:
 
 
 def nested_get(d: Dict, *path, default=None):
+    """``d[path[0]][path[1]]...``, or ``default`` where a key is missing (a config that
+    leaves a section out)."""
     for k in path:
         if not isinstance(d, dict) or k not in d:
             return default
@@ -340,6 +345,7 @@ def nested_get(d: Dict, *path, default=None):
 
 
 def binary_families(groups: List[Group]) -> Dict[Tuple[str, float, str], List[Group]]:
+    """The binary groups by family (density ratio, theta, start), in the groups' order."""
     fam: Dict[Tuple[str, float, str], List[Group]] = {}
     for g in groups:
         if g.binary:
@@ -349,11 +355,15 @@ def binary_families(groups: List[Group]) -> Dict[Tuple[str, float, str], List[Gr
 
 
 def scope_label(groups: List[Group]) -> str:
+    """What a fit pooled: "pooled 0.2,0.5,0.8" over several compositions, else the one
+    composition's label."""
     return "pooled " + ",".join(f"{g.f_light:g}" for g in groups) if len(groups) > 1 else \
         groups[0].comp_label
 
 
 
 def reason_of(e: BaseException) -> str:
+    """An exception in one line for a table's notes: its type and the first line of its
+    message."""
     msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     return f"{type(e).__name__}: {msg}"

@@ -20,6 +20,9 @@ from .marks import case_of_group, norm_case
 
 
 class Figures:
+    """The report's figures folder: each figure drawn and saved, what it shows (for the
+    coverage section) and which could not be drawn."""
+
     def __init__(self, out_dir: str):
         import matplotlib
         if "matplotlib.pyplot" not in sys.modules:
@@ -109,7 +112,8 @@ def make_figures(F: Figures, groups, sd, cd, quad, pred, tables: Dict[str, Table
             if p:
                 tables["segregation_length"].figures.append(p)
         p = F.save(slugify(f"sd_vs_tf_{family_label(fam)}"),
-                   lambda e=e, fam=fam: _fig_sd_vs_tf(F.plt, e, published_sd(fam)), groups=e["groups"])
+                   lambda e=e, fam=fam: _fig_sd_vs_tf(F.plt, e, published_sd(fam)),
+                   groups=e["groups"])
         if p:
             tables["segregation_length"].figures.append(p)
     for (theta, arr), res in cd.items():
@@ -351,7 +355,7 @@ def make_study_figures(F: Figures, groups, sd, quad, pred, rheo, tables: Dict[st
                     pass
             try:
                 per_window.append(((lo, hi), fit_linear(smp, unit[0].light, unit[0].heavy,
-                                                         width) if smp else None))
+                                                        width) if smp else None))
             except Exception:  # noqa: BLE001
                 per_window.append(((lo, hi), None))
         if any(r is not None for _, r in per_window):
@@ -407,7 +411,7 @@ def make_study_figures(F: Figures, groups, sd, quad, pred, rheo, tables: Dict[st
                 if w.sizes["time"] == 0:
                     raise ValueError("the record ends before 2 tau")
                 q = fit_quad([scaled_samples(g, w, True, opts)], g.light, g.heavy, width,
-                              "per-species")
+                             "per-species")
             except Exception:  # noqa: BLE001 - the panel says the record is too short
                 q = None
             p = F.save(f"initial_{g.slug}",

@@ -16,6 +16,8 @@ from .marks import contact_set, depth_flag, describe_bound, describe_material, e
 
 
 def run_row(r: Run, group_label: str) -> Dict[str, Any]:
+    """One run's row of the runs table: state, steady time, fidelity settings, record, wall
+    time and code revision."""
     c = r.config
     box = None
     bx, bz = nested_get(c, "scene", "box_x"), nested_get(c, "scene", "box_z")
@@ -30,9 +32,11 @@ def run_row(r: Run, group_label: str) -> Dict[str, Any]:
             "steady_state_time": finite_or_none(st.get("steady_state_time")),
             "flow_regime": st.get("flow_regime"),
             "k_n": finite_or_none(nested_get(c, "contact", "k_n")),
-            "damping": nested_get(c, "contact", "damping", default=r.ds.attrs.get("damping_convention")),
+            "damping": nested_get(c, "contact", "damping",
+                                  default=r.ds.attrs.get("damping_convention")),
             "dt": finite_or_none(dt) if dt is not None else None, "box": box,
-            "n_particles": nested_get(c, "scene", "n_particles", default=r.ds.attrs.get("n_particles")),
+            "n_particles": nested_get(c, "scene", "n_particles",
+                                      default=r.ds.attrs.get("n_particles")),
             "duration": finite_or_none(nested_get(c, "time", "duration")),
             "window": finite_or_none(nested_get(c, "sampling", "window")),
             "t_last": float(t[-1]) if t.size else None, "windows": int(t.size),
@@ -74,7 +78,7 @@ def _species_of(r: Run) -> List[Dict[str, Any]]:
 
 
 def build_header(runs: List[Run], depth: Dict[int, Dict[str, float]],
-            error_bounds: Optional[str]) -> Dict[str, Any]:
+                 error_bounds: Optional[str]) -> Dict[str, Any]:
     """Depth, box, particle count and contact set(s) of the runs, with the measured error
     bound of each contact set."""
     per_run = [{"run": r.name, **depth[id(r)]} for r in runs]
@@ -129,6 +133,7 @@ def build_header(runs: List[Run], depth: Dict[int, Dict[str, float]],
 
 
 def header_markdown(h: Dict[str, Any]) -> List[str]:
+    """The header section of report.md, from :func:`build_header`'s facts."""
     d = h["depth"]
     sd = h["study_depth"]
     rng = lambda a, b: "n/a" if a is None else (f"{a:.1f}" if abs(a - b) < 0.05

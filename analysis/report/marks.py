@@ -534,12 +534,16 @@ def explain(m: Optional[Dict[str, Any]], switched: Optional[Dict[str, Any]], wha
 
 
 def case_of_group(g) -> Tuple:
+    """A group as a case of COVERAGE: (rho, f_L, theta, start), or for N species (ratio label,
+    fractions, theta, start)."""
     if g.binary:
         return (float(g.ratio), round(g.f_light, 6), float(g.theta), g.arrangement)
     return (g.ratio, tuple(round(x, 4) for x in g.composition), float(g.theta), g.arrangement)
 
 
 def norm_case(c) -> Tuple:
+    """A COVERAGE case rounded as :func:`case_of_group` rounds a group's, so that the two
+    compare equal."""
     if isinstance(c[1], tuple):
         return (c[0], tuple(round(x, 4) for x in c[1]), float(c[2]), c[3])
     return (float(c[0]), round(float(c[1]), 6), float(c[2]), c[3])

@@ -159,6 +159,7 @@ def published_timescale(group) -> Dict[str, Optional[float]]:
 
 
 def published_sd(fam) -> Dict[float, Dict[str, float]]:
+    """The study's S_D (Table 2) of a family, by t_f; empty where the study has no such family."""
     P = PUBLISHED["segregation_length"]
     if float(fam[0]) == P["rho"] and fam[1] == P["theta"] and fam[2] == P["arrangement"]:
         return {r["t_f"]: r for r in P["rows"]}
@@ -167,6 +168,8 @@ def published_sd(fam) -> Dict[float, Dict[str, float]]:
 
 
 def published_quadratic(fam, unit) -> Dict[str, float]:
+    """The study's quadratic coefficients of a fit over the groups ``unit`` of family ``fam``:
+    Table 3's for a pooled fit, Table 4's heavy-species ones for a single composition."""
     if fam[2] != PUBLISHED["quadratic"]["arrangement"]:
         return {}
     if len(unit) == 1:

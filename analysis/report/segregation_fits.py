@@ -16,7 +16,8 @@ from .discovery import Group, binary_families, reason_of
 from .analyses import Options, block_average, group_tau
 
 
-def tau_window(group: Group, lo_tau: float, hi_tau: float, *, from_t0: bool) -> Tuple[xr.Dataset, str]:
+def tau_window(group: Group, lo_tau: float, hi_tau: float, *,
+               from_t0: bool) -> Tuple[xr.Dataset, str]:
     """Windows ``max(t0, lo tau) .. hi tau`` with a note when the record is shorter."""
     tau, t0 = group_tau(group)
     ds = group.ds
@@ -30,7 +31,7 @@ def tau_window(group: Group, lo_tau: float, hi_tau: float, *, from_t0: bool) -> 
 
 
 def scaled_samples(group: Group, window: xr.Dataset, correction: bool,
-             opts: Optional[Options] = None, quantity: str = "segregation") -> xr.Dataset:
+                   opts: Optional[Options] = None, quantity: str = "segregation") -> xr.Dataset:
     """(f_j, v_seg,i/shear_rate) samples of one group's windows, labelled with the group, with
     the group's b.
 
@@ -52,7 +53,9 @@ def scaled_samples(group: Group, window: xr.Dataset, correction: bool,
 
 
 def fit_linear(samples: List[xr.Dataset], light: str, heavy: str,
-                width: float) -> Dict[str, Any]:
+               width: float) -> Dict[str, Any]:
+    """S_D of both species (and their mean |S_D|) fitted on the samples pooled and binned in
+    f_j bins of ``width``."""
     pooled = sg.pool_runs(samples)
     binned = sg.bin_by_concentration(pooled, width=width)
     fit = fits.fit_segregation_length(binned)
@@ -66,7 +69,9 @@ def fit_linear(samples: List[xr.Dataset], light: str, heavy: str,
 
 
 def fit_quad(samples: List[xr.Dataset], light: str, heavy: str, width: float,
-              mode: str) -> Dict[str, Any]:
+             mode: str) -> Dict[str, Any]:
+    """A_LH, B_LH, A_HL, B_HL (``mode``: "per-species" or "consistent", analysis.fits)
+    fitted on the samples pooled and binned in f_j bins of ``width``."""
     pooled = sg.pool_runs(samples)
     binned = sg.bin_by_concentration(pooled, width=width)
     fit = fits.fit_quadratic(binned, mode=mode,

@@ -41,6 +41,7 @@ def _val(v, se=None) -> Optional[Dict[str, Optional[float]]]:
 
 
 def finite_or_none(v):
+    """``float(v)``, or None for None, nan and inf (tables.json holds no nan)."""
     if v is None:
         return None
     v = float(v)
@@ -61,6 +62,8 @@ def _fmt_num(v: float) -> str:
 
 
 def format_cell(cell) -> str:
+    """A table cell as report.md prints it: value ± standard error to the error's digits, a
+    mark's text, n/a for a missing value."""
     if cell is None:
         return "n/a"
     if isinstance(cell, dict) and "mark" in cell:
@@ -629,6 +632,7 @@ def _is_mark(column: str) -> bool:
 
 
 def markdown_table(T: Table) -> List[str]:
+    """The lines of ``T`` as a markdown table."""
     cols = [c for c in T.columns]
     lines = ["| " + " | ".join(h for _, h in cols) + " |",
              "|" + "|".join("---" for _ in cols) + "|"]
