@@ -20,7 +20,7 @@ import numpy as np
 
 from . import physics
 from ._ti import FieldTree, field, np_real, real, serial_cpu, ti, vector_field
-from .contact import law_for, law_switches
+from .contact import build_law, law_spec, law_switches
 from .neighbors import NeighborList
 from .resources import ROWS_PER_TEAM
 
@@ -163,11 +163,13 @@ class Engine:
         self.inv_mass = field(R)
         self.inv_inertia = field(R)
         fb.dense(ti.i, S).place(self.mass, self.radius, self.inv_mass, self.inv_inertia)
-        # the contact law is compiled in: its parameter fields and its force function
-        self.law = law_for(tables)(S, fb, **law_switches(tables))
+        # the contact law is compiled in: its tables and its pair function; the per-contact
+        # history (its length, and the sign of the partner's copy) is the law's
+        self.law = build_law(tables, S, fb, self.friction, self.base_radius)
+        self.history = self.law.history
         self.wall_xi = None
-        if self.flat_base and self.friction:
-            self.wall_xi = vector_field(3, R)
+        if self.flat_base and self.history:
+            self.wall_xi = vector_field(self.history, R)
             fb.dense(ti.i, n1).place(self.wall_xi)
         self.wall_force = None
         if self.flat_base and self.record_contact_forces:
@@ -269,14 +271,16 @@ class Engine:
 
     def _new_list(self, capacity: int) -> NeighborList:
         return NeighborList(self.n, self.n_base, capacity, self.box_x, self.box_z, self.cut,
-                            self._grid_range[0], self._grid_range[1], self.friction,
+                            self._grid_range[0], self._grid_range[1], self.law.history,
+                            self.law.history_signs,
                             self.base_radius, self.skin, self.record_contact_forces,
                             self.slot_major, self.newton, self.scatter,
                             serial=True if self.serial_loops else None,
                             parallel_build=self.teams > 1)
 
     def _pad(self, a):
-        out = np.zeros((max(self.n, 1), 3), np_real())
+        a = np.asarray(a)
+        out = np.zeros((max(self.n, 1),) + a.shape[1:], np_real())
         out[: self.n] = a
         return out
 
@@ -285,7 +289,7 @@ class Engine:
             raise ValueError("species count is fixed when the engine is built")
         if (t.mu > 0.0) != self.friction:
             raise ValueError("friction on/off is compiled in; build a new engine to change it")
-        if law_for(t) is not type(self.law):
+        if law_spec(t) != self.law.spec:
             raise ValueError("the contact model is compiled in; build a new engine to change it")
         if law_switches(t) != law_switches(self.tables):
             raise ValueError(f"{law_switches(t)} differs from the compiled-in "
@@ -407,7 +411,7 @@ class Engine:
         tcj = ti.Vector([0.0, 0.0, 0.0])
         dr = 0.0
         el = 0.0
-        if r2 < rsum * rsum:
+        if self.law.touching(r2, rsum):
             vj = ti.Vector([0.0, 0.0, 0.0])
             wj = ti.Vector([0.0, 0.0, 0.0])
             pj = self.n_species  # the law's column for a fixed base particle
@@ -415,31 +419,18 @@ class Engine:
                 vj = self.v_half[j]
                 wj = self.w_half[j]
                 pj = sj
-            h = ti.Vector([0.0, 0.0, 0.0])
-            if ti.static(self.friction):
+            h = self.law.no_history()
+            if ti.static(self.history):
                 h = xi[i, k]
-            spin = ti.Vector([0.0, 0.0, 0.0])
-            if ti.static(lower):
-                spin = Rj * wj + Ri * wi
-            else:
-                spin = Ri * wi + Rj * wj
-            ft = ti.Vector([0.0, 0.0, 0.0])
-            nrm = ti.Vector([0.0, 0.0, 0.0])
-            h_new = ti.Vector([0.0, 0.0, 0.0])
-            fc, tc, ft, nrm, h_new, dr, el = self.law.force(
-                d, ti.sqrt(r2), rsum, Ri, vi - vj, spin, si, pj, h, self.dt[None],
-                self.friction, self.track_energy)
-            if ti.static(self.friction):
+            h_new = self.law.no_history()
+            fc, tc, tcj, h_new, dr, el = self.law.pair(
+                d, ti.sqrt(r2), rsum, Ri, Rj, vi - vj, wi, wj, si, pj, h, self.dt[None],
+                self.track_energy, lower, partner, False)
+            if ti.static(self.history):
                 xi[i, k] = h_new
-                if ti.static(lower):
-                    # as the partner's row computes it: (R_i / R_j) (-R_j n_ji) x F_t,ji
-                    tc = (Ri / Rj) * ((-Rj * (-nrm)).cross(-ft))
-                if ti.static(partner):
-                    # the torque on j, in exactly the operations j's own row would use
-                    tcj = (Rj / Ri) * ((-Ri * nrm).cross(ft))
         else:
-            if ti.static(self.friction):
-                xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(self.history):
+                xi[i, k] = self.law.no_history()
         return fc, tc, tcj, dr, el
 
     @ti.func
@@ -453,20 +444,20 @@ class Engine:
         if xi_pos[1] < Ri:
             r = ti.max(xi_pos[1], 1e-12 * Ri)
             d = ti.Vector([0.0, r, 0.0])
-            h = ti.Vector([0.0, 0.0, 0.0])
-            if ti.static(self.friction):
+            h = self.law.no_history()
+            if ti.static(self.history):
                 h = self.wall_xi[i]
-            ft = ti.Vector([0.0, 0.0, 0.0])
-            nrm = ti.Vector([0.0, 0.0, 0.0])
-            h_new = ti.Vector([0.0, 0.0, 0.0])
-            fc, tc, ft, nrm, h_new, dr, el = self.law.force(
-                d, r, Ri, Ri, vi, Ri * wi, si, self.n_species + 1, h, dt,
-                self.friction, self.track_energy)
-            if ti.static(self.friction):
+            zero = ti.Vector([0.0, 0.0, 0.0])
+            h_new = self.law.no_history()
+            tcj = ti.Vector([0.0, 0.0, 0.0])
+            fc, tc, tcj, h_new, dr, el = self.law.pair(
+                d, r, Ri, Ri, 0.0, vi, wi, zero, si, self.n_species + 1, h, dt,
+                self.track_energy, False, False, True)
+            if ti.static(self.history):
                 self.wall_xi[i] = h_new
         else:
-            if ti.static(self.friction):
-                self.wall_xi[i] = ti.Vector([0.0, 0.0, 0.0])
+            if ti.static(self.history):
+                self.wall_xi[i] = self.law.no_history()
         if ti.static(record):
             self.wall_force[i] = fc
         return fc, tc, dr, el, xi_pos[1] < Ri
@@ -920,7 +911,7 @@ class Engine:
         record = bool(record and nl.contact_force is not None)
         for attempt in range(self.team_retries + 1):
             self.barrier[self.SYNC] = 0
-            self._team_steps(m, nl.nbr, nl.half, nl.xi if self.friction else nl.nbr,
+            self._team_steps(m, nl.nbr, nl.half, nl.xi if self.history else nl.nbr,
                              nl.contact_force if record else nl.nbr, record,
                              bool(record and self.wall_force is not None), drift_first)
             where = int(self.team_abort[self.SYNC])
@@ -941,7 +932,7 @@ class Engine:
     def _launch_forces(self, record: bool, kick: bool = True):
         nl = self.nl
         placeholder = nl.nbr
-        xi = nl.xi if self.friction else placeholder
+        xi = nl.xi if self.history else placeholder
         if self.teams > 1 and kick:
             self._launch_team(1, record, False)
             return
@@ -1134,7 +1125,7 @@ class Engine:
         pad[:n] = new_of_old
         self._new_of_old.from_numpy(pad)
         nl = self.nl
-        if self.newton and self.friction:
+        if self.newton and self.history:
             nl.sync_lower_history()  # both copies of each spring: which index is lower changes
         nl._load_renumbered(self._perm, self._new_of_old)
         self._permute_particles()
@@ -1223,7 +1214,7 @@ class Engine:
                 nl = self.nl
                 record = bool(self.record_contact_forces and done + m == n
                               and nl.contact_force is not None)
-                self._scatter_steps(m, nl.nbr, nl.half, nl.xi if self.friction else nl.nbr,
+                self._scatter_steps(m, nl.nbr, nl.half, nl.xi if self.history else nl.nbr,
                                     nl.contact_force if record else nl.nbr, record,
                                     bool(record and self.wall_force is not None))
             else:
@@ -1302,7 +1293,7 @@ class Engine:
             "species": P(self.species.to_numpy()[:n]),
         }
         if history:
-            if self.newton and self.friction:
+            if self.newton and self.history:
                 self.nl.sync_lower_history()
             out["forces"] = P(self.f.to_numpy()[:n])
             out["torques"] = P(self.tq.to_numpy()[:n])

@@ -31,12 +31,19 @@ from ._ti import FieldTree, field, np_real, real, serial_cpu, ti, vector_field
 @ti.data_oriented
 class NeighborList:
     def __init__(self, n: int, n_base: int, capacity: int, box_x: float, box_z: float,
-                 cut: float, y_lo: float, y_hi: float, friction: bool, base_radius: float,
+                 cut: float, y_lo: float, y_hi: float, history: int, history_signs: tuple,
+                 base_radius: float,
                  skin: float, record_forces: bool = False, slot_major: bool = False,
                  newton: bool = False, scatter: bool = False, serial: bool | None = None,
                  parallel_build: bool = False):
         self.n, self.n_base, self.capacity = int(n), int(n_base), int(capacity)
-        self.friction = bool(friction)
+        # per-contact history: its components, and per component the sign of the partner's
+        # copy (the contact law's; e.g. -1 for the tangential spring, which flips with n)
+        self.history = int(history)
+        self.history_signs = tuple(int(s) for s in history_signs)
+        if len(self.history_signs) != self.history:
+            raise ValueError("one partner sign per history component")
+        self._real = real()
         self.base_radius = float(base_radius)
         self.skin = float(skin)
         self.slot_major = bool(slot_major)
@@ -91,9 +98,9 @@ class NeighborList:
         # rows by it: a touching pair costs several times a listed one)
         self.touching = field(ti.i32)
         fb.dense(ti.i, n1).place(self.half, self.half_old, self.touching)
-        if self.friction:
-            self.xi = vector_field(3, real())
-            self.xi_old = vector_field(3, real())
+        if self.history:
+            self.xi = vector_field(self.history, real())
+            self.xi_old = vector_field(self.history, real())
             self._place_slots(fb, self.xi)
             self._place_slots(fb, self.xi_old)
         else:
@@ -195,7 +202,7 @@ class NeighborList:
             self.half_old[i] = self.half[i]
             for k in range(self.count[i]):
                 self.nbr_old[i, k] = self.nbr[i, k]
-                if ti.static(self.friction):
+                if ti.static(self.history):
                     self.xi_old[i, k] = self.xi[i, k]
 
     @ti.func
@@ -204,7 +211,7 @@ class NeighborList:
         where j must be (higher partners lead). With each pair evaluated once (newton) the
         higher index's copy is never read between exports, which rewrite it from the lower
         one's, so it is not carried (the row's search was most of a rebuild's cost)."""
-        h = ti.Vector([0.0, 0.0, 0.0])
+        h = ti.Vector.zero(self._real, self.history)
         k0, k1 = 0, self.half_old[i]
         if ti.static(sweep == 1):
             k0, k1 = self.half_old[i], self.count_old[i]
@@ -270,13 +277,13 @@ class NeighborList:
                                                 n_touch += 1
                                             if n_up < C:
                                                 self.nbr[i, n_up] = j
-                                                if ti.static(self.friction):
+                                                if ti.static(self.history):
                                                     self.xi[i, n_up] = self._carried(i, j, 0)
                                             n_up += 1
                                         else:
                                             if n_lo < C:
                                                 self.nbr[i, C - 1 - n_lo] = j
-                                                if ti.static(self.friction):
+                                                if ti.static(self.history):
                                                     self.xi[i, C - 1 - n_lo] = self._carried(
                                                         i, j, 1)
                                             n_lo += 1
@@ -293,19 +300,19 @@ class NeighborList:
                     t = self.nbr[i, a]
                     self.nbr[i, a] = self.nbr[i, b]
                     self.nbr[i, b] = t
-                    if ti.static(self.friction):
+                    if ti.static(self.history):
                         h = self.xi[i, a]
                         self.xi[i, a] = self.xi[i, b]
                         self.xi[i, b] = h
                 for m in range(n_lo):
                     if half + m != C - n_lo + m:
                         self.nbr[i, half + m] = self.nbr[i, C - n_lo + m]
-                        if ti.static(self.friction):
+                        if ti.static(self.history):
                             self.xi[i, half + m] = self.xi[i, C - n_lo + m]
-                if ti.static(self.friction):
+                if ti.static(self.history):
                     # no spring is left behind in the slots past the row's end
                     for k in range(ti.max(cnt, C - n_lo), C):
-                        self.xi[i, k] = ti.Vector([0.0, 0.0, 0.0])
+                        self.xi[i, k] = ti.Vector.zero(self._real, self.history)
             self.count[i] = ti.min(cnt, C)
             ti.atomic_max(self.max_count[None], cnt)
 
@@ -330,7 +337,7 @@ class NeighborList:
                         jn = new_of_old[j]
                     if (jn > i) == (sweep == 0):
                         self.nbr_old[i, m] = jn
-                        if ti.static(self.friction):
+                        if ti.static(self.history):
                             self.xi_old[i, m] = self.xi[o, k]
                         m += 1
             self.count_old[i] = c
@@ -351,10 +358,11 @@ class NeighborList:
         for i in range(self.n):
             for k in range(self.half[i], self.count[i]):
                 h = self.xi[self.nbr[i, k], self.mirror[i, k]]
-                for c in ti.static(range(3)):
+                for c in ti.static(range(self.history)):
                     # a pair out of contact has +0 in both rows, as the full list leaves it
-                    if h[c] != 0.0:
-                        h[c] = -h[c]
+                    if ti.static(self.history_signs[c] < 0):
+                        if h[c] != 0.0:
+                            h[c] = -h[c]
                 self.xi[i, k] = h
 
     def sync_lower_history(self):
@@ -386,14 +394,14 @@ class NeighborList:
         out = {"nbr": self.nbr.to_numpy(), "count": self.count.to_numpy(),
                "half": self.half.to_numpy(), "touching": self.touching.to_numpy(),
                "both_copies": np.array(True)}
-        if self.friction:
+        if self.history:
             out["xi"] = self.xi.to_numpy()
         return out
 
     def export_old(self) -> dict:
         out = {"nbr": self.nbr_old.to_numpy(), "count": self.count_old.to_numpy(),
                "both_copies": np.array(True)}
-        if self.friction:
+        if self.history:
             out["xi"] = self.xi_old.to_numpy()
         return out
 
@@ -435,8 +443,8 @@ class NeighborList:
             if "touching" in data:
                 touching[:n] = data["touching"][:n]
             self.touching.from_numpy(touching)
-        if self.friction:
-            xi = np.zeros((max(n, 1), self.capacity, 3))
+        if self.history:
+            xi = np.zeros((max(n, 1), self.capacity, self.history))
             if "xi" in data:
                 xi[:n, :k] = data["xi"][:n, :k]
             old_format = "both_copies" not in data
@@ -448,7 +456,7 @@ class NeighborList:
                 match = (nbr[j] == i_lo[:, None]) & slots[j]
                 if not match.any(1).all():
                     raise ValueError("neighbour list is not symmetric")
-                xi[i_lo, k_lo] = -xi[j, match.argmax(1)]
+                xi[i_lo, k_lo] = np.asarray(self.history_signs) * xi[j, match.argmax(1)]
             if order is not None:
                 xi = np.take_along_axis(xi, order[:, :, None], 1)
             (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))

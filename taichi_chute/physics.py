@@ -123,8 +123,11 @@ def shortest_contact_time(t, with_base: bool = True) -> float:
 
 
 def choose_dt(t, dt=None, steps_per_contact: float = 50.0) -> float:
-    """dt = t_c/N of the lightest pair by default; refuse an unstable or under-resolved dt."""
-    tc = shortest_contact_time(t)
+    """dt = t_c/N of the lightest pair by default (t_c the shortest time scale of any of the
+    law's sub-models: the contact, or a rolling spring); refuse an unstable or under-resolved
+    dt."""
+    from .contact import shortest_time_scale
+    tc = shortest_time_scale(t)
     if steps_per_contact < MIN_STEPS_PER_CONTACT:
         raise ValueError(
             f"time.steps_per_contact={steps_per_contact} under-resolves the contact; allowed "

@@ -229,6 +229,7 @@ def resolve_pairs(cfg: Config) -> List[Dict[str, Any]]:
 
 def resolve(cfg: Config) -> Dict[str, Any]:
     """The dry-run report: one JSON-able dict of what ``cfg`` means."""
+    from .contact import law_spec, shortest_time_scale
     ct = cfg.contact
     mem = estimate_memory(cfg)
     t = pair_tables(cfg)
@@ -237,8 +238,12 @@ def resolve(cfg: Config) -> Dict[str, Any]:
         # interval (config.run_dt); steps_per_contact is then the effective t_c / dt
         "dt": run_dt(cfg),
         "dt_contact_rule": default_dt(cfg),
-        "steps_per_contact": physics.shortest_contact_time(t) / run_dt(cfg),
+        # the law's shortest time scale (a rolling spring's included) over the step
+        "steps_per_contact": shortest_time_scale(t) / run_dt(cfg),
         "model": ct.model,
+        # the sub-models the engine compiles (normal, damping, tangential, rolling)
+        "sub_models": law_spec(t).describe(),
+        "rolling": t.rolling,
         "pairs": resolve_pairs(cfg),
         "friction": t.mu,
     }

@@ -417,7 +417,7 @@ def test_config_fields_unchanged():
                         restitution=0.88, gamma_t=0.0, tangential_history="rotate",
                         friction=0.5, softening=1.0,
                         youngs_modulus=1.0e7, poisson_ratio=0.3, tangential_damping=1.0,
-                        impact_velocity=1.0),
+                        impact_velocity=1.0, rolling=None),
         "time": dict(dt=None, steps_per_contact=50.0, settle_time=20.0, tilt_time=0.0,
                      duration=100.0, stop_at_steady=False),
         "sampling": dict(sample_interval=0.1, window=20.0, strip_width=1.0,

@@ -32,11 +32,19 @@ def test_written_config_keeps_the_choice_for_the_linear_law_only():
 
 
 def _spring_after_one_step(project, theta, xi0, vt_dt=(0.0, 0.0, 0.0), flip=False):
-    """pair_force with a stored spring xi0 (tangent to the old normal x) and the normal turned by
-    theta about z; returns the new spring and the force. ``flip``: the pair seen from j."""
-    from taichi_chute._ti import ti
-    from taichi_chute.contact.linear import pair_force
+    """The linear law (contact/law.py) with a stored spring xi0 (tangent to the old normal x)
+    and the normal turned by theta about z; returns the new spring and the force. ``flip``:
+    the pair seen from j."""
+    from taichi_chute import physics
+    from taichi_chute._ti import FieldTree, ti
+    from taichi_chute.contact import build_law
 
+    t = physics.build_tables([1.0], [1.0], 2e5, gamma_n=50.0, mu=0.5,
+                             tangential_history="project" if project else "rotate")
+    fb = FieldTree()
+    law = build_law(t, 1, fb, True, 0.5)
+    tree = fb.finalize()
+    law.load(t, 0.5)
     out = ti.Vector.field(3, ti.f64, shape=2)
     n = np.array([math.cos(theta), math.sin(theta), 0.0])
     r = 0.999
@@ -48,16 +56,17 @@ def _spring_after_one_step(project, theta, xi0, vt_dt=(0.0, 0.0, 0.0), flip=Fals
 
     @ti.kernel
     def k():
-        f, tq, ft, nn, xi_new, dr, el = pair_force(
-            ti.Vector([dx[0], dx[1], dx[2]]), r, 1.0, 0.5,
-            ti.Vector([v_rel[0], v_rel[1], v_rel[2]]), ti.Vector([0.0, 0.0, 0.0]),
-            0.5, 50.0, 2e5, 2e5 * 2.0 / 7.0, 0.0, 0.5, ti.Vector([xi[0], xi[1], xi[2]]), dt,
-            True, False, False, project)
+        zero = ti.Vector([0.0, 0.0, 0.0])
+        f, tq, tq_j, xi_new, dr, el = law.pair(
+            ti.Vector([dx[0], dx[1], dx[2]]), r, 1.0, 0.5, 0.5,
+            ti.Vector([v_rel[0], v_rel[1], v_rel[2]]), zero, zero, 0, 0,
+            ti.Vector([xi[0], xi[1], xi[2]]), dt, False, False, False, False)
         out[0] = xi_new
         out[1] = f
 
     k()
     res = out.to_numpy()
+    tree.destroy()
     return res[0], res[1]
 
 

@@ -27,6 +27,8 @@ def _describe(tp) -> str:
     if origin is Union:
         inner = [a for a in typing.get_args(tp) if a is not type(None)]
         return f"{_describe(inner[0])} (or omitted)"
+    if origin in (dict, Dict):
+        return "a table"
     if origin in (list, List):
         (item,) = typing.get_args(tp)
         plural = {str: "strings", float: "numbers", int: "integers"}
@@ -75,6 +77,22 @@ def _coerce(value, tp, key: str):
         inner = [a for a in typing.get_args(tp) if a is not type(None)]
         return _coerce(value, inner[0], key)
     bad = ConfigError(key, f"expected {_describe(tp)}, got {value!r} ({_typename(value)})")
+    if origin in (dict, Dict):
+        # a sub-model's table (e.g. [contact.rolling]): its keys and values are checked
+        # against the sub-model's own declaration (config/validation.py)
+        if not isinstance(value, dict):
+            raise bad
+        out = {}
+        for k, v in value.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+                raise ConfigError(f"{key}.{k}", f"expected a number or a string, got {v!r} "
+                                  f"({_typename(v)})")
+            if isinstance(v, (int, float)):
+                v = float(v)
+                if not math.isfinite(v):
+                    raise ConfigError(f"{key}.{k}", f"expected a finite number, got {v!r}")
+            out[str(k)] = v
+        return out
     if origin in (list, List):
         if not isinstance(value, (list, tuple)):
             raise bad
@@ -133,6 +151,8 @@ def _to_dict(obj) -> dict:
         elif isinstance(v, (list, tuple)):
             v = [_to_dict(x) if dataclasses.is_dataclass(x) and not isinstance(x, type) else x
                  for x in v]
+        elif isinstance(v, dict):
+            v = dict(v)
         out[f.name] = v
     return out
 

@@ -85,6 +85,11 @@ class ContactConfig:
     tangential_damping: float = 1.0
     # head-on impact speed (sqrt(g d)) at which contacts are timed for dt = t_c/steps_per_contact
     impact_velocity: float = 1.0
+    # rolling resistance, both models: a [contact.rolling] table with ``model`` (one of
+    # taichi_chute.contact.ROLLING, e.g. "sds") and that sub-model's coefficients (its
+    # declaration gives their names, defaults and ranges; docs/physics.md); None: no rolling
+    # resistance (the study's)
+    rolling: Optional[Dict[str, Any]] = None
 
 
 @dataclass

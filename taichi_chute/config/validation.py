@@ -29,21 +29,56 @@ def pair_tables(cfg: Config):
     sc, ct = cfg.scene, cfg.contact
     if ct.model == "hertz_mindlin":
         from .. import hertz
-        return hertz.build_tables([s.density for s in sc.species],
-                                  [s.diameter for s in sc.species], ct.youngs_modulus,
-                                  ct.poisson_ratio, ct.restitution, ct.tangential_damping,
-                                  ct.friction, ct.softening, ct.impact_velocity)
-    return physics.build_tables([s.density for s in sc.species], [s.diameter for s in sc.species],
-                                ct.k_n, ct.k_t, ct.damping, ct.gamma_n, ct.restitution,
-                                ct.gamma_t, ct.friction, ct.softening,
-                                tangential_history=ct.tangential_history)
+        t = hertz.build_tables([s.density for s in sc.species],
+                               [s.diameter for s in sc.species], ct.youngs_modulus,
+                               ct.poisson_ratio, ct.restitution, ct.tangential_damping,
+                               ct.friction, ct.softening, ct.impact_velocity)
+    else:
+        t = physics.build_tables([s.density for s in sc.species],
+                                 [s.diameter for s in sc.species], ct.k_n, ct.k_t, ct.damping,
+                                 ct.gamma_n, ct.restitution, ct.gamma_t, ct.friction,
+                                 ct.softening, tangential_history=ct.tangential_history)
+    t.rolling = submodel_coefficients("contact.rolling", ct.rolling)
+    return t
+
+
+def submodel_coefficients(key: str, table):
+    """A sub-model table of the config (e.g. ``[contact.rolling]``) with every coefficient
+    its declaration has, defaults filled in; None for none. Raises ConfigError naming the
+    key for an unknown model, an unknown coefficient or one out of its range."""
+    from ..contact import ROLLING
+    if not table:
+        return None
+    models = {"contact.rolling": ROLLING}[key]
+    model = table.get("model")
+    if model is None:
+        raise ConfigError(f"{key}.model", "missing; allowed: " + ", ".join(sorted(models)))
+    if model not in models:
+        raise ConfigError(f"{key}.model", f"{model!r} is not one of "
+                          + ", ".join(repr(m) for m in sorted(models)))
+    declared = {c.name: c for c in models[model].coefficients}
+    out = {"model": model}
+    for k, v in table.items():
+        if k == "model":
+            continue
+        if k not in declared:
+            close = difflib.get_close_matches(k, list(declared), n=1, cutoff=0.6)
+            hint = f"; did you mean {key}.{close[0]}?" if close else ""
+            raise ConfigError(f"{key}.{k}", f"unknown coefficient of {model!r}{hint} "
+                              f"(allowed: {', '.join(declared)})")
+        if isinstance(v, str) or not declared[k].admits(v):
+            raise ConfigError(f"{key}.{k}", f"{_fmt(v)} is out of range; allowed: "
+                              f"{declared[k].allowed()}")
+    for name, c in declared.items():
+        out[name] = float(table.get(name, c.default))
+    return out
 
 
 def min_contact_time(cfg: Config) -> float:
     """Shortest collision time in the scene (a pair of the lightest particles)."""
-    from .. import physics
+    from ..contact import shortest_time_scale
 
-    return physics.shortest_contact_time(pair_tables(cfg))
+    return shortest_time_scale(pair_tables(cfg))
 
 
 def default_dt(cfg: Config) -> float:
@@ -178,6 +213,7 @@ def _check(cfg: Config) -> None:
     _check_choice("contact.model", ct.model, CONTACT_MODELS)
     _check_range("contact.friction", ct.friction, lo=0.0)
     _check_range("contact.softening", ct.softening, lo=1.0)
+    submodel_coefficients("contact.rolling", ct.rolling)
     if ct.model == "hertz_mindlin":
         _check_range("contact.youngs_modulus", ct.youngs_modulus, lo=0.0, lo_open=True)
         _check_range("contact.poisson_ratio", ct.poisson_ratio, lo=-1.0, hi=0.5, lo_open=True,
