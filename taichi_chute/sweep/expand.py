@@ -11,13 +11,9 @@ import re
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
-
 from ..config import (Config, ConfigError, apply_overrides, config_from_dict, config_to_dict,
                       read_toml, toml_value)
+from ..config._toml import tomllib
 
 MAX_NAME = 80
 
