@@ -175,6 +175,34 @@ def test_units_axes_and_base_convert(capsys, tmp_path, traj):
     assert got.attrs["ingest_axes"].startswith("x (flow) = file x, y (normal) = file z")
 
 
+def test_base_type_sets_the_origin_and_ignored_types_drop(capsys, tmp_path, traj):
+    """Frozen base spheres (type 3) whose highest top is at 2.0 in the file's frame, and wall
+    particles (type 4), dropped: the flowing particles, shifted by 2, give the same Dataset."""
+    types, frames = traj
+    ref = _ingest(capsys, tmp_path, [H.write(tmp_path / "a.dump", H.lammps_text(frames))],
+                  name="ref")
+    rng = np.random.default_rng(1)
+    nb = 25
+    base = np.column_stack([rng.random(nb) * 5.0, 1.5 - rng.random(nb) * 0.8,
+                            rng.random(nb) * 5.0])
+    base[3, 1] = 1.5  # the highest centre: its top, 2.0, is y = 0
+    shifted = []
+    for fr in frames:
+        n = len(fr["ids"])
+        shifted.append({"step": fr["step"],
+                        "ids": np.concatenate([fr["ids"], n + 1 + np.arange(nb + 2)]),
+                        "types": np.concatenate([fr["types"], [3] * nb, [4, 4]]),
+                        "pos": np.concatenate([fr["pos"] + [0.0, 2.0, 0.0], base,
+                                               [[1.0, 11.0, 1.0], [2.0, 11.0, 2.0]]]),
+                        "vel": np.concatenate([fr["vel"], np.zeros((nb + 2, 3))]),
+                        "omega": np.concatenate([fr["omega"], np.zeros((nb + 2, 3))])})
+    f = H.write(tmp_path / "b.dump", H.lammps_text(shifted))
+    got = _ingest(capsys, tmp_path, [f], "--base-type", "3", "--ignore-type", "4", name="base")
+    _equal(ref, got, rtol=1e-14)
+    assert got.attrs["n_base_particles"] == nb and got.attrs["ingest_base"] == 2.0
+    assert got.attrs["n_particles"] == len(types)
+
+
 def test_options_file_equals_command_line(capsys, tmp_path, traj):
     types, frames = traj
     f = H.write(tmp_path / "all.dump", H.lammps_text(frames))
