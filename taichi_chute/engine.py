@@ -1142,12 +1142,15 @@ class Engine:
             R = real()
             self._perm, self._new_of_old, self._tmp_i = (field(ti.i32) for _ in range(3))
             self._tmp_s = field(R)
-            self._tmp_v = vector_field(3, R)
-            fb.dense(ti.i, max(self.n, 1)).place(self._perm, self._new_of_old, self._tmp_i,
-                                                 self._tmp_s, self._tmp_v)
-            self._sort_tree = fb.finalize()
             fields = self._per_particle_fields()
-            self._sort_fields = (tuple(f for f in fields if hasattr(f, "m")),
+            # one scratch per vector length: 3, and the law's history length (the wall's)
+            tmp_v = {f.n: None for f in fields if hasattr(f, "m")}
+            for length in tmp_v:
+                tmp_v[length] = vector_field(length, R)
+            fb.dense(ti.i, max(self.n, 1)).place(self._perm, self._new_of_old, self._tmp_i,
+                                                 self._tmp_s, *tmp_v.values())
+            self._sort_tree = fb.finalize()
+            self._sort_fields = (tuple((f, tmp_v[f.n]) for f in fields if hasattr(f, "m")),
                                  tuple(f for f in fields if not hasattr(f, "m")
                                        and f.dtype == ti.i32),
                                  tuple(f for f in fields if not hasattr(f, "m")
@@ -1156,8 +1159,8 @@ class Engine:
     @ti.kernel
     def _permute_particles(self):
         vec, ints, reals = ti.static(self._sort_fields)
-        for f in ti.static(vec):
-            self._take_by_perm(f, self._tmp_v)
+        for f, tmp in ti.static(vec):
+            self._take_by_perm(f, tmp)
         for f in ti.static(ints):
             self._take_by_perm(f, self._tmp_i)
         for f in ti.static(reals):
