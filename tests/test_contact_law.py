@@ -23,8 +23,9 @@ CONTACTS = {
 }
 
 
-def _config(contact: dict, base="bumpy"):
+def _config(contact: dict, base="bumpy", arch="cpu"):
     cfg = Config()
+    cfg.engine.arch = arch
     sc = cfg.scene
     sc.box_x = sc.box_z = 5.0
     sc.n_particles = 120
@@ -82,6 +83,8 @@ def strategies_agree(cfg, steps=25):
 @pytest.mark.parametrize("contact", [
     pytest.param(c, marks=() if c == "linear" else pytest.mark.slow) for c in CONTACTS])
 def test_every_strategy_gets_the_same_forces_and_torques(taichi_cpu, contact):
+    if taichi_cpu["arch"] != "cpu":
+        pytest.skip("the CPU backend's strategies (the GPU path is tests/test_cross_backend.py)")
     out = strategies_agree(_config(CONTACTS[contact]))
     # torques are really exercised: spins of order the shear rate
     assert np.abs(out["scatter"]["torques"]).max() > 1e-3
@@ -89,7 +92,7 @@ def test_every_strategy_gets_the_same_forces_and_torques(taichi_cpu, contact):
 
 def test_the_history_is_the_laws(taichi_cpu):
     from taichi_chute import Simulation
-    cfg = _config({})
+    cfg = _config({}, arch=taichi_cpu["arch"])
     sim = Simulation(cfg)
     law = sim.engine.law
     # the linear law with friction: the tangential spring, which flips with the normal
@@ -106,7 +109,7 @@ def test_a_coefficient_shared_by_every_pair_is_compiled_as_one_value(taichi_cpu)
     """Species-pair quantities (the effective mass) stay tables; a material scalar every pair
     shares is one value, and tables that would change that need a new engine."""
     from taichi_chute import Simulation, physics
-    sim = Simulation(_config({}))
+    sim = Simulation(_config({}, arch=taichi_cpu["arch"]))
     law = sim.engine.law
     uniform = {n: c.uniform for n, c in zip(law._names, law.coefficients)}
     assert uniform["m_eff"] is False and uniform["gamma_n"] is False

@@ -67,7 +67,8 @@ def test_the_rolling_spring_is_the_same_in_both_partners_rows(taichi_arch):
     for bit, and a saved state carries six components per contact."""
     from taichi_chute import Simulation
     from test_contact_law import _config
-    cfg = _config({"rolling": {"model": "sds", "k_roll": 2e3, "mu_roll": 0.2}})
+    cfg = _config({"rolling": {"model": "sds", "k_roll": 2e3, "mu_roll": 0.2}},
+                  arch=taichi_arch["arch"])
     sim = Simulation(cfg)
     e = sim.engine
     assert e.law.history == 6 and e.law.history_signs == (-1, -1, -1, 1, 1, 1)
@@ -94,6 +95,8 @@ def test_every_strategy_gets_the_same_rolling_torques(taichi_cpu):
     """A rolling torque is formed by the law for both partners: the one-thread and team paths,
     which add the partner's share from the lower row, agree with the full list, where each row
     forms its own."""
+    if taichi_cpu["arch"] != "cpu":
+        pytest.skip("the CPU backend's strategies")
     from test_contact_law import _config, strategies_agree
     out = strategies_agree(_config({"rolling": {"model": "sds", "k_roll": 2e3,
                                                 "gamma_roll": 1.0, "mu_roll": 0.2}}))
@@ -103,6 +106,7 @@ def test_every_strategy_gets_the_same_rolling_torques(taichi_cpu):
 def test_energy_books_close_with_rolling_resistance(taichi_cpu):
     from test_stability import check_run, settle_tilt_flow, small_config
     cfg = small_config(n=150)
+    cfg.engine.arch = taichi_cpu["arch"]
     cfg.contact.rolling = {"model": "sds", "k_roll": 2e4, "gamma_roll": 2.0, "mu_roll": 0.1}
     sim, b0 = settle_tilt_flow(cfg, settle=1.0, flow=1.0)
     d, residual = check_run(sim, 150, b0)
@@ -151,6 +155,8 @@ def test_the_rolling_spring_sets_the_time_step_when_it_is_the_fastest():
 def test_a_heap_stands_steeper_with_more_rolling_friction(taichi_cpu):
     """A ridge collapses in a periodic box; its flanks settle at an angle that rises with the
     rolling friction (Zhou et al. 1999: mu_roll ~ 0.1 adds ~10 degrees to a heap of spheres)."""
+    if taichi_cpu["arch"] != "cpu":
+        pytest.skip("17 M particle-steps: minutes on a CPU Vulkan driver; the law is the same")
     from taichi_chute.engine import Engine
     angles = {}
     rng = np.random.default_rng(5)
@@ -192,7 +198,8 @@ def test_a_state_with_rolling_springs_resumes_bit_for_bit(taichi_arch):
     re-sort moves them with the particles."""
     from taichi_chute import Simulation
     from test_contact_law import _config
-    cfg = _config({"rolling": {"model": "sds", "k_roll": 2e3, "mu_roll": 0.2}}, base="flat")
+    cfg = _config({"rolling": {"model": "sds", "k_roll": 2e3, "mu_roll": 0.2}}, base="flat",
+                  arch=taichi_arch["arch"])
     cfg.engine.sort_interval = 100
     sim = Simulation(cfg)
     e = sim.engine
