@@ -37,6 +37,15 @@ class PairTables:
     def n_species(self) -> int:
         return len(self.mass)
 
+    def shortest_contact_time(self, with_base: bool = True) -> float:
+        """The lightest pair's head-on contact time, pi/w (with the base: the lightest
+        particle against it, m_eff = its mass, if shorter)."""
+        tc = contact_time(self.k_n, self.m_eff, self.gamma_n).min()
+        if with_base:
+            tc = min(tc, contact_time(self.k_n, self.mass, self.gamma_n_base).min())
+        # the tangential spring oscillates too; with k_t = 2/7 k_n its period is longer (safe)
+        return float(tc)
+
 
 def species_masses(densities, diameters) -> np.ndarray:
     """Sphere masses in units of the lightest particle."""
@@ -113,13 +122,7 @@ def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=5
 
 def shortest_contact_time(t, with_base: bool = True) -> float:
     """The lightest pair's contact time (any contact law's tables)."""
-    if t.model != "linear":
-        return t.shortest_contact_time(with_base)
-    tc = contact_time(t.k_n, t.m_eff, t.gamma_n).min()
-    if with_base:
-        tc = min(tc, contact_time(t.k_n, t.mass, t.gamma_n_base).min())
-    # the tangential spring oscillates too; with k_t = 2/7 k_n its period is longer (safe)
-    return float(tc)
+    return t.shortest_contact_time(with_base)
 
 
 def choose_dt(t, dt=None, steps_per_contact: float = 50.0) -> float:

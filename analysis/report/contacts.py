@@ -1,11 +1,52 @@
-"""Contact sets compared and described: what the engine builds from a set (softening folded
-in), whether two sets are the same by their numbers, and the set in one line of the report.
-Kept on their own, with nothing but the standard library, so that their internals can change
-without touching the marks."""
+"""Contact sets compared and described: what the engine builds from a set, whether two sets
+are the same by their numbers, and the set in one line of the report.
+
+What the engine builds is the contact plug's own answer (``taichi_chute.contact.describe``:
+the sub-models and every pair's device coefficients, softening folded in), asked with the run's
+config; neither it nor the config checks import Taichi. A set whose config this version cannot
+read (a foreign or an older Dataset) falls back on the linear law's rule below."""
 from __future__ import annotations
 
 import math
-from typing import Any, Dict
+import warnings
+from typing import Any, Dict, Optional
+
+
+#: the material is described on one reference species: runs of different mixtures of the same
+#: material are one contact set (their effective masses differ, their contacts do not)
+REFERENCE_SPECIES = [{"name": "reference", "density": 1.0, "fraction": 1.0, "diameter": 1.0}]
+
+
+def law_of(config: Dict[str, Any]) -> Optional[Dict[str, Any]]:
+    """The contact law the engine compiles for a run's contact set (sub-models, switches and
+    each coefficient, on one reference species), or None when the config is not one this
+    version reads."""
+    try:
+        from taichi_chute.config import config_from_dict, pair_tables
+        from taichi_chute.contact import describe
+    except ImportError:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a key the model does not read: not ours to say
+            scene = dict(config.get("scene") or {}, species=REFERENCE_SPECIES)
+            return describe(pair_tables(config_from_dict(dict(config, scene=scene))))
+    except Exception:  # noqa: BLE001 - any config this version refuses
+        return None
+
+
+def _same_law(a: Dict[str, Any], b: Dict[str, Any], rtol: float) -> bool:
+    if (a["sub_models"], a["switches"], a["friction"]) != (
+            b["sub_models"], b["switches"], b["friction"]):
+        return False
+    if a["coefficients"].keys() != b["coefficients"].keys():
+        return False
+    for name, rows in a["coefficients"].items():
+        for ra, rb in zip(rows, b["coefficients"][name]):
+            if len(ra) != len(rb) or not all(
+                    math.isclose(x, y, rel_tol=rtol, abs_tol=1e-12) for x, y in zip(ra, rb)):
+                return False
+    return True
 
 
 def effective_contacts(cs: Dict[str, Any]) -> Dict[str, Any]:
@@ -25,6 +66,12 @@ def effective_contacts(cs: Dict[str, Any]) -> Dict[str, Any]:
 
 
 def same_contacts(a: Dict[str, Any], b: Dict[str, Any], rtol: float = 1e-6) -> bool:
+    """Whether two runs ran the same contact physics at the same resolution: by the plug's
+    description where both configs are readable (any model), else by the linear rule."""
+    if a.get("law") and b.get("law"):
+        return (_same_law(a["law"], b["law"], rtol)
+                and math.isclose(float(a["steps_per_contact"]), float(b["steps_per_contact"]),
+                                 rel_tol=rtol))
     ea, eb = effective_contacts(a), effective_contacts(b)
     if ea.keys() != eb.keys():
         return False
@@ -39,6 +86,16 @@ def same_contacts(a: Dict[str, Any], b: Dict[str, Any], rtol: float = 1e-6) -> b
 
 
 def describe_contacts(cs: Dict[str, Any]) -> str:
+    law = cs.get("law") or {}
+    if cs["model"] == "hertz_mindlin":
+        # the Hertz-Mindlin numbers, not the linear law's (which it does not read)
+        dt = "n/a" if cs.get("dt") is None else f"{cs['dt']:.4g}"
+        text = (f"hertz_mindlin, E {cs.get('youngs_modulus', float('nan')):g}, nu "
+                f"{cs.get('poisson_ratio', float('nan')):g}, restitution "
+                f"{cs['restitution']:g}, x_t {cs.get('tangential_damping', float('nan')):g}, "
+                f"mu {cs['friction']:g}, softening {cs['softening']:g}, steps_per_contact "
+                f"{cs['steps_per_contact']:g}, dt {dt}")
+        return text + _rolling_text(law) + f"; preset: {cs['preset']}"
     damp = (f"restitution {cs['restitution']:g}" if cs["damping"] == "restitution"
             else f"gamma_n {cs['gamma_n']:g}")
     dt = "n/a" if cs.get("dt") is None else f"{cs['dt']:.4g}"
@@ -49,7 +106,15 @@ def describe_contacts(cs: Dict[str, Any]) -> str:
             f"{cs['steps_per_contact']:g}, dt {dt}"
             + ("" if cs.get("tangential_history", "rotate") == "rotate"
                else f", tangential spring {cs['tangential_history']}")
-            + f"; preset: {cs['preset']}")
+            + _rolling_text(law) + f"; preset: {cs['preset']}")
     if cs.get("defaulted"):
         text += " (runner defaults for " + ", ".join(cs["defaulted"]) + ")"
     return text
+
+
+def _rolling_text(law: Dict[str, Any]) -> str:
+    if not law or "rolling" not in law.get("sub_models", {}):
+        return ""
+    c = law["coefficients"]
+    return (f", rolling {law['sub_models']['rolling']} (k_roll {c['k_roll'][0][0]:g}, "
+            f"gamma_roll {c['gamma_roll'][0][0]:g}, mu_roll {c['mu_roll'][0][0]:g})")

@@ -21,7 +21,7 @@ import numpy as np
 from .published import COVERAGE, DEPTH_TOLERANCE, NA, STUDY_DEPTH, rounding_spread
 # describe_contacts is not used here: it is imported so that ``marks.describe_contacts``, the
 # name it has long had, still finds it
-from .contacts import describe_contacts, same_contacts  # noqa: F401
+from .contacts import describe_contacts, law_of, same_contacts  # noqa: F401
 from .._toml import tomllib
 
 
@@ -156,7 +156,16 @@ def contact_set(config: Dict[str, Any], attrs: Dict[str, Any]) -> Dict[str, Any]
     out["k_t_rule"] = c.get("k_t") is None
     # a key the damping convention does not read is no default anyone relied on
     unread = "restitution" if out["damping"] == "gamma" else "gamma_n"
-    out["defaulted"] = [k for k in out["defaulted"] if k != unread]
+    if out["model"] == "hertz_mindlin":
+        # Hertz-Mindlin reads its material and a restitution, never k_n or gamma_n
+        for k, v in (("youngs_modulus", 1.0e7), ("poisson_ratio", 0.3),
+                     ("tangential_damping", 1.0), ("impact_velocity", 1.0)):
+            out[k] = float(c.get(k, v))
+        unread = ("k_n", "gamma_n")
+    out["defaulted"] = [k for k in out["defaulted"] if k not in unread]
+    # what the engine compiled, as the contact plug describes it (None for a config this
+    # version does not read): the grouping compares these
+    out["law"] = law_of(config) if isinstance(config, dict) else None
     return out
 
 

@@ -18,9 +18,9 @@ class Hooke(SubModel):
 
     @classmethod
     def time_scale(cls, t, base_radius):
-        # the damped contact time of the lightest pair: the damping sub-model's numbers enter
-        from .. import physics
-        return physics.shortest_contact_time(t)
+        # the damped contact time of the lightest pair (physics.PairTables: the damping
+        # sub-model's numbers enter)
+        return t.shortest_contact_time(True)
 
     @staticmethod
     def device():
