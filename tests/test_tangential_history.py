@@ -9,7 +9,7 @@ import pytest
 
 from taichi_chute import physics
 from taichi_chute.config import Config, ConfigError
-from taichi_chute.config.toml_io import config_from_toml, config_to_toml
+from taichi_chute.config import config_from_toml, config_to_toml
 from taichi_chute.config.loading import validate
 
 

@@ -11,14 +11,14 @@ Every number is dimensionless: lengths in particle diameters d, masses in units 
 lightest particle, time in sqrt(d/g).
 """
 from .coerce import config_to_dict
-from .loading import config_from_dict, load_config, validate
+from .loading import config_from_dict, config_from_toml, load_config, validate
 from .overrides import apply_overrides
 from .resume import RESUMABLE_KEYS, describe_changes, resume_changes
 from .schema import (ARCHS, ARRANGEMENTS, BASE_KINDS, CONTACT_MODELS, DAMPING_CONVENTIONS,
                      DEFAULT_SCENE, INACTIVE_CONTACT_KEYS, PRECISIONS, SAMPLING_FIELDS, SECTIONS,
                      Config, ConfigError, ContactConfig, EngineConfig, OutputConfig, SamplingConfig,
                      SceneConfig, Species, TimeConfig, inactive_contact_keys)
-from .toml_io import config_from_toml, config_to_toml, read_toml, toml_value
+from .toml_io import config_to_toml, read_toml, toml_value
 from .validation import (FRACTION_TOL, MIN_BOX_CELLS, default_dt, min_contact_time, pair_tables,
                          run_dt)
 

@@ -8,6 +8,7 @@ from typing import Any, Dict, Optional, Sequence
 from .coerce import _build, _to_dict, _typename
 from .overrides import apply_overrides
 from .schema import DEFAULT_SCENE, Config, ConfigError, ContactConfig, inactive_contact_keys
+from ._toml import tomllib
 from .toml_io import read_toml
 from .validation import _check, _fmt
 
@@ -48,3 +49,12 @@ def load_config(path: Optional[str] = None, overrides: Sequence[str] = ()) -> Co
     overrides and validate. Every failure is a one-line ConfigError."""
     raw = copy.deepcopy(DEFAULT_SCENE) if path is None else read_toml(path)
     return config_from_dict(apply_overrides(raw, overrides))
+
+
+def config_from_toml(text: str) -> Config:
+    """Parse and validate TOML text (e.g. the ``config`` attribute of a profiles.nc)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("config", f"invalid TOML: {str(exc).splitlines()[0]}") from None
+    return config_from_dict(raw)

@@ -57,14 +57,3 @@ def config_to_toml(cfg: Config) -> str:
     d = _drop_inactive(config_to_dict(cfg))
     return ("# taichi-chute config (lengths in d, time in sqrt(d/g), masses in m_lightest)\n\n"
             + tomli_w.dumps({sec: d.get(sec, {}) for sec in SECTIONS}))
-
-
-def config_from_toml(text: str) -> Config:
-    """Parse and validate TOML text (e.g. the ``config`` attribute of a profiles.nc)."""
-    from .loading import config_from_dict
-
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("config", f"invalid TOML: {str(exc).splitlines()[0]}") from None
-    return config_from_dict(raw)
