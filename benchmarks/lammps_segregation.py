@@ -254,31 +254,35 @@ def ingest_seed(seed: int, root: str, out_root: str) -> str | None:
 
 
 def build_report(seeds, root: str, out_root: str, ours_root: str) -> dict:
-    """The LAMMPS runs beside ours: link our runs of the same setting (``ref_sSEED`` under
-    ``ours_root``) next to the ingested ones, run ``python -m analysis.report`` on both and write
-    ``comparison.{md,json}``: benchmarks/segregation_error.py's metrics of each engine, now
-    including what the peer's com.txt could not give (D_avg, S_D, profiles)."""
+    """The LAMMPS runs beside ours: the ingested seeds in ``OUT_ROOT/runs/``, links to our runs
+    of the same setting (``ref_sSEED`` under ``ours_root``) in ``OUT_ROOT/ours/``, a
+    ``python -m analysis.report`` of each (``report_lammps/``, ``report_ours/``: one report of
+    both would pool the two engines' runs into one fit) and ``comparison.{md,json}``:
+    benchmarks/segregation_error.py's metrics of each engine, now including what the peer's
+    com.txt could not give (D_avg, S_D, profiles)."""
     from benchmarks.segregation_error import run_metrics
 
-    runs = Path(out_root) / "runs"
+    runs, ours_dir = Path(out_root) / "runs", Path(out_root) / "ours"
     runs.mkdir(parents=True, exist_ok=True)
+    ours_dir.mkdir(parents=True, exist_ok=True)
     have = {"lammps": [], "ours": []}
     for seed in seeds:
         if ingest_seed(seed, root, out_root):
             have["lammps"].append(seed)
         ours = Path(ours_root) / f"ref_s{seed}"
         if (ours / "profiles.nc").exists():
-            link = runs / f"ours_ref_s{seed}"
+            link = ours_dir / f"ref_s{seed}"
             if not link.is_symlink():
-                link.symlink_to(os.path.relpath(ours, runs))
+                link.symlink_to(os.path.relpath(ours, ours_dir))
             have["ours"].append(seed)
-    rep = subprocess.run([sys.executable, "-m", "analysis.report", str(runs), "--out",
-                          str(Path(out_root) / "report")], cwd=REPO, capture_output=True,
-                         text=True)
-    if rep.returncode != 0:
-        raise RuntimeError(f"analysis.report failed: {rep.stderr[-2000:]}")
-    metrics = {eng: {s: run_metrics(str(runs / f"{pre}_ref_s{s}")) for s in have[eng]}
-               for eng, pre in (("lammps", "lammps"), ("ours", "ours"))}
+    for src, name in ((runs, "report_lammps"), (ours_dir, "report_ours")):
+        rep = subprocess.run([sys.executable, "-m", "analysis.report", str(src), "--out",
+                              str(Path(out_root) / name)], cwd=REPO, capture_output=True,
+                             text=True)
+        if rep.returncode != 0:
+            raise RuntimeError(f"analysis.report {src} failed: {rep.stderr[-2000:]}")
+    metrics = {"lammps": {s: run_metrics(str(runs / f"lammps_ref_s{s}")) for s in have["lammps"]},
+               "ours": {s: run_metrics(str(ours_dir / f"ref_s{s}")) for s in have["ours"]}}
     doc = {"seeds": have, "metrics": {e: {str(s): {k: v for k, v in m.items()
                                                   if not isinstance(v, list)}
                                           for s, m in ms.items()}
@@ -330,18 +334,23 @@ def _comparison_md(metrics, have) -> str:
             verdict, diff = "n/a", "n/a"
         else:
             diff = f"{lm - om:+.4g}"
-            spreads = [x for x in (ls, os_) if x is not None]
-            if len(spreads) < 2:
-                verdict = "n/a (one seed)"
+            # one seed has no spread of its own: the other engine's seed-to-seed spread
+            # stands in for it (the same scenes and contact law), and the verdict says so
+            borrowed = (ls is None) != (os_ is None)
+            sl, so = (ls if ls is not None else os_), (os_ if os_ is not None else ls)
+            if sl is None:
+                verdict = "n/a (one seed each)"
             else:
-                comb = math.sqrt(ls ** 2 / ln + os_ ** 2 / on)
-                verdict = "yes" if abs(lm - om) <= 2 * comb else "no"
+                comb = math.sqrt(sl ** 2 / ln + so ** 2 / on)
+                verdict = ("yes" if abs(lm - om) <= 2 * comb else "no") + (
+                    " (spread borrowed)" if borrowed else "")
         cells = [what, unit] + [("n/a" if x is None else f"{x:.4g}") for x in (lm, ls, om, os_)]
         lines.append("| " + " | ".join(cells + [diff, verdict]) + " |")
     lines += ["", "Spread: the seed-to-seed standard deviation; the combined spread is that of "
-              "the difference of the two means (s_L^2/n_L + s_ours^2/n_ours)^(1/2). The full "
-              "report of both (every table and figure the runs allow, each engine its own "
-              "group): `report/report.md`.", ""]
+              "the difference of the two means (s_L^2/n_L + s_ours^2/n_ours)^(1/2), with the "
+              "other engine's spread borrowed where one engine has a single seed. The full "
+              "reports (every table and figure the runs allow): `report_lammps/report.md` and "
+              "`report_ours/report.md`.", ""]
     return "\n".join(lines)
 
 
