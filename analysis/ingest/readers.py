@@ -74,7 +74,7 @@ def expand_files(patterns: List[str]) -> List[str]:
                 raise IngestError(p, "the pattern matches no file")
         else:
             if not os.path.isfile(p):
-                raise IngestError(p, "no such file")
+                raise IngestError(p, "not a file" if os.path.exists(p) else "no such file")
             hits = [p]
         out.extend(h for h in hits if h not in out)
     if not out:
