@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from ._ti import FieldTree, field, matrix_field, np_real, ti, vector_field
-from .resources import REDUCTION_BLOCK_SIZE
+from .steploop.sizes import REDUCTION_BLOCK_SIZE
 from .strips import slab_volume_function
 
 PI = math.pi

@@ -10,10 +10,10 @@ import math
 import os
 from typing import Any, Dict, List, Optional
 
-import numpy as np
-
 from . import physics
 from .config import Config, ConfigError, default_dt, pair_tables, run_dt
+from .steploop.sizes import (REDUCTION_BLOCK_SIZE, ROWS_PER_TEAM, default_neighbor_capacity,
+                             default_teams, n_strips_for)
 
 #: particle-steps per second used for the cost *estimate*, measured by benchmarks/throughput.py
 #: on the study scene (10 000 particles, developed flow, f64, k_n 2e5) on 2-core VMs, one
@@ -25,9 +25,6 @@ from .config import Config, ConfigError, default_dt, pair_tables, run_dt
 #: size differs.
 PARTICLE_STEPS_PER_SECOND_ONE_THREAD = 8.3e6
 PARTICLE_STEPS_PER_CORE_SECOND = 7.8e6  # per thread team, with two or more
-#: fewest particles per thread team (below two teams' worth a run steps on one thread, which
-#: is faster there; the engine reads this too)
-ROWS_PER_TEAM = 2000
 
 #: resident memory of the runner process before particle arrays count: Python with Taichi,
 #: numpy, xarray, the compiled kernels and matplotlib for summary.png. Measured peak RSS: 197 MB
@@ -36,10 +33,6 @@ ROWS_PER_TEAM = 2000
 PROCESS_BASE_BYTES = 300 * 2 ** 20
 
 _I32 = 4
-
-
-#: particles per block of the strip reductions (StripReducer.block_size reads it)
-REDUCTION_BLOCK_SIZE = 64
 
 
 def _real_bytes(cfg: Config) -> int:
@@ -51,8 +44,7 @@ def neighbor_capacity(cfg: Config) -> int:
     if cfg.engine.neighbor_capacity > 0:
         return int(cfg.engine.neighbor_capacity)
     d = [s.diameter for s in cfg.scene.species]
-    rc = (max(d) + cfg.engine.skin) / min(d)
-    return int(math.ceil(0.74 / (math.pi / 6.0) * (4.0 / 3.0) * math.pi * rc ** 3 * 1.4)) + 4
+    return default_neighbor_capacity(min(d), max(d), cfg.engine.skin)
 
 
 def base_particle_count(cfg: Config) -> int:
@@ -98,7 +90,7 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
     rows = n * 5 * _I32 + (n + nb) * 2 * _I32
     # thread teams' private force and torque sums for every particle
     threads = int(cfg.engine.threads or os.cpu_count() or 1)
-    teams = min(threads, n // ROWS_PER_TEAM) if cpu else 1
+    teams = default_teams(threads, n) if cpu else 1
     particles += (teams * n * 6 * R) if teams > 1 else 0
     # the re-sort's scratch: the permutation both ways and one int, real and vector per slot
     if cfg.engine.sort_interval > 0:
@@ -107,7 +99,6 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
     # the strip reductions' per-block partial sums (StripReducer.block_size particles a block):
     # per (block, strip, species) volume, momentum, count; per (block, species) centre-of-mass
     # and energy sums; per (block, strip) temperature and stress; MSD sums when asked for
-    from .run import n_strips_for  # local: run imports this module
     blocks = max(1, -(-n // REDUCTION_BLOCK_SIZE))
     K, S = n_strips_for(cfg), len(cfg.scene.species)
     per_block = (K * S * 5 + S * 4 + K * 10 + (K * S * 2 if "msd" in cfg.sampling.fields else 0))
@@ -170,8 +161,7 @@ def estimate_cost(cfg: Config, threads: Optional[int] = None) -> Dict[str, Any]:
     total_time = tm.settle_time + tm.tilt_time + tm.duration
     threads = int(threads or cfg.engine.threads or os.cpu_count() or 1)
     # the CPU engine steps with min(threads, n // ROWS_PER_TEAM) thread teams, or one thread
-    cores = min(threads, n // ROWS_PER_TEAM) if cfg.engine.arch in ("cpu", "auto") else threads
-    cores = max(1, cores)
+    cores = default_teams(threads, n) if cfg.engine.arch in ("cpu", "auto") else max(1, threads)
     rate = PARTICLE_STEPS_PER_SECOND_ONE_THREAD if cores == 1 else PARTICLE_STEPS_PER_CORE_SECOND
     cpu_per_time = per_time / rate
     return {
@@ -321,4 +311,3 @@ __all__ = ["ROWS_PER_TEAM", "resolve", "resolve_pairs", "estimate_memory", "esti
            "machine_memory",
            "device_bytes", "preflight", "check_memory", "check_output_directory",
            "PARTICLE_STEPS_PER_CORE_SECOND", "PARTICLE_STEPS_PER_SECOND_ONE_THREAD"]
-_ = np

@@ -31,6 +31,7 @@ from .config import (ConfigError, config_to_toml, describe_changes, load_config,
                      resume_changes, run_dt)
 from .progress import Progress
 from .steady import SteadyStateDetector
+from .steploop.sizes import n_strips_for
 
 #: a relative overlap (of the contact's diameter sum) beyond this stops the run
 MAX_RELATIVE_OVERLAP = 0.1
@@ -103,14 +104,6 @@ def _parse(argv):
     p.add_argument("--no-plot", action="store_true",
                    help="do not draw OUTPUT/summary.png at the end")
     return p.parse_args(argv)
-
-
-def n_strips_for(cfg) -> int:
-    """Strips covering the dense bed plus a margin; particles above it are not profiled."""
-    sc = cfg.scene
-    vol = sum(s.fraction * math.pi / 6.0 * s.diameter ** 3 for s in sc.species)
-    height = sc.n_particles * vol / (0.5 * sc.box_x * sc.box_z) + 3.0
-    return max(1, int(math.ceil(height / cfg.sampling.strip_width)))
 
 
 def check_health(sim):
