@@ -3,8 +3,8 @@ Taichi nor the analysis stack is needed): files short enough to read, no import 
 module reaching into another's private names, and the ``tomli`` fallback in one place.
 
 Each check takes a package root, so that it can be pointed at another package of the
-repository; ``taichi_chute/`` is checked for the line count and the cycles only, expected to
-fail while its engine is being restructured."""
+repository; ``taichi_chute/`` is checked for the line count and the cycles (its configuration
+modules still share private helpers, which the private-import check would refuse)."""
 from __future__ import annotations
 
 import ast
@@ -19,7 +19,6 @@ TAICHI_CHUTE = REPO / "taichi_chute"
 
 MAX_LINES = 800
 
-_restructure = pytest.mark.xfail(strict=False, reason="engine restructure under way")
 
 
 def modules(root: Path) -> Dict[str, Tuple[Path, bool]]:
@@ -143,13 +142,13 @@ def tomli_fallbacks(root: Path) -> List[str]:
     return out
 
 
-@pytest.mark.parametrize("root", [ANALYSIS, pytest.param(TAICHI_CHUTE, marks=_restructure)],
+@pytest.mark.parametrize("root", [ANALYSIS, TAICHI_CHUTE],
                          ids=lambda p: p.name)
 def test_no_file_is_over_the_line_limit(root):
     assert long_files(root) == []
 
 
-@pytest.mark.parametrize("root", [ANALYSIS, pytest.param(TAICHI_CHUTE, marks=_restructure)],
+@pytest.mark.parametrize("root", [ANALYSIS, TAICHI_CHUTE],
                          ids=lambda p: p.name)
 def test_no_import_cycle(root):
     assert import_cycles(root) == []

@@ -217,3 +217,44 @@ def test_a_state_with_rolling_springs_resumes_bit_for_bit(taichi_arch):
         assert np.array_equal(out[k], ref[k]), k
     sim.close()
     sim2.close()
+
+
+def test_matches_lammps_rolling_sds(taichi_arch, tmp_path):
+    """An oblique impact of a spinning light sphere on a heavy one, with rolling resistance,
+    against LAMMPS ``pair granular hooke ... tangential linear_history ... damping
+    mass_velocity rolling sds`` with the same numbers: rebound velocities and spins agree
+    within 1 % of the impact speed, and the rolling resistance changed the spins by far more
+    than that (the comparison sees it)."""
+    from test_hertz_mindlin import _lammps
+
+    from taichi_chute.engine import Engine
+    run = _lammps()
+    if run is None:
+        pytest.skip("LAMMPS with GRANULAR and mpirun not installed")
+    k_roll, gamma_roll, mu_roll = 2e4, 5.0, 0.3
+    x0 = np.array([[3.0, 5.0, 3.0], [3.0 + math.sqrt(1.0201 - 0.45 ** 2), 5.45, 3.0]])
+    v0 = np.array([[1.0, 0.0, 0.0], [-1.0 / 3.0, 0.0, 0.0]])
+    w0 = np.array([[0.0, 0.0, -4.0], [0.0, 0.0, 0.0]])
+    out = {}
+    for rolling in (True, False):
+        t = physics.build_tables([1.0, 3.0], [1.0, 1.0], K_N, gamma_n=50.0, mu=0.5)
+        t.rolling = ({"model": "sds", "k_roll": k_roll, "gamma_roll": gamma_roll,
+                      "mu_roll": mu_roll} if rolling else None)
+        dt = physics.choose_dt(t, steps_per_contact=100)
+        e = Engine(x0, [0, 1], t, 8.0, 8.0, dt, gravity=0.0)
+        e.set_state(velocities=v0, omegas=w0)
+        e.step(3000)
+        out[rolling] = e.get_state()
+        e.destroy()
+    ours = out[True]
+    assert np.linalg.norm(ours["positions"][1] - ours["positions"][0]) > 1.0  # contact over
+    # the rolling resistance matters here
+    assert np.abs(ours["omegas"] - out[False]["omegas"]).max() * 0.5 > 0.05
+    lines = ["pair_style granular",
+             f"pair_coeff * * hooke {K_N!r} 50.0 tangential linear_history "
+             f"{t.k_t!r} 0.0 0.5 damping mass_velocity rolling sds {k_roll!r} "
+             f"{gamma_roll!r} {mu_roll!r}"]
+    ref = run(None, x0, v0, w0, t.mass[[0, 1]], 8.0, 8.0, 0.0, 0, 0, 0, 0, 0, dt, 3000,
+              cores=1, gravity=False, warmup_steps=0, workdir=tmp_path, pair_lines=lines)
+    assert np.allclose(ours["velocities"], ref["velocities"], atol=0.01)
+    assert np.allclose(ours["omegas"] * 0.5, ref["omegas"] * 0.5, atol=0.01)
