@@ -8,7 +8,7 @@ with the same partial-volume definition (``taichi_chute/strips.py``), windows an
 ``analysis`` and ``python -m analysis.report`` read it like a run of this engine.
 
 Never imports Taichi: ``taichi_chute.io``, ``taichi_chute.strips``, ``taichi_chute.physics`` and
-``taichi_chute.run`` (for its strip-count rule and exact window times) are numpy-only.
+``taichi_chute.steploop.sizes`` (the runner's strip-count rule) are numpy-only.
 """
 from .core import (DEFAULT_FIELDS, Options, Species, check_options, ingest, output_path,
                    parse_species_item, species_from_toml, write)

@@ -21,7 +21,7 @@ import numpy as np
 from taichi_chute import io as tio
 from taichi_chute.config import ARRANGEMENTS
 from taichi_chute.physics import species_masses
-from taichi_chute.run import n_strips_for
+from taichi_chute.steploop.sizes import n_strips_for
 from taichi_chute.variables import SAMPLING_FIELDS, variables_for_fields
 
 from .readers import FORMATS, Frame, IngestError, detect_format, expand_files, read_frames
