@@ -230,7 +230,8 @@ class Engine(TeamSteps, ScatterSteps, ListForces, RowSums, Integrator, Resort, S
         for fld in (self.v, self.w, self.f, self.tq):
             fld.from_numpy(zeros)
         if self.wall_xi is not None:
-            self.wall_xi.from_numpy(zeros)
+            # the law's history length (6 with a rolling spring), not the 3 of a vector
+            self.wall_xi.from_numpy(np.zeros((n1, self.history), np_real()))
         if self.n_base:
             self.xb.from_numpy(base_positions.astype(np_real()))
         self._wrap()
