@@ -21,6 +21,18 @@ History: one vector of ``history`` components per contact, the sub-models' block
 from .._ti import field, real, ti
 
 
+@ti.func
+def carried_spring(xi, n):
+    """A stored spring (tangential or rolling) carried into the tangent plane of the current
+    normal n keeping its length: the contact frame turns as the pair rolls and moves."""
+    xi_len2 = xi.dot(xi)
+    xi_p = xi - xi.dot(n) * n
+    xp_len2 = xi_p.dot(xi_p)
+    if xp_len2 > 0.0:
+        xi_p *= ti.sqrt(xi_len2 / xp_len2)
+    return xi_p
+
+
 @ti.data_oriented
 class _Coefficient:
     """One coefficient of the law: compiled as a scalar when every pair has the same value

@@ -64,6 +64,7 @@ class SpringDashpotSlider(SubModel):
     @staticmethod
     def device():
         from .._ti import ti
+        from .law import carried_spring
 
         @ti.data_oriented
         class SpringDashpotSliderDevice:
@@ -78,12 +79,7 @@ class SpringDashpotSlider(SubModel):
                 k = c[self.i_k_roll]
                 gamma = c[self.i_gamma_roll]
                 vr = r_eff * relrot.cross(n)
-                # carry the spring into the current tangent plane keeping its length
-                xi_len2 = xi.dot(xi)
-                xi_p = xi - xi.dot(n) * n
-                xp_len2 = xi_p.dot(xi_p)
-                if xp_len2 > 0.0:
-                    xi_p *= ti.sqrt(xi_len2 / xp_len2)
+                xi_p = carried_spring(xi, n)
                 xi_new = xi_p + vr * dt
                 fr = -k * xi_new - gamma * vr
                 cap = c[self.i_mu_roll] * ti.abs(fn)

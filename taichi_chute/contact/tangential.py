@@ -40,6 +40,7 @@ class LinearHistory(SubModel):
     @staticmethod
     def device():
         from .._ti import ti
+        from .law import carried_spring
 
         @ti.data_oriented
         class LinearHistoryDevice:
@@ -63,11 +64,7 @@ class LinearHistory(SubModel):
                     xi_p = xi - xi.dot(n) * n  # the old spring in the new plane (books only)
                 else:
                     # rotate the stored spring into the current tangent plane keeping its length
-                    xi_len2 = xi.dot(xi)
-                    xi_p = xi - xi.dot(n) * n
-                    xp_len2 = xi_p.dot(xi_p)
-                    if xp_len2 > 0.0:
-                        xi_p *= ti.sqrt(xi_len2 / xp_len2)
+                    xi_p = carried_spring(xi, n)
                     xi_new = xi_p + vt * dt
                 ft = -k_t * xi_new
                 if ti.static(self.damped):
@@ -118,6 +115,7 @@ class Mindlin(SubModel):
     @staticmethod
     def device():
         from .._ti import ti
+        from .law import carried_spring
 
         @ti.data_oriented
         class MindlinDevice:
@@ -128,11 +126,7 @@ class Mindlin(SubModel):
             @ti.func
             def force(self, n, vt, xi, dt, fn, eta, a, c, dissipation, elastic,
                       track_energy: ti.template()):
-                xi_len2 = xi.dot(xi)
-                xi_p = xi - xi.dot(n) * n
-                xp_len2 = xi_p.dot(xi_p)
-                if xp_len2 > 0.0:
-                    xi_p *= ti.sqrt(xi_len2 / xp_len2)
+                xi_p = carried_spring(xi, n)
                 xi_new = xi_p + vt * dt
                 k_t = c[self.i_k_mindlin] * a
                 eta_t = c[self.i_x_t] * eta
