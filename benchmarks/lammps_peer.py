@@ -209,7 +209,7 @@ def _write_data(path: Path, flow_x, flow_v, flow_w, flow_m, base_x, box_x, box_z
 
 def _input_script(*, data_file, dump_file, theta_deg, k_n, k_t, gamma_n, gamma_t, mu, dt,
                   n_steps, warmup_steps, skin, gravity, exclude_base_pairs, newton, has_base,
-                  pair_lines=None):
+                  pair_lines=None, n_flow_types=1):
     th = math.radians(theta_deg)
     dampflag = 1 if gamma_t > 0 else 0
     pair = list(pair_lines) if pair_lines else [
@@ -232,8 +232,8 @@ def _input_script(*, data_file, dump_file, theta_deg, k_n, k_t, gamma_n, gamma_t
         f"neighbor {skin!r} bin",
         "neigh_modify delay 0 every 1 check yes",
         f"timestep {dt!r}",
-        "group flow type 1",
-        "group base type 2",
+        "group flow type 1" if n_flow_types == 1 else f"group flow type 1:{n_flow_types}",
+        f"group base type {n_flow_types + 1}",
     ]
     if exclude_base_pairs and has_base:
         # Frozen-frozen forces are discarded by fix freeze anyway; LAMMPS's bench/in.chute
@@ -276,7 +276,7 @@ def run_lammps_chute(base_positions, positions, velocities, omegas, masses_per_p
                      box_x, box_z, theta_deg, k_n, k_t, gamma_n, gamma_t, mu, dt, n_steps,
                      cores=2, skin=0.2, workdir=None, y_top=None, *, gravity=True,
                      warmup_steps=200, exclude_base_pairs=True, newton="off", bind=True,
-                     timeout_s=None, pair_lines=None) -> dict:
+                     timeout_s=None, pair_lines=None, flow_types=None) -> dict:
     """Run the scene in LAMMPS for ``warmup_steps`` untimed + ``n_steps`` timed steps.
 
     Arrays: positions/velocities/omegas (N, 3), masses_per_particle (N,), base_positions
@@ -292,6 +292,8 @@ def run_lammps_chute(base_positions, positions, velocities, omegas, masses_per_p
     (LAMMPS's own figure counts the base too: 'matom_steps_per_s_all_printed').
     ``pair_lines`` replaces the gran/hooke/history pair style and its coefficients (e.g.
     ``pair_style granular`` with a Hertz-Mindlin ``pair_coeff``); k_n ... mu are then unused.
+    ``flow_types`` (1-based, one per flowing atom; default all 1) gives each species its own
+    atom type, for ``pair_coeff`` lines per type pair; the base is the next type.
     """
     exe = lammps_executable()
     if exe is None or exe["mpirun"] is None:
@@ -331,13 +333,14 @@ def run_lammps_chute(base_positions, positions, velocities, omegas, masses_per_p
     for f in (log_f, dump_f):
         if f.exists():
             f.unlink()
-    _write_data(data_f, x, v, w, m, b, box_x, box_z, ylo, yhi)
+    _write_data(data_f, x, v, w, m, b, box_x, box_z, ylo, yhi, flow_types=flow_types)
     in_f.write_text(_input_script(
         data_file=data_f.name, dump_file=dump_f.name, theta_deg=float(theta_deg),
         k_n=float(k_n), k_t=float(k_t), gamma_n=float(gamma_n), gamma_t=float(gamma_t),
         mu=float(mu), dt=float(dt), n_steps=n_steps, warmup_steps=warmup_steps,
         skin=float(skin), gravity=gravity, exclude_base_pairs=exclude_base_pairs,
-        newton=newton, has_base=len(b) > 0, pair_lines=pair_lines))
+        newton=newton, has_base=len(b) > 0, pair_lines=pair_lines,
+        n_flow_types=1 if flow_types is None else int(np.max(flow_types))))
 
     cmd = [exe["mpirun"], "-np", str(cores)]
     if bind:

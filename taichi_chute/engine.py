@@ -23,7 +23,7 @@ import numpy as np
 
 from . import physics
 from ._ti import FieldTree, field, np_real, real, serial_cpu, settings, ti, vector_field
-from .contact import build_law, law_spec, law_switches
+from .contact import build_law, friction_on, law_spec, law_switches
 from .neighbors import NeighborList
 from .steploop.diagnostics import Diagnostics
 from .steploop.integrator import Integrator
@@ -88,7 +88,7 @@ class Engine(TeamSteps, ScatterSteps, ListForces, RowSums, Integrator, Resort, S
         self.tables = tables
         self.box_x, self.box_z = float(box_x), float(box_z)
         self.dt_value = float(dt)
-        self.friction = tables.mu > 0.0
+        self.friction = friction_on(tables)
         # energy bookkeeping (gravity work, dissipation, elastic energy) is compiled in only
         # when asked for: the stability tests and energy guards need it, production runs don't
         self.track_energy = bool(track_energy)
@@ -285,7 +285,7 @@ class Engine(TeamSteps, ScatterSteps, ListForces, RowSums, Integrator, Resort, S
     def set_tables(self, t: physics.PairTables):
         if t.n_species != self.n_species:
             raise ValueError("species count is fixed when the engine is built")
-        if (t.mu > 0.0) != self.friction:
+        if friction_on(t) != self.friction:
             raise ValueError("friction on/off is compiled in; build a new engine to change it")
         if law_spec(t) != self.law.spec:
             raise ValueError("the contact model is compiled in; build a new engine to change it")

@@ -22,7 +22,7 @@ particle's mass (as for the linear model) and its own radius; the flat wall with
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -49,6 +49,9 @@ class HertzMindlinTables:
     impact_velocity: float
     base_diameter: float = 1.0
     model: str = "hertz_mindlin"
+    # coefficients that differ between pairs ([contact.materials], [[contact.pairs]]): device
+    # name (alpha, x_t, mu) -> [S, S + 1] table, column S the base
+    per_pair: dict = field(default_factory=dict)
 
     @property
     def n_species(self) -> int:
@@ -82,15 +85,42 @@ class HertzMindlinTables:
         r, rb = 0.5 * self.diameter, 0.5 * self.base_diameter
         return r * rb / (r + rb)
 
-    def contact_time(self, m_eff, r_eff, v=None):
+    def contact_time(self, m_eff, r_eff, v=None, alpha=None):
+        """Head-on contact time(s); ``alpha`` per pair (an array like m_eff) or the one."""
         v = self.impact_velocity if v is None else v
-        return contact_time(self.k_hertz * np.sqrt(np.asarray(r_eff, float)), m_eff,
-                            self.alpha, v)
+        K = self.k_hertz * np.sqrt(np.asarray(r_eff, float))
+        if alpha is None:
+            return contact_time(K, m_eff, self.alpha, v)
+        m_eff, K, alpha = np.broadcast_arrays(np.asarray(m_eff, float), K,
+                                              np.asarray(alpha, float))
+        return np.array([contact_time(k, m, a, v) for k, m, a in
+                         zip(K.ravel(), m_eff.ravel(), alpha.ravel())]).reshape(K.shape)
+
+    @staticmethod
+    def restitution_of(alpha):
+        """The restitution of damping coefficient(s) alpha (any mass, size and speed)."""
+        return np.vectorize(restitution_of_damping)(alpha)
+
+    def pair_alpha(self):
+        """The damping alpha of every pair and of every species with the base ([S, S], [S])."""
+        a = self.per_pair.get("alpha")
+        S = len(self.mass)
+        if a is None:
+            return np.full((S, S), self.alpha), np.full(S, self.alpha)
+        a = np.asarray(a, float)
+        return a[:, :S], a[:, S]
 
     def shortest_contact_time(self, with_base: bool = True) -> float:
-        tc = float(np.min(self.contact_time(self.m_eff, self.r_eff)))
+        if "alpha" not in self.per_pair:
+            tc = float(np.min(self.contact_time(self.m_eff, self.r_eff)))
+            if with_base:
+                tc = min(tc, float(np.min(self.contact_time(self.mass, self.base_r_eff()))))
+            return tc
+        pair, base = self.pair_alpha()
+        tc = float(np.min(self.contact_time(self.m_eff, self.r_eff, alpha=pair)))
         if with_base:
-            tc = min(tc, float(np.min(self.contact_time(self.mass, self.base_r_eff()))))
+            tc = min(tc, float(np.min(self.contact_time(self.mass, self.base_r_eff(),
+                                                        alpha=base))))
         return tc
 
 
@@ -159,10 +189,12 @@ def contact_time(K, m_eff, alpha: float, v: float):
 
 def build_tables(densities, diameters, youngs_modulus=1.0e7, poisson_ratio=0.3, e=0.88,
                  tangential_damping=1.0, mu=0.5, softening=1.0,
-                 impact_velocity=DEFAULT_IMPACT_VELOCITY, base_diameter=1.0
+                 impact_velocity=DEFAULT_IMPACT_VELOCITY, base_diameter=1.0, per_pair=None
                  ) -> HertzMindlinTables:
     """Hertz-Mindlin tables. ``softening`` s divides E (and so G): the restitution, which
-    depends on alpha only, is kept, and every contact lasts s^(2/5) longer."""
+    depends on alpha only, is kept, and every contact lasts s^(2/5) longer. ``per_pair``:
+    {coefficient: [S, S + 1] table} of restitution, tangential_damping, friction where they
+    differ between pairs (``contact.pairs.pair_values``; column S the base)."""
     softening = float(softening)
     if not softening >= 1.0:
         raise ValueError(f"contact.softening must be >= 1, got {softening}")
@@ -170,6 +202,17 @@ def build_tables(densities, diameters, youngs_modulus=1.0e7, poisson_ratio=0.3, 
         raise ValueError(f"contact.youngs_modulus must be > 0, got {youngs_modulus}")
     if not -1.0 < poisson_ratio < 0.5:
         raise ValueError(f"contact.poisson_ratio must be in (-1, 0.5), got {poisson_ratio}")
+    per_pair = dict(per_pair or {})
+    device = {}
+    if "restitution" in per_pair:
+        device["alpha"] = np.vectorize(damping_for_restitution)(per_pair.pop("restitution"))
+    if "tangential_damping" in per_pair:
+        device["x_t"] = np.asarray(per_pair.pop("tangential_damping"), float)
+    if "friction" in per_pair:
+        device["mu"] = np.asarray(per_pair.pop("friction"), float)
+    if per_pair:
+        raise ValueError("coefficients Hertz-Mindlin does not take per pair: "
+                         + ", ".join(per_pair))
     mass = species_masses(densities, diameters)
     diameter = np.asarray(diameters, float)
     mi, mj = np.meshgrid(mass, mass, indexing="ij")
@@ -179,7 +222,7 @@ def build_tables(densities, diameters, youngs_modulus=1.0e7, poisson_ratio=0.3, 
         youngs_modulus=float(youngs_modulus) / softening, poisson_ratio=float(poisson_ratio),
         alpha=damping_for_restitution(e), tangential_damping=float(tangential_damping),
         mu=float(mu), impact_velocity=float(impact_velocity),
-        base_diameter=float(base_diameter))
+        base_diameter=float(base_diameter), per_pair=device)
 
 
 __all__ = ["HertzMindlinTables", "build_tables", "contact_time", "damping_for_restitution",

@@ -9,7 +9,7 @@ e = exp(-gamma pi / (2 w)).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,6 +32,9 @@ class PairTables:
     model: str = "linear"
     # "rotate" (keep the spring's length) or "project" (LAMMPS gran/hooke/history)
     tangential_history: str = "rotate"
+    # coefficients that differ between pairs ([contact.materials], [[contact.pairs]]): device
+    # name -> [S, S + 1] table (column S the base), engine units; the rest is one number
+    per_pair: dict = field(default_factory=dict)
 
     @property
     def n_species(self) -> int:
@@ -45,6 +48,12 @@ class PairTables:
             tc = min(tc, contact_time(self.k_n, self.mass, self.gamma_n_base).min())
         # the tangential spring oscillates too; with k_t = 2/7 k_n its period is longer (safe)
         return float(tc)
+
+
+    def head_on(self, m_eff, gamma_n):
+        """(restitution, contact time) of head-on contacts of effective masses m_eff with
+        damping rates gamma_n (arrays alike)."""
+        return restitution(self.k_n, m_eff, gamma_n), contact_time(self.k_n, m_eff, gamma_n)
 
 
 def species_masses(densities, diameters) -> np.ndarray:
@@ -76,7 +85,7 @@ def restitution(k_n: float, m_eff, gamma_n):
 
 def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=50.0,
                  e=0.88, gamma_t=0.0, mu=0.5, softening=1.0,
-                 tangential_history="rotate") -> PairTables:
+                 tangential_history="rotate", per_pair=None) -> PairTables:
     """Per-pair tables for the linear spring-dashpot.
 
     ``softening`` s >= 1 makes the contacts s times softer while keeping the material: k_n and
@@ -100,12 +109,23 @@ def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=5
     mass = species_masses(densities, diameters)
     mi, mj = np.meshgrid(mass, mass, indexing="ij")
     m_eff = mi * mj / (mi + mj)
+    per_pair = dict(per_pair or {})
+    S = len(mass)
     if damping == "gamma":
-        g = np.full_like(m_eff, float(gamma_n))
-        gb = np.full_like(mass, float(gamma_n))
+        if "gamma_n" in per_pair:
+            table = np.asarray(per_pair.pop("gamma_n"), float) / root
+            g, gb = table[:, :S].copy(), table[:, S].copy()
+        else:
+            g = np.full_like(m_eff, float(gamma_n))
+            gb = np.full_like(mass, float(gamma_n))
     elif damping == "restitution":
-        g = gamma_from_restitution(e, k_n, m_eff)
-        gb = gamma_from_restitution(e, k_n, mass)
+        if "restitution" in per_pair:
+            table = np.asarray(per_pair.pop("restitution"), float)
+            g = gamma_from_restitution(table[:, :S], k_n, m_eff)
+            gb = gamma_from_restitution(table[:, S], k_n, mass)
+        else:
+            g = gamma_from_restitution(e, k_n, m_eff)
+            gb = gamma_from_restitution(e, k_n, mass)
     else:
         raise ValueError(f"contact.damping must be 'gamma' or 'restitution', got {damping!r}")
     if np.any(~np.isfinite(damped_frequency(k_n, m_eff, g))) or np.any(
@@ -113,11 +133,19 @@ def build_tables(densities, diameters, k_n, k_t=None, damping="gamma", gamma_n=5
         raise ValueError(
             f"contact.gamma_n={gamma_n} overdamps some pair (needs gamma_n < 2 sqrt(k_n/m_eff) = "
             f"{2*np.sqrt(k_n/m_eff.max()):.4g} for the heaviest pair)")
+    device = {}
+    if "friction" in per_pair:
+        device["mu"] = np.asarray(per_pair.pop("friction"), float)
+    if "gamma_t" in per_pair:
+        device["gamma_t"] = np.asarray(per_pair.pop("gamma_t"), float) / root
+    if per_pair:
+        raise ValueError("coefficients the linear law does not take per pair: "
+                         + ", ".join(per_pair))
     return PairTables(mass=mass, diameter=np.asarray(diameters, float), gamma_n=g,
                       gamma_n_base=gb, m_eff=m_eff, k_n=float(k_n),
                       k_t=float(k_t),
                       gamma_t=float(gamma_t), mu=float(mu),
-                      tangential_history=str(tangential_history))
+                      tangential_history=str(tangential_history), per_pair=device)
 
 
 def shortest_contact_time(t, with_base: bool = True) -> float:

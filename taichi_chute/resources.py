@@ -10,7 +10,6 @@ import math
 import os
 from typing import Any, Dict, List, Optional
 
-from . import physics
 from .config import Config, ConfigError, default_dt, pair_tables, run_dt
 from .steploop.sizes import (REDUCTION_BLOCK_SIZE, ROWS_PER_TEAM, default_neighbor_capacity,
                              default_teams, n_strips_for)
@@ -183,38 +182,14 @@ def estimate_cost(cfg: Config, threads: Optional[int] = None) -> Dict[str, Any]:
 
 
 def resolve_pairs(cfg: Config) -> List[Dict[str, Any]]:
-    """Every contact pair: flowing pairs i <= j ("light-heavy") and base contacts
-    ("light-base", m_eff = the flowing particle's mass), as the engine will use them."""
-    t = pair_tables(cfg)
-    names = [s.name for s in cfg.scene.species]
-    rows = []
-    if t.model == "hertz_mindlin":
-        def hrow(name, m_eff, r_eff):
-            return {"pair": name, "m_eff": float(m_eff), "r_eff": float(r_eff),
-                    "E_star": t.e_star, "G_star": t.g_star, "damping_alpha": t.alpha,
-                    "tangential_damping": t.tangential_damping,
-                    "restitution": t.restitution,
-                    "contact_time": float(t.contact_time(m_eff, r_eff)),
-                    "impact_velocity": t.impact_velocity}
-        for i in range(len(names)):
-            for j in range(i, len(names)):
-                rows.append(hrow(f"{names[i]}-{names[j]}", t.m_eff[i, j], t.r_eff[i, j]))
-        for i in range(len(names)):
-            rows.append(hrow(f"{names[i]}-base", t.mass[i], t.base_r_eff()[i]))
-        return rows
-
-    def row(name, m_eff, gamma_n):
-        return {"pair": name, "m_eff": float(m_eff), "k_n": t.k_n, "k_t": t.k_t,
-                "gamma_n": float(gamma_n), "gamma_t": t.gamma_t,
-                "restitution": float(physics.restitution(t.k_n, m_eff, gamma_n)),
-                "contact_time": float(physics.contact_time(t.k_n, m_eff, gamma_n))}
-
-    for i in range(len(names)):
-        for j in range(i, len(names)):
-            rows.append(row(f"{names[i]}-{names[j]}", t.m_eff[i, j], t.gamma_n[i, j]))
-    for i in range(len(names)):
-        rows.append(row(f"{names[i]}-base", t.mass[i], t.gamma_n_base[i]))
-    return rows
+    """Every contact pair as the engine will compile it (the contact plug's
+    ``pair_rows``): flowing pairs i <= j ("light-heavy") and base contacts ("light-base",
+    m_eff = the flowing particle's mass), each with every device coefficient and the head-on
+    restitution and contact time."""
+    from .contact import pair_rows
+    sc = cfg.scene
+    return pair_rows(pair_tables(cfg), [s.name for s in sc.species],
+                     base_radius=0.5, flat_base=sc.base == "flat")
 
 
 def resolve(cfg: Config) -> Dict[str, Any]:

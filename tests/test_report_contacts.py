@@ -67,3 +67,22 @@ def test_asking_the_plug_does_not_import_taichi():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_sets_with_different_per_pair_friction_are_different_sets_and_say_so():
+    mix = {"species": [{"name": "light", "density": 1.0, "fraction": 0.5},
+                       {"name": "heavy", "density": 3.0, "fraction": 0.5}]}
+    plain = contact_set(dict(_cfg(friction=0.5), scene=mix), {})
+    base = contact_set(dict(_cfg(friction=0.5, materials={"base": {"friction": 0.8}}),
+                            scene=mix), {})
+    pair = contact_set(dict(_cfg(friction=0.5, pairs=[{"species": ["light", "base"],
+                                                       "friction": 0.8}]), scene=mix), {})
+    assert base["law"] and pair["law"]
+    assert not same_contacts(plain, base) and not same_contacts(base, pair)
+    # a material every species and the base share is the plain set
+    same = contact_set(dict(_cfg(friction=0.5, materials={
+        "light": {"friction": 0.5}, "heavy": {"friction": 0.5}, "base": {"friction": 0.5}}),
+        scene=mix), {})
+    assert same_contacts(plain, same)
+    assert "materials base friction 0.8 (geometric)" in describe_contacts(base)
+    assert "pair light-base friction 0.8" in describe_contacts(pair)

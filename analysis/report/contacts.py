@@ -13,7 +13,8 @@ from typing import Any, Dict, Optional
 
 
 #: the material is described on one reference species: runs of different mixtures of the same
-#: material are one contact set (their effective masses differ, their contacts do not)
+#: material are one contact set (their effective masses differ, their contacts do not); a set
+#: with per-species materials or per-pair entries is described on the run's own species
 REFERENCE_SPECIES = [{"name": "reference", "density": 1.0, "fraction": 1.0, "diameter": 1.0}]
 
 
@@ -23,16 +24,38 @@ def law_of(config: Dict[str, Any]) -> Optional[Dict[str, Any]]:
     version reads."""
     try:
         from taichi_chute.config import config_from_dict, pair_tables
+        from taichi_chute.config.validation import pair_values, submodel_coefficients
         from taichi_chute.contact import describe
     except ImportError:
         return None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # a key the model does not read: not ours to say
+            contact = dict(config.get("contact") or {})
+            if contact.get("materials") or contact.get("pairs"):
+                cfg = config_from_dict(config)
+                declared = submodel_coefficients("contact.rolling", cfg.contact.rolling) or {}
+                values = pair_values(cfg, declared or None)
+                if any(not _one_value(a) for a in values.values()):
+                    # pairs that differ name the run's species: described on them
+                    return describe(pair_tables(cfg))
+                # one value for every pair: the plain set of that value
+                rolling = dict(contact.get("rolling") or {})
+                for k, a in values.items():
+                    (rolling if k in declared else contact)[k] = float(a.flat[0])
+                contact = {k: v for k, v in contact.items()
+                           if k not in ("materials", "pairs", "mixing")}
+                if rolling:
+                    contact["rolling"] = rolling
             scene = dict(config.get("scene") or {}, species=REFERENCE_SPECIES)
-            return describe(pair_tables(config_from_dict(dict(config, scene=scene))))
+            return describe(pair_tables(config_from_dict(dict(config, scene=scene,
+                                                              contact=contact))))
     except Exception:  # noqa: BLE001 - any config this version refuses
         return None
+
+
+def _one_value(a) -> bool:
+    return bool((a == a.flat[0]).all())
 
 
 def _same_law(a: Dict[str, Any], b: Dict[str, Any], rtol: float) -> bool:
@@ -95,7 +118,7 @@ def describe_contacts(cs: Dict[str, Any]) -> str:
                 f"{cs['restitution']:g}, x_t {cs.get('tangential_damping', float('nan')):g}, "
                 f"mu {cs['friction']:g}, softening {cs['softening']:g}, steps_per_contact "
                 f"{cs['steps_per_contact']:g}, dt {dt}")
-        return text + _rolling_text(law) + f"; preset: {cs['preset']}"
+        return text + _rolling_text(law) + _pairs_text(cs) + f"; preset: {cs['preset']}"
     damp = (f"restitution {cs['restitution']:g}" if cs["damping"] == "restitution"
             else f"gamma_n {cs['gamma_n']:g}")
     dt = "n/a" if cs.get("dt") is None else f"{cs['dt']:.4g}"
@@ -106,10 +129,25 @@ def describe_contacts(cs: Dict[str, Any]) -> str:
             f"{cs['steps_per_contact']:g}, dt {dt}"
             + ("" if cs.get("tangential_history", "rotate") == "rotate"
                else f", tangential spring {cs['tangential_history']}")
-            + _rolling_text(law) + f"; preset: {cs['preset']}")
+            + _rolling_text(law) + _pairs_text(cs) + f"; preset: {cs['preset']}")
     if cs.get("defaulted"):
         text += " (runner defaults for " + ", ".join(cs["defaulted"]) + ")"
     return text
+
+
+def _pairs_text(cs: Dict[str, Any]) -> str:
+    """Per-species materials and per-pair entries in a few words: "materials heavy friction
+    0.3, base friction 0.8 (geometric); pair light-base friction 0.6"."""
+    parts = []
+    if cs.get("materials"):
+        mats = ", ".join(f"{name} " + " ".join(f"{k} {v:g}" for k, v in m.items())
+                         for name, m in cs["materials"].items())
+        parts.append(f"materials {mats} ({cs.get('mixing', 'geometric')})")
+    for p in cs.get("pairs") or ():
+        who = "-".join(p.get("species", ()))
+        parts.append(f"pair {who} " + " ".join(f"{k} {v:g}" for k, v in p.items()
+                                                if k != "species"))
+    return ("; " + "; ".join(parts)) if parts else ""
 
 
 def _rolling_text(law: Dict[str, Any]) -> str:

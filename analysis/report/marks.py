@@ -166,6 +166,13 @@ def contact_set(config: Dict[str, Any], attrs: Dict[str, Any]) -> Dict[str, Any]
     # what the engine compiled, as the contact plug describes it (None for a config this
     # version does not read): the grouping compares these
     out["law"] = law_of(config) if isinstance(config, dict) else None
+    # per-species materials and per-pair entries, as the config gives them (described, and
+    # compared through ``law``)
+    for k in ("materials", "pairs"):
+        if c.get(k):
+            out[k] = c[k]
+    if c.get("materials"):
+        out["mixing"] = str(c.get("mixing", "geometric"))
     return out
 
 

@@ -32,7 +32,9 @@ def _describe(tp) -> str:
     if origin in (list, List):
         (item,) = typing.get_args(tp)
         plural = {str: "strings", float: "numbers", int: "integers"}
-        return "an array of tables" if item is Species else f"a list of {plural[item]}"
+        if item is Species or typing.get_origin(item) in (dict, Dict):
+            return "an array of tables"
+        return f"a list of {plural[item]}"
     if tp is bool:
         return "true or false"
     if tp is int:
@@ -82,17 +84,7 @@ def _coerce(value, tp, key: str):
         # against the sub-model's own declaration (config/validation.py)
         if not isinstance(value, dict):
             raise bad
-        out = {}
-        for k, v in value.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float, str)):
-                raise ConfigError(f"{key}.{k}", f"expected a number or a string, got {v!r} "
-                                  f"({_typename(v)})")
-            if isinstance(v, (int, float)):
-                v = float(v)
-                if not math.isfinite(v):
-                    raise ConfigError(f"{key}.{k}", f"expected a finite number, got {v!r}")
-            out[str(k)] = v
-        return out
+        return {str(k): _plain(v, f"{key}.{k}") for k, v in value.items()}
     if origin in (list, List):
         if not isinstance(value, (list, tuple)):
             raise bad
@@ -125,6 +117,22 @@ def _coerce(value, tp, key: str):
             raise bad
         return _build(tp, value, key)
     raise TypeError(f"unsupported field type {tp!r} at {key}")  # a bug in this module
+
+
+def _plain(v, key: str):
+    """A value of a sub-model's or a material's table: a finite number, a string, a list of
+    strings (a pair's two species) or a table of these."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x, f"{key}.{k}") for k, x in v.items()}
+    if isinstance(v, (list, tuple)) and all(isinstance(x, str) for x in v):
+        return list(v)
+    if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+        raise ConfigError(key, f"expected a number or a string, got {v!r} ({_typename(v)})")
+    if isinstance(v, (int, float)):
+        v = float(v)
+        if not math.isfinite(v):
+            raise ConfigError(key, f"expected a finite number, got {v!r}")
+    return v
 
 
 def _build(cls, d: dict, prefix: str):

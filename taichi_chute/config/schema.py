@@ -90,6 +90,15 @@ class ContactConfig:
     # declaration gives their names, defaults and ranges; docs/physics.md); None: no rolling
     # resistance (the study's)
     rolling: Optional[Dict[str, Any]] = None
+    # per-species materials: [contact.materials.<species name or "base">] gives that species
+    # (or the base: bumpy particles and flat wall) its own value of per-pair coefficients
+    # (friction, gamma_n or restitution, gamma_t / tangential_damping, rolling ones); a pair
+    # takes the mix of its two materials' values by ``mixing`` (taichi_chute.contact.pairs)
+    materials: Optional[Dict[str, Any]] = None
+    mixing: str = "geometric"
+    # [[contact.pairs]]: species = [a, b] ("base", "*" allowed) and the pair's coefficients,
+    # over the mix; later entries override earlier ones
+    pairs: Optional[List[Dict[str, Any]]] = None
 
 
 @dataclass

@@ -44,6 +44,8 @@ def _drop_inactive(d: Dict[str, Any]) -> Dict[str, Any]:
         for k in inactive_contact_keys(contact.get("model", "linear"),
                                        contact.get("damping", "gamma")):
             contact.pop(k, None)
+        if not contact.get("materials"):
+            contact.pop("mixing", None)  # the mixing rule mixes materials; none, no effect
     return d
 
 
@@ -52,7 +54,8 @@ def config_to_toml(cfg: Config) -> str:
 
     Keys the contact model or damping convention does not read (``restitution`` with
     ``damping = "gamma"``, ``gamma_n`` with ``damping = "restitution"``, the Hertz-Mindlin
-    material with the linear model and the spring constants with Hertz-Mindlin) are left out,
+    material with the linear model and the spring constants with Hertz-Mindlin, the mixing
+    rule without per-species materials) are left out,
     so a written config never carries a value that has no effect."""
     d = _drop_inactive(config_to_dict(cfg))
     return ("# taichi-chute config (lengths in d, time in sqrt(d/g), masses in m_lightest)\n\n"

@@ -27,19 +27,53 @@ def pair_tables(cfg: Config):
     from .. import physics
 
     sc, ct = cfg.scene, cfg.contact
+    rolling = submodel_coefficients("contact.rolling", ct.rolling)
+    per_pair = pair_values(cfg, rolling)
+    rolling_pairs = {k: per_pair.pop(k) for k in list(per_pair) if rolling and k in rolling}
     if ct.model == "hertz_mindlin":
         from .. import hertz
         t = hertz.build_tables([s.density for s in sc.species],
                                [s.diameter for s in sc.species], ct.youngs_modulus,
                                ct.poisson_ratio, ct.restitution, ct.tangential_damping,
-                               ct.friction, ct.softening, ct.impact_velocity)
+                               ct.friction, ct.softening, ct.impact_velocity,
+                               per_pair=per_pair)
     else:
         t = physics.build_tables([s.density for s in sc.species],
                                  [s.diameter for s in sc.species], ct.k_n, ct.k_t, ct.damping,
                                  ct.gamma_n, ct.restitution, ct.gamma_t, ct.friction,
-                                 ct.softening, tangential_history=ct.tangential_history)
-    t.rolling = submodel_coefficients("contact.rolling", ct.rolling)
+                                 ct.softening, tangential_history=ct.tangential_history,
+                                 per_pair=per_pair)
+    t.rolling = rolling
+    t.per_pair.update(rolling_pairs)  # the rolling sub-model's own names, not softened
     return t
+
+
+def pair_values(cfg: Config, rolling=None):
+    """The coefficients ``[contact.materials]`` and ``[[contact.pairs]]`` make differ between
+    pairs: {name: [S, S + 1] table} (column S the base), config units (contact.pairs).
+    Raises ConfigError naming the key of a bad entry."""
+    from ..contact import MODELS, ROLLING, LawSpec
+    from ..contact.pairs import PairError
+    from ..contact.pairs import pair_values as _pair_values
+
+    from ..contact.pairs import MIXING
+    ct = cfg.contact
+    _check_choice("contact.mixing", ct.mixing, tuple(MIXING))
+    if not ct.materials and not ct.pairs:
+        return {}
+    model = ct.model if ct.model in MODELS else "linear"
+    spec = LawSpec(model, *MODELS[model],
+                   rolling=ROLLING[rolling["model"]] if rolling else None)
+    defaults = {"friction": ct.friction, "restitution": ct.restitution,
+                "gamma_n": ct.gamma_n, "gamma_t": ct.gamma_t,
+                "tangential_damping": ct.tangential_damping}
+    defaults.update({k: v for k, v in (rolling or {}).items() if k != "model"})
+    try:
+        return _pair_values(spec, [s.name for s in cfg.scene.species], defaults,
+                            ct.materials, ct.pairs, ct.mixing,
+                            ct.damping if model == "linear" else "restitution")
+    except PairError as exc:
+        raise ConfigError(exc.key, exc.reason) from None
 
 
 def submodel_coefficients(key: str, table):
@@ -72,6 +106,25 @@ def submodel_coefficients(key: str, table):
     for name, c in declared.items():
         out[name] = float(table.get(name, c.default))
     return out
+
+
+def _overdamped_pair(cfg: Config, gamma_n) -> None:
+    """Name a pair whose per-pair gamma_n overdamps it (ConfigError)."""
+    from .. import physics
+    sc, ct = cfg.scene, cfg.contact
+    t = physics.build_tables([s.density for s in sc.species], [s.diameter for s in sc.species],
+                             ct.k_n, ct.k_t, "gamma", 0.0, softening=ct.softening)
+    S, root = len(sc.species), math.sqrt(ct.softening)
+    names = [s.name for s in sc.species] + ["base"]
+    for i in range(S):
+        for j in range(S + 1):
+            m = t.m_eff[i, j] if j < S else t.mass[i]
+            limit = 2.0 * math.sqrt(t.k_n / m) * root
+            if not gamma_n[i, j] < limit:
+                where = "contact.pairs" if ct.pairs else "contact.materials"
+                raise ConfigError(where, f"gamma_n = {_fmt(float(gamma_n[i, j]))} of the pair "
+                                  f"{names[i]}-{names[j]} overdamps it (no rebound); allowed: "
+                                  f"gamma_n < 2 sqrt(k_n/m_eff) = {_fmt(limit)}")
 
 
 def min_contact_time(cfg: Config) -> float:
@@ -213,7 +266,7 @@ def _check(cfg: Config) -> None:
     _check_choice("contact.model", ct.model, CONTACT_MODELS)
     _check_range("contact.friction", ct.friction, lo=0.0)
     _check_range("contact.softening", ct.softening, lo=1.0)
-    submodel_coefficients("contact.rolling", ct.rolling)
+    per_pair = pair_values(cfg, submodel_coefficients("contact.rolling", ct.rolling))
     if ct.model == "hertz_mindlin":
         _check_range("contact.youngs_modulus", ct.youngs_modulus, lo=0.0, lo_open=True)
         _check_range("contact.poisson_ratio", ct.poisson_ratio, lo=-1.0, hi=0.5, lo_open=True,
@@ -233,6 +286,8 @@ def _check(cfg: Config) -> None:
         try:
             pair_tables(cfg)
         except ValueError:
+            if "gamma_n" in per_pair:
+                _overdamped_pair(cfg, per_pair["gamma_n"])
             # A contact with a fixed base particle uses the flowing particle's mass, so the
             # heaviest particle against the base has the largest m_eff and is overdamped first.
             m_max = max(s.density * s.diameter ** 3 for s in sc.species) / min(

@@ -61,6 +61,14 @@ def law_spec(tables) -> LawSpec:
                    rolling=None if not rolling else ROLLING[rolling["model"]])
 
 
+def friction_on(tables) -> bool:
+    """Whether the tangential sub-model is compiled in: mu > 0 for some pair (a frictionless
+    scene keeps no tangential history)."""
+    import numpy as np
+    mu = getattr(tables, "per_pair", {}).get("mu")
+    return bool(tables.mu > 0.0) if mu is None else bool(np.any(np.asarray(mu) > 0.0))
+
+
 def law_switches(tables) -> dict:
     """The compile-time choices a tables object makes (every sub-model's)."""
     out = {}
@@ -102,8 +110,30 @@ def describe(tables, base_radius: float = 0.5) -> dict:
     for p in spec.parts:
         for name, a in p.tables(tables, base_radius).items():
             coefficients[name] = [[float(x) for x in row] for row in a]
-    return {"sub_models": spec.describe(), "friction": bool(tables.mu > 0.0),
+    return {"sub_models": spec.describe(), "friction": friction_on(tables),
             "switches": law_switches(tables), "coefficients": coefficients}
+
+
+def pair_rows(tables, names, base_radius: float = 0.5, flat_base: bool = False) -> list:
+    """Every contact a scene has, as the engine compiles it: the species pairs i <= j
+    ("light-heavy") and each species with the base ("light-base": a fixed base particle, or
+    the flat wall with ``flat_base``), each with every device coefficient of the law and the
+    restitution and duration of a head-on contact (the normal sub-model's ``head_on``)."""
+    spec = law_spec(tables)
+    coefficients = describe(tables, base_radius)["coefficients"]
+    head_on = {k: [[float(x) for x in row] for row in a]
+               for k, a in spec.normal.head_on(tables, base_radius).items()}
+    S = len(names)
+    base = S + 1 if flat_base else S
+
+    def row(label, i, j):
+        out = {"pair": label}
+        out.update({name: a[i][j] for name, a in coefficients.items()})
+        out.update({name: a[i][j] for name, a in head_on.items()})
+        return out
+
+    rows = [row(f"{names[i]}-{names[j]}", i, j) for i in range(S) for j in range(i, S)]
+    return rows + [row(f"{names[i]}-base", i, base) for i in range(S)]
 
 
 def build_law(tables, n_species: int, fb, friction: bool, base_radius: float):
@@ -113,5 +143,5 @@ def build_law(tables, n_species: int, fb, friction: bool, base_radius: float):
                       uniform_coefficients(tables, base_radius))
 
 
-__all__ = ["MODELS", "ROLLING", "LawSpec", "build_law", "describe", "law_spec", "law_switches",
-           "shortest_time_scale", "uniform_coefficients"]
+__all__ = ["MODELS", "ROLLING", "LawSpec", "build_law", "describe", "friction_on", "law_spec",
+           "law_switches", "pair_rows", "shortest_time_scale", "uniform_coefficients"]

@@ -5,6 +5,9 @@ the config checks, the dry-run, the cost estimate and the analysis read the decl
 
 - ``kind`` ("normal", "damping", "tangential", "rolling") and ``name``;
 - ``coefficients``: the :class:`Coefficient` s a config gives it (name, range, default);
+- ``pair_coefficients``: those of its config coefficients that may differ between species
+  pairs (``[contact.materials]``, ``[[contact.pairs]]``; ``pairs.py``), and in
+  ``pair_coefficient_convention`` the damping convention that reads one, where only one does;
 - ``history``: components of per-contact history it keeps, and ``history_partner_sign``: the
   sign of the copy in the partner's row (-1 for a displacement that flips with the normal,
   as the tangential spring; +1 for one that does not, as the rolling spring), from which the
@@ -58,6 +61,8 @@ class SubModel:
     kind = ""
     name = ""
     coefficients: tuple = ()
+    pair_coefficients: tuple = ()
+    pair_coefficient_convention: dict = {}
     table_names: tuple = ()
     species_tables: tuple = ()
     history = 0
@@ -90,6 +95,18 @@ def uniform(t, value) -> np.ndarray:
     """One number for every pair (base and wall included), as an [S, S + 2] table."""
     S = len(t.mass)
     return np.full((S, S + 2), float(value))
+
+
+def pair_table(t, name: str, value) -> np.ndarray:
+    """A coefficient's [S, S + 2] device table: the config's per-pair values where it has
+    them (``t.per_pair``, [S, S + 1] with the base; the flat wall takes the base's), else
+    ``value`` for every pair."""
+    table = getattr(t, "per_pair", {}).get(name)
+    if table is None:
+        return uniform(t, value)
+    table = np.asarray(table, float)
+    S = table.shape[0]
+    return np.concatenate([table, table[:, S:S + 1]], 1)
 
 
 def base_masses(t):

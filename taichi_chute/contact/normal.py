@@ -22,6 +22,15 @@ class Hooke(SubModel):
         # sub-model's numbers enter)
         return t.shortest_contact_time(True)
 
+    @classmethod
+    def head_on(cls, t, base_radius):
+        """Restitution and duration of a head-on contact of every pair with the law's dashpot
+        ([S, S + 2]; the base and the wall both count the flowing particle's mass)."""
+        m = with_base_and_wall(t.m_eff, t.mass, t.mass)
+        g = with_base_and_wall(t.gamma_n, t.gamma_n_base, t.gamma_n_base)
+        e, tc = t.head_on(m, g)
+        return {"restitution": e, "contact_time": tc}
+
     @staticmethod
     def device():
         from .._ti import ti
@@ -61,6 +70,18 @@ class Hertz(SubModel):
     @classmethod
     def time_scale(cls, t, base_radius):
         return t.shortest_contact_time(True)
+
+    @classmethod
+    def head_on(cls, t, base_radius):
+        """Restitution and duration (at the tables' impact speed) of a head-on contact of
+        every pair with Tsuji's damping ([S, S + 2]; the wall R* = R_i)."""
+        pair, base = t.pair_alpha()
+        alpha = with_base_and_wall(pair, base, base)
+        radius = 0.5 * t.diameter
+        m = with_base_and_wall(t.m_eff, t.mass, t.mass)
+        r = with_base_and_wall(t.r_eff, radius * base_radius / (radius + base_radius), radius)
+        return {"restitution": t.restitution_of(alpha),
+                "contact_time": t.contact_time(m, r, alpha=alpha)}
 
     @staticmethod
     def device():

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .base import Coefficient, SubModel, uniform, with_base_and_wall
+from .base import Coefficient, SubModel, pair_table, with_base_and_wall
 
 
 def _r_eff(t, base_radius):
@@ -34,6 +34,7 @@ class SpringDashpotSlider(SubModel):
         Coefficient("mu_roll", "rolling friction: the slider's cap over |F_n|", default=0.0,
                     lo=0.0),
     )
+    pair_coefficients = coefficients
     table_names = ("r_eff", "k_roll", "gamma_roll", "mu_roll")
     species_tables = ("r_eff",)
     history = 3
@@ -42,15 +43,15 @@ class SpringDashpotSlider(SubModel):
     @classmethod
     def tables(cls, t, base_radius):
         c = t.rolling
-        return {"r_eff": _r_eff(t, base_radius), "k_roll": uniform(t, c["k_roll"]),
-                "gamma_roll": uniform(t, c["gamma_roll"]), "mu_roll": uniform(t, c["mu_roll"])}
+        return {"r_eff": _r_eff(t, base_radius),
+                **{k: pair_table(t, k, c[k]) for k in ("k_roll", "gamma_roll", "mu_roll")}}
 
     @classmethod
     def time_scale(cls, t, base_radius):
         """Half the period of the rolling spring on the relative rotation: the spring torque
         R*^2 k_roll theta on inverse inertias 1/I_i + 1/I_j (the wall: 1/I_i)."""
-        k = float(t.rolling["k_roll"])
-        if k <= 0.0:
+        k = pair_table(t, "k_roll", t.rolling["k_roll"])
+        if not np.any(k > 0.0):
             return None
         radius = 0.5 * np.asarray(t.diameter, float)
         inv_inertia = 1.0 / (0.4 * np.asarray(t.mass, float) * radius ** 2)

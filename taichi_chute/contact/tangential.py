@@ -11,7 +11,12 @@ stored energy with the tangential terms added (in that order of operations, so t
 of sub-models adds its energy books exactly as one written in one piece).
 """
 
-from .base import SubModel, base_masses, uniform, with_base_and_wall
+import numpy as np
+
+from .base import (Coefficient, SubModel, base_masses, pair_table, uniform,
+                   with_base_and_wall)
+
+FRICTION = Coefficient("friction", "Coulomb friction mu: |F_t| <= mu |F_n|", 0.5, lo=0.0)
 
 
 class LinearHistory(SubModel):
@@ -21,6 +26,8 @@ class LinearHistory(SubModel):
     the spring shrinks as the normal turns). Whether gamma_t > 0 is compiled in: the study's
     set has none, and its terms cost every frictional contact."""
     kind, name = "tangential", "linear_history"
+    pair_coefficients = (FRICTION, Coefficient(
+        "gamma_t", "tangential damping rate: force -m_eff gamma_t v_t", 0.0, lo=0.0))
     table_names = ("k_t", "gamma_t", "mu", "m_eff")
     species_tables = ("m_eff",)
     history = 3
@@ -29,12 +36,12 @@ class LinearHistory(SubModel):
     @classmethod
     def tables(cls, t, base_radius):
         mb, mw = base_masses(t)
-        return {"k_t": uniform(t, t.k_t), "gamma_t": uniform(t, t.gamma_t),
-                "mu": uniform(t, t.mu), "m_eff": with_base_and_wall(t.m_eff, mb, mw)}
+        return {"k_t": uniform(t, t.k_t), "gamma_t": pair_table(t, "gamma_t", t.gamma_t),
+                "mu": pair_table(t, "mu", t.mu), "m_eff": with_base_and_wall(t.m_eff, mb, mw)}
 
     @classmethod
     def switches(cls, t):
-        return {"tangential_damping": bool(t.gamma_t != 0.0),
+        return {"tangential_damping": bool(np.any(pair_table(t, "gamma_t", t.gamma_t) != 0.0)),
                 "project": getattr(t, "tangential_history", "rotate") == "project"}
 
     @staticmethod
@@ -103,14 +110,17 @@ class Mindlin(SubModel):
     normal damping coefficient on the slip (LAMMPS ``mindlin``; numbers in
     ``taichi_chute.hertz``)."""
     kind, name = "tangential", "mindlin"
+    pair_coefficients = (FRICTION, Coefficient(
+        "tangential_damping", "tangential damping coefficient / the normal one", 1.0, lo=0.0))
     table_names = ("k_mindlin", "x_t", "mu")
     history = 3
     history_partner_sign = -1
 
     @classmethod
     def tables(cls, t, base_radius):
-        return {"k_mindlin": uniform(t, t.k_mindlin), "x_t": uniform(t, t.tangential_damping),
-                "mu": uniform(t, t.mu)}
+        return {"k_mindlin": uniform(t, t.k_mindlin),
+                "x_t": pair_table(t, "x_t", t.tangential_damping),
+                "mu": pair_table(t, "mu", t.mu)}
 
     @staticmethod
     def device():
