@@ -23,21 +23,23 @@
 # under way (the branch moves by compare-and-swap).
 #
 # STUDY_WORKTREE (default: ../study beside this checkout) and STUDY_LOG (default:
-# $STUDY_WORKTREE/sweep.log) override the places. The sweep and the autosave run at niceness
+# $STUDY_WORKTREE/sweep.log) override the places; STUDY_COMMIT, STUDY_SUB (default
+# results/study_depth) and STUDY_SWEEPS run another study the same way from its own worktree
+# (e.g. runs/sweeps/calibration_scan.toml into results/calibration_scan). The sweep and the autosave run at niceness
 # STUDY_NICE (default 19): the study takes only the CPU that others on the machine leave idle.
 set -euo pipefail
 
-COMMIT=3d8c576
+COMMIT=${STUDY_COMMIT:-3d8c576}
 ROOT=$(cd "$(dirname "$0")/../.." && pwd)
 WT=${STUDY_WORKTREE:-$ROOT/../study}
 case "$WT" in /*) ;; *) WT=$PWD/$WT ;; esac  # the jobs below run from inside it
 LOG=${STUDY_LOG:-$WT/sweep.log}
-SUB=results/study_depth
-KEEP=results/in_progress/study_depth
+SUB=${STUDY_SUB:-results/study_depth}
+KEEP=results/in_progress/${SUB#results/}
 # one queue in this order; the replicates' own (longest first, each case's seeds side by side)
 # come after the 33 study runs, which are all finished
-SWEEPS="runs/sweeps/study_depth.toml runs/sweeps/study_depth_ternary.toml
-  runs/sweeps/study_depth_ternary_replicates.toml runs/sweeps/study_depth_replicates.toml"
+SWEEPS=${STUDY_SWEEPS:-"runs/sweeps/study_depth.toml runs/sweeps/study_depth_ternary.toml
+  runs/sweeps/study_depth_ternary_replicates.toml runs/sweeps/study_depth_replicates.toml"}
 NICE=${STUDY_NICE:-19}
 # files a run directory holds that are for resuming it, not results (.gitignore)
 skip() { case "$1" in checkpoint.npz|sweep-input.toml|restart.*|scene.data|.sweep.lock|*.tmp) return 0;; esac; return 1; }
@@ -201,7 +203,7 @@ save() {
     echo "nothing to commit"
     return 0
   fi
-  local msg=${1:-results: landed and in-flight runs (study_depth)} amended=0
+  local msg=${1:-results: landed and in-flight runs (${SUB#results/})} amended=0
   if [ ${#LANDED[@]} -gt 0 ]; then
     msg="$msg; landed ${LANDED[*]}"
   elif [ -n "$AMEND" ] && amend_if_head "$AMEND" "$msg" "${paths[@]}"; then
@@ -256,10 +258,10 @@ autosave() {
     sleep "$(awk -v m="$minutes" 'BEGIN { print m * 60 }')"
     sweep_running || break
     echo "== $(date -u +%FT%TZ)"
-    save "results: study_depth checkpoints of the runs under way ($(date -u +%H:%M) UTC)" || true
+    save "results: ${SUB#results/} checkpoints of the runs under way ($(date -u +%H:%M) UTC)" || true
   done
   echo "== $(date -u +%FT%TZ): no sweep runs in $WT; a last save"
-  save "results: study_depth after the sweep stopped ($(date -u +%H:%M) UTC)" || true
+  save "results: ${SUB#results/} after the sweep stopped ($(date -u +%H:%M) UTC)" || true
 }
 
 main() {
