@@ -79,7 +79,7 @@ resume() {
     git -C "$ROOT" worktree add --detach "$WT" "$COMMIT"
     # what has landed, then the runs under way from their last committed checkpoint
     mkdir -p "$WT/$SUB"
-    cp -r "$ROOT/$SUB/." "$WT/$SUB/"
+    [ ! -d "$ROOT/$SUB" ] || cp -r "$ROOT/$SUB/." "$WT/$SUB/"
     for rel in $(runs_under "$ROOT/$KEEP"); do
       rm -rf "${WT:?}/$SUB/$rel"
       mkdir -p "$WT/$SUB/$rel"
