@@ -2,7 +2,6 @@
 profiles are known (a Bagnold velocity profile, D = b shear rate in the MSD)."""
 import json
 
-import numpy as np
 import pytest
 
 from analysis import flow_scan, profiles
