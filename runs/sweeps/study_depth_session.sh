@@ -37,9 +37,10 @@ LOG=${STUDY_LOG:-$WT/sweep.log}
 SUB=${STUDY_SUB:-results/study_depth}
 KEEP=results/in_progress/${SUB#results/}
 # one queue in this order; the replicates' own (longest first, each case's seeds side by side)
-# come after the 33 study runs, which are all finished
+# come after the 33 study runs, which are all finished, and the 20 d box's three seeds last
 SWEEPS=${STUDY_SWEEPS:-"runs/sweeps/study_depth.toml runs/sweeps/study_depth_ternary.toml
-  runs/sweeps/study_depth_ternary_replicates.toml runs/sweeps/study_depth_replicates.toml"}
+  runs/sweeps/study_depth_ternary_replicates.toml runs/sweeps/study_depth_replicates.toml
+  runs/sweeps/study_depth_box20.toml"}
 NICE=${STUDY_NICE:-19}
 # files a run directory holds that are for resuming it, not results (.gitignore)
 skip() { case "$1" in checkpoint.npz|sweep-input.toml|restart.*|scene.data|.sweep.lock|*.tmp) return 0;; esac; return 1; }
