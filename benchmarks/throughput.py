@@ -67,8 +67,9 @@ def tile_state(st, nx, nz):
 def measure_taichi(state_path, precision, steps, repeats, threads, out_path, skin=0.15,
                    friction=0.5, track_energy=False, reductions=None, k_n=2e5,
                    steps_per_contact=50.0, arch="cpu", tile=(1, 1), profile=False,
-                   sort_interval=None):
-    """Child process: load the flowing state, time ``repeats`` x ``steps`` steps."""
+                   sort_interval=None, contact=None):
+    """Child process: load the flowing state, time ``repeats`` x ``steps`` steps.
+    ``contact``: [contact] keys set over the study's (another law, e.g. Hertz-Mindlin)."""
     from taichi_chute import Simulation, _ti
     from taichi_chute.scene import SceneArrays
     st = tile_state(np.load(state_path), *tile)
@@ -84,6 +85,8 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
     cfg.time.steps_per_contact = steps_per_contact
     if sort_interval is not None:
         cfg.engine.sort_interval = sort_interval
+    for key, value in (contact or {}).items():
+        setattr(cfg.contact, key, value)
     arrays = SceneArrays(st["positions"], st["velocities"], st["species"], st["base_positions"],
                          float(st["positions"][:, 1].max()))
     with Timer() as t_build:
@@ -153,7 +156,8 @@ def measure_taichi(state_path, precision, steps, repeats, threads, out_path, ski
             "steps_per_rebuild": steps / max(median(rebuilds), 1), "compile_s": t_compile.elapsed,
             "build_s": t_build.elapsed, "peak_rss_mb": peak_rss_mb(), "rss_before_compile_mb": rss0,
             "dt": sim.dt, "n": n, "skin": skin, "k_n": k_n,
-            "sort_interval": sim.engine.sort_interval, "sorts": sim.engine.sorts}
+            "sort_interval": sim.engine.sort_interval, "sorts": sim.engine.sorts,
+            "contact": contact}
 
 
 def measure_lammps(state_path, steps, repeats, cores, out_path, k_n=2e5, dt=None):
@@ -233,13 +237,14 @@ def child_main(argv):
     ap.add_argument("--tile", type=int, nargs=2, default=(1, 1))
     ap.add_argument("--profile", action="store_true")
     ap.add_argument("--sort-interval", type=int, default=None)
+    ap.add_argument("--contact", default=None, help="JSON of [contact] keys (another law)")
     a = ap.parse_args(argv)
     if a.child == "taichi":
         red = a.reductions.split(",") if a.reductions else None
         res = measure_taichi(a.state, a.precision, a.steps, a.repeats, a.threads, a.out,
                              a.skin, a.friction, a.track_energy, red, a.k_n,
                              a.steps_per_contact, a.arch, tuple(a.tile), a.profile,
-                             a.sort_interval)
+                             a.sort_interval, json.loads(a.contact) if a.contact else None)
     else:
         res = measure_lammps(a.state, a.steps, a.repeats, a.threads, a.out, a.k_n, a.dt)
     print(json.dumps(res, default=float))
