@@ -82,6 +82,55 @@ def test_resorting_keeps_the_trajectory_and_the_springs(taichi_arch, tables, mod
     sorted_.destroy()
 
 
+def test_sort_keys_block_the_grid_in_x_and_z():
+    """Within one block of ``sort_block`` x ``sort_block`` cells the keys follow the grid's own
+    order (height, then z, then x), so a box no wider than a block keeps its order; a wider one
+    takes its blocks one after the other (z, then x), each whole."""
+    from types import SimpleNamespace
+    from taichi_chute.steploop.resort import Resort
+    nl = SimpleNamespace(csx=1.0, csy=1.0, csz=1.0, y_lo=0.0, nx=5, ny=3, nz=4)
+    cx, cy, cz = (a.ravel() for a in np.meshgrid(np.arange(5), np.arange(3), np.arange(4),
+                                                 indexing="ij"))
+    p = np.stack([cx, cy, cz], 1) + 0.5
+    grid = (cy * nl.nz + cz) * nl.nx + cx
+    one = Resort.sort_keys(SimpleNamespace(nl=nl, sort_block=5), p)
+    np.testing.assert_array_equal(np.argsort(one, kind="stable"), np.argsort(grid, kind="stable"))
+    keys = Resort.sort_keys(SimpleNamespace(nl=nl, sort_block=2), p)
+    assert len(np.unique(keys)) == len(keys)
+    order = np.argsort(keys)
+    block = (cz // 2) * 3 + cx // 2
+    assert np.all(np.diff(block[order]) >= 0)  # each block whole, z-major
+    for b in np.unique(block):
+        inside = order[block[order] == b]
+        np.testing.assert_array_equal(inside, inside[np.argsort(grid[inside], kind="stable")])
+
+
+@pytest.mark.parametrize("teams", [1, 2])
+def test_an_order_blocked_in_x_and_z_keeps_the_trajectory(taichi_arch, tables, teams,
+                                                          monkeypatch):
+    """Slots ordered in blocks of 2 x 2 cells (the 7 d box is 6 x 6 cells: the team boundary
+    and the periodic wrap cut through blocks, so rows at both ends of the second team can have
+    shares in the first team's sums): the unsorted trajectory up to round-off."""
+    if taichi_arch["actual_arch"] not in ("x64", "arm64"):
+        pytest.skip("thread teams and each pair once are the CPU path")
+    if teams > 1 and int(taichi_arch.get("threads_used") or 1) < 2:
+        pytest.skip("thread teams need a CPU backend with >= 2 threads")
+    from taichi_chute.engine import Engine
+    plain = _cloud(tables, 0, teams=teams)
+    monkeypatch.setattr(Engine, "sort_block", 2)
+    blocked = _cloud(tables, 150, teams=teams)
+    assert blocked.nl.nx > 2 and blocked.nl.nz > 2
+    for _ in range(3):
+        plain.step(750)
+        blocked.step(750)
+        a, b = plain.get_state(history=True), blocked.get_state(history=True)
+        np.testing.assert_allclose(b["positions"], a["positions"], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b["velocities"], a["velocities"], rtol=0, atol=1e-7)
+    assert blocked.sorts > 1
+    plain.destroy()
+    blocked.destroy()
+
+
 @pytest.mark.parametrize("teams", [1, 2])
 def test_resorting_runs_are_bit_exact_across_batches_and_resume(taichi_arch, tables, teams):
     from taichi_chute.engine import Engine

@@ -270,14 +270,17 @@ def _need_two_threads(taichi_arch):
         pytest.skip("thread teams need a CPU backend with >= 2 threads")
 
 
-def test_teams_split_the_rows_by_work(taichi_arch):
+@pytest.mark.parametrize("sort_block", [None, 2], ids=["grid-order", "blocks-of-2-cells"])
+def test_teams_split_the_rows_by_work(taichi_arch, sort_block, monkeypatch):
     """Team row ranges cover every row once, in order, with nearly equal force-pass work
     (listed pairs, touching ones weighted, + 1 per row) at every rebuild; the sweeps over
-    particles split the rows evenly; every row that a lower team's row has as a partner lies
-    at or below its team's recv_hi (the rows whose private sums are added up); a team that
-    cannot start makes the engine step on one thread."""
+    particles split the rows evenly; the rows whose private sums are added up are exactly
+    those that a lower team's row has as a partner, ascending, each in its sweep range's part
+    of the list; a team that cannot start makes the engine step on one thread."""
     _need_two_threads(taichi_arch)
     from taichi_chute.engine import Engine
+    if sort_block:
+        monkeypatch.setattr(Engine, "sort_block", sort_block)
     t = physics.build_tables([1.0, 3.0], [1.0, 1.0], 2e5, mu=0.5)
     e = _heap(t, True, teams=2)
     w = e.team_contact_weight
@@ -296,11 +299,15 @@ def test_teams_split_the_rows_by_work(taichi_arch):
         assert list(e.team_row_lo.to_numpy()) == [c * e.n // e.teams for c in range(e.teams + 1)]
         nbr = e.nl.nbr.to_numpy()[: e.n]
         team = np.searchsorted(lo, np.arange(e.n), side="right") - 1
-        recv_hi = e.team_recv_hi.to_numpy()
-        for i in range(e.n):
-            for j in nbr[i, : half[i]]:
-                if j < e.n and team[j] > team[i]:
-                    assert j <= recv_hi[team[j]], (i, j)
+        received = sorted({int(j) for i in range(e.n) for j in nbr[i, : half[i]]
+                           if j < e.n and team[j] > team[i]})
+        split = e.team_recv_lo.to_numpy()
+        listed = e.team_recv.to_numpy()[: split[-1]]
+        assert list(listed) == received
+        row_lo = e.team_row_lo.to_numpy()
+        for c in range(e.teams):
+            part = listed[split[c]:split[c + 1]]
+            assert np.all((part >= row_lo[c]) & (part < row_lo[c + 1])), c
     assert contacts[-1] > max(contacts[0], 5), contacts  # landing: the weights count contacts
     e.destroy()
     probe = Engine._team_probe

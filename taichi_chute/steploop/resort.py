@@ -16,6 +16,14 @@ def inverse_permutation(perm: np.ndarray) -> np.ndarray:
 class Resort:
     """Mixin of :class:`taichi_chute.engine.Engine`: the re-sort of the slots."""
 
+    #: cells per side of the blocks (in x and z) the slots are ordered by, each block whole,
+    #: height then z then x inside. In the grid's plain order (height first) a particle's
+    #: partners in the layers above and below sit a whole layer of the box away in memory: at
+    #: 100 000 particles (40 d x 100 d) 90 % of pairs within 5 200 slots, past a core's L2 with
+    #: the list rows streaming in between; in blocks of 24 cells within ~1 000. The study's
+    #: 20 d box is one block: its order is the plain one
+    sort_block = 24
+
     def _per_particle_fields(self) -> list:
         out = [self.x, self.v, self.w, self.f, self.tq, self.x_ref, self.v_half, self.w_half,
                self.species]
@@ -25,17 +33,20 @@ class Resort:
         return out + ([self.wall_xi] if self.wall_xi is not None else [])
 
     def sort_keys(self, positions) -> np.ndarray:
-        """The cell of the neighbour grid holding each position (the grid's own order: y,
-        then z, then x), as the list's binning computes it."""
+        """A key per position from the cell of the neighbour grid holding it (as the list's
+        binning computes it): blocks of ``sort_block`` x ``sort_block`` cells in z, then x,
+        and inside a block the grid's own order (y, then z, then x)."""
         nl = self.nl
         p = np.asarray(positions, float)
         cx = np.clip(np.floor(p[:, 0] / nl.csx), 0, nl.nx - 1).astype(np.int64)
         cy = np.clip(np.floor((p[:, 1] - nl.y_lo) / nl.csy), 0, nl.ny - 1).astype(np.int64)
         cz = np.clip(np.floor(p[:, 2] / nl.csz), 0, nl.nz - 1).astype(np.int64)
-        return (cy * nl.nz + cz) * nl.nx + cx
+        B = self.sort_block
+        nbx = -(-nl.nx // B)  # blocks across x (the last may be narrower)
+        return ((((cz // B) * nbx + cx // B) * nl.ny + cy) * B + cz % B) * B + cx % B
 
     def _reorder(self) -> bool:
-        """Renumber the slots in the order of the neighbour grid's cells (ties by particle).
+        """Renumber the slots in the order of ``sort_keys`` (ties by particle).
 
         A flow mixes the particles: after a few hundred time units neighbours in space sit far
         apart in memory, and with thread teams (contiguous ranges of rows) most pairs cross

@@ -68,10 +68,15 @@ class TeamSteps:
             fb.dense(ti.ij, (T, n1)).place(self.team_f, self.team_tq)
             self.team_lo = field(ti.i32)  # team c owns rows team_lo[c] .. team_lo[c + 1]
             fb.dense(ti.i, T + 1).place(self.team_lo)
-            # the highest row of team c that a lower team's row has as a partner: only rows
-            # up to it have shares in lower teams' sums (rows ordered in space: a thin layer)
-            self.team_recv_hi = field(ti.i32)
-            fb.dense(ti.i, T).place(self.team_recv_hi)
+            # the rows that a lower team's row has as a partner, ascending (only they have
+            # shares in lower teams' sums), and where each sweep range's start in that list.
+            # A list, not a range up to the highest such row: an order blocked in x and z
+            # (``sort_block``) puts rows at both ends of a team next to a lower team's (the
+            # periodic wrap), and a range would then cover every row of the team
+            self.team_recv = field(ti.i32)
+            fb.dense(ti.i, n1).place(self.team_recv)
+            self.team_recv_lo = field(ti.i32)
+            fb.dense(ti.i, T + 1).place(self.team_recv_lo)
             # the sweeps over particles (kicks, drift, sums) split the rows evenly instead: a
             # split of equal pair work gives the team with the denser rows fewer particles,
             # and each barrier would wait for the other team in turn
@@ -131,8 +136,8 @@ class TeamSteps:
                       touching: ti.template()):
         """Row ranges of equal force-pass work: each row evaluates its higher pairs, those in
         contact several times over (weight half[i] + w touching[i] + 1, w =
-        ``team_contact_weight``); then each team's highest row with a partner in a lower team;
-        and equal row ranges for the sweeps over particles."""
+        ``team_contact_weight``); equal row ranges for the sweeps over particles; then the
+        rows with a partner in a lower team, ascending, split by sweep range."""
         w = ti.static(self.team_contact_weight)
         T = ti.static(self.teams)
         ti.loop_config(serialize=True)
@@ -153,8 +158,10 @@ class TeamSteps:
                 c += 1
             for cc in range(T + 1):
                 self.team_row_lo[cc] = (cc * self.n) // T
-            for cc in range(T):
-                self.team_recv_hi[cc] = self.team_lo[cc] - 1
+            # marks first (team_recv[j] = 1), then compacted in place: the write index never
+            # passes the read index
+            for i in range(self.n):
+                self.team_recv[i] = 0
             ci = 0
             for i in range(self.n):
                 while i >= self.team_lo[ci + 1]:
@@ -162,10 +169,19 @@ class TeamSteps:
                 for k in range(half[i]):
                     j = nbr[i, k]
                     if j < self.n and j >= self.team_lo[ci + 1]:
-                        cj = ci + 1
-                        while j >= self.team_lo[cj + 1]:
-                            cj += 1
-                        self.team_recv_hi[cj] = ti.max(self.team_recv_hi[cj], j)
+                        self.team_recv[j] = 1
+            m = 0
+            t = 0
+            for i in range(self.n):
+                while t <= T and i >= self.team_row_lo[t]:
+                    self.team_recv_lo[t] = m
+                    t += 1
+                if self.team_recv[i] != 0:
+                    self.team_recv[m] = i
+                    m += 1
+            while t <= T:
+                self.team_recv_lo[t] = m
+                t += 1
 
     @ti.func
     def _team_rows(self, c, lo, hi, nbr: ti.template(), half: ti.template(),
@@ -188,23 +204,23 @@ class TeamSteps:
                 self.e_elastic[i] = elastic
 
     @ti.func
-    def _team_sums(self, rlo, rhi):
-        """Rows rlo..rhi get the lower teams' sums for them, in team order (a row of
-        force-pass team c has shares only in teams below c, and only up to the highest row a
-        lower team reaches); those sums start again from zero."""
+    def _team_sums(self, t):
+        """The rows of sweep range t with shares in lower teams' sums get them, in team order
+        (a row of force-pass team c has shares only in teams below c; the higher teams' sums
+        for it stay zero, and adding a zero leaves a sum as it is: sums start from +0 and so
+        are never -0); those sums start again from zero."""
         T = ti.static(self.teams)
-        for c in ti.static(range(1, T)):
-            for i in range(ti.max(rlo, self.team_lo[c]),
-                           ti.min(rhi, self.team_recv_hi[c] + 1)):
-                force = self.f[i]
-                torque = self.tq[i]
-                for cc in ti.static(range(c)):
-                    force += self.team_f[cc, i]
-                    torque += self.team_tq[cc, i]
-                    self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
-                    self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
-                self.f[i] = force
-                self.tq[i] = torque
+        for a in range(self.team_recv_lo[t], self.team_recv_lo[t + 1]):
+            i = self.team_recv[a]
+            force = self.f[i]
+            torque = self.tq[i]
+            for cc in ti.static(range(T - 1)):
+                force += self.team_f[cc, i]
+                torque += self.team_tq[cc, i]
+                self.team_f[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+                self.team_tq[cc, i] = ti.Vector([0.0, 0.0, 0.0])
+            self.f[i] = force
+            self.tq[i] = torque
 
     @ti.kernel
     def _team_steps(self, m: ti.i32, nbr: ti.template(), half: ti.template(),
@@ -273,7 +289,7 @@ class TeamSteps:
                         arrived += 1
                         go = self._team_wait(arrived * T)
                     if go:
-                        self._team_sums(rlo, rhi)
+                        self._team_sums(c)
                         # the second half-kick and, in the same sweep, the next step's first
                         # half-kick and drift (one pass over the particles, as on one thread)
                         if s + 1 < m:
