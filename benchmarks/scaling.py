@@ -9,11 +9,12 @@ skin 0.15) on one and two MPI ranks. The runs are interleaved in rounds (each ro
 every code once), so load from elsewhere on a shared machine falls on all of them alike; rows
 report the median over the rounds and the ratio to LAMMPS at the same core count.
 
-Steps shrink with N so that one invocation fits ~30-40 minutes of two idle cores: 2000 at
-10 k, 600 at 100 k, 200 at 1 M by default (2e7, 6e7 and 2e8 particle-steps; ``--steps``).
-The copies of the flow are identical at the start, so every size rebuilds its list about as
-often as the 10 k scene (every ~500 steps) and 200 steps at 1 M may hold none: each row reports
-its steps per rebuild, and the kernel breakdown shows what a rebuild costs.
+Steps shrink with N so that one invocation (3 rounds, with the baseline row) fits ~40 minutes
+of two idle cores: 2000 at 10 k, 600 at 100 k, 100 at 1 M by default (2e7, 6e7 and 1e8
+particle-steps; ``--steps``). The copies of the flow are identical at the start, so every size
+rebuilds its list about as often as the 10 k scene (every ~500 steps) and 100 steps at 1 M
+may hold none: each row reports its steps per rebuild, and the kernel breakdown shows what a
+rebuild costs.
 
 Per row:
 
@@ -40,7 +41,7 @@ any N, where ``throughput.py`` steps until two rebuilds happen by themselves.
 background work on a shared machine); ``--engine-root`` adds an older checkout's engine as a
 "baseline" f64 two-thread row in the same rounds.
 
-    python benchmarks/scaling.py [--sizes 10k 100k 1M] [--steps 2000 600 200] [--rounds 3]
+    python benchmarks/scaling.py [--sizes 10k 100k 1M] [--steps 2000 600 100] [--rounds 3]
         [--threads 1 2] [--skip-lammps] [--engine-root PATH] [--out scaling]
 
 Writes ``benchmarks/results/<out>.json``, ``.md`` (the table) and ``.png`` (particle-steps/s
@@ -62,7 +63,7 @@ from benchmarks._common import CACHE, RESULTS, Timer, median, peak_rss_mb, save_
 
 STATE = os.path.join(CACHE, "flow_n10000_box20_theta25.npz")
 SIZES = {"10k": (1, 1), "100k": (2, 5), "1M": (10, 10)}
-STEPS = {"10k": 2000, "100k": 600, "1M": 200}
+STEPS = {"10k": 2000, "100k": 600, "1M": 100}
 
 
 def _tiled(state_path, tile):
