@@ -26,11 +26,12 @@ Per row:
 * memory: peak RSS (Taichi: the child process, interpreter and JIT included; LAMMPS: the sum
   of its MPI ranks' peaks, each from ``/usr/bin/time``); per particle, and the marginal cost per
   particle between the two largest sizes (which cancels the fixed part);
-* breakdown: Taichi's kernel profiler (a separate run in the first round, two threads, so the
-  timed runs carry no profiling) and LAMMPS's own timing table (Pair, Neigh, Comm, ...);
+* breakdown: Taichi's kernel profiler (a separate run in the first round, f64 on two threads,
+  so the timed runs carry no profiling) and LAMMPS's own timing table (Pair, Neigh, Comm, ...);
 * the machine's load: other processes' CPU during each run, in cores (``foreign_cores``);
   before each run the parent waits, up to ``--quiet-wait`` seconds, for the machine to fall
-  quiet.
+  quiet, and runs again (``--retries``) a run that shared its cores with more than
+  ``--max-foreign`` cores of other work.
 
 Taichi's compile is excluded: each child first launches every kernel variant the timed steps can
 launch (a step, a rebuild, and twice a list made stale on purpose so that a rebuild interrupts
@@ -277,6 +278,9 @@ def main():
     ap.add_argument("--engine-root", default=None,
                     help="another checkout whose engine runs as a baseline f64 row")
     ap.add_argument("--quiet-wait", type=float, default=120.0)
+    ap.add_argument("--max-foreign", type=float, default=0.3,
+                    help="other processes' load (cores) above which a run is run again")
+    ap.add_argument("--retries", type=int, default=1)
     ap.add_argument("--before-round", default=None, help="shell command run before each round")
     ap.add_argument("--after-round", default=None, help="shell command run after each round")
     ap.add_argument("--out", default="scaling")
@@ -305,37 +309,50 @@ def main():
                 common = ["--steps", str(steps[s]), "--tile", str(tile[0]), str(tile[1]),
                           "--state", a.state]
                 for key, argv in specs:
-                    waited = wait_quiet(a.quiet_wait)
                     # the first round's end states are the ones compared for the error
                     out = end[(s, key)] if rnd == 0 else end[(s, key)] + ".later.npz"
-                    res = run_child([*argv, *common, "--out", out])
+                    loads = []
+                    for attempt in range(a.retries + 1):
+                        waited = wait_quiet(a.quiet_wait)
+                        res = run_child([*argv, *common, "--out", out])
+                        loads.append(res["foreign_cores"])
+                        # two threads spinning at barriers lose whole time slices to any
+                        # other process: a run that shared its cores is run again
+                        if res["foreign_cores"] <= a.max_foreign:
+                            break
                     res["waited_s"] = waited
+                    res["foreign_cores_attempts"] = loads
                     runs[(s, key)].append(res)
                     print(f"round {rnd + 1}/{a.rounds} {s} {key}: "
                           f"{res['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s "
                           f"({res['wall_s']:.1f} s, {res['rebuilds']} rebuilds, other load "
                           f"{res['foreign_cores']:.2f} cores)", flush=True)
                 if rnd == 0 and not a.no_profile:
-                    for key, argv in specs:
-                        if key.startswith("taichi") and key.endswith(f" {max(a.threads)}"):
-                            wait_quiet(a.quiet_wait)
-                            profiles[(s, key)] = run_child(
-                                [*argv, *common, "--profile", "--out", end[(s, key)] + ".prof.npz"])
+                    key = f"taichi f64 {max(a.threads)}"
+                    argv = dict(specs)[key]
+                    wait_quiet(a.quiet_wait)
+                    profiles[(s, key)] = run_child(
+                        [*argv, *common, "--profile", "--out", end[(s, key)] + ".prof.npz"])
         finally:
             hook(a.after_round)
+        # after every round, so that a stopped invocation leaves the rounds it finished
+        write(a, specs, steps, runs, profiles, end, ref_key, rnd + 1, t_start)
+
+
+def write(a, specs, steps, runs, profiles, end, ref_key, rounds, t_start):
     rows = summarise(a, specs, steps, runs, profiles, end, ref_key)
-    table = markdown(a, rows, steps)
+    table = markdown(rounds, rows, steps)
     print("\n" + table)
     payload = {"scene": "study flow (10 000 flowing, 20 d x 20 d, rho 3 50/50, 25 deg, developed)"
                         " tiled in x and z", "sizes": {s: list(SIZES[s]) for s in a.sizes},
-               "steps": steps, "rounds": a.rounds, "threads": a.threads,
+               "steps": steps, "rounds": rounds, "threads": a.threads,
                "machine": machine(), "elapsed_s": time.perf_counter() - t_start,
                "memory_per_particle": memory_summary(rows), "rows": rows}
     path = save_json(a.out + ".json", payload)
     with open(os.path.join(RESULTS, a.out + ".md"), "w") as fh:
         fh.write(table + "\n")
     plot(rows, os.path.join(RESULTS, a.out + ".png"))
-    print(f"\nwrote {path} (.md, .png)")
+    print(f"\nwrote {path} (.md, .png)", flush=True)
 
 
 def summarise(a, specs, steps, runs, profiles, end, ref_key):
@@ -406,8 +423,8 @@ def machine():
     return info
 
 
-def markdown(a, rows, steps):
-    lines = [f"Study flow tiled in x and z; steps per size {steps}; medians of {a.rounds} "
+def markdown(rounds, rows, steps):
+    lines = [f"Study flow tiled in x and z; steps per size {steps}; medians of {rounds} "
              "interleaved rounds (per-round ratio range in brackets); Taichi threads / LAMMPS "
              "MPI ranks; RMS differences from the Taichi f64 run on the most threads after the "
              "timed steps, in d and d/t.", "",
@@ -454,7 +471,7 @@ def plot(rows, path):
         label = (f"{'Taichi (baseline engine)' if base else code.capitalize()} {prec}, "
                  f"{th} {'rank' if code == 'lammps' else 'thread'}{'s' if th > 1 else ''}")
         ax.plot([r["n"] for r in rs], [r["particle_steps_per_s"] / 1e6 for r in rs],
-                styles[code] + (":" if base else ""), label=label,
+                ":^" if base else styles[code], label=label,
                 alpha=0.6 if th == 1 else 1.0)
     ax.set_xscale("log")
     ax.set_xlabel("flowing particles N")
