@@ -248,27 +248,20 @@ def test_a_pair_friction_matches_lammps_pair_coeff_per_type_pair(taichi_arch, tm
     type pair: rebound velocities and spins within 1 % of the impact speed, and the pair's
     friction moved them by far more than that."""
     from test_hertz_mindlin import _lammps
+    from test_rolling import OBLIQUE_IMPACT, oblique_impact
 
-    from taichi_chute.engine import Engine
     run = _lammps()
     if run is None:
         pytest.skip("LAMMPS with GRANULAR and mpirun not installed")
     K_N = 2e5
-    x0 = np.array([[3.0, 5.0, 3.0], [3.0 + math.sqrt(1.0201 - 0.45 ** 2), 5.45, 3.0]])
-    v0 = np.array([[1.0, 0.0, 0.0], [-1.0 / 3.0, 0.0, 0.0]])
-    w0 = np.array([[0.0, 0.0, -4.0], [0.0, 0.0, 0.0]])
+    x0, v0, w0 = OBLIQUE_IMPACT
     out = {}
     for mu_pair in (0.15, None):
         contact = {"friction": 0.5}
         if mu_pair is not None:
             contact["pairs"] = [{"species": ["light", "heavy"], "friction": mu_pair}]
         t = pair_tables(_config(contact))
-        dt = physics.choose_dt(t, steps_per_contact=100)
-        e = Engine(x0, [0, 1], t, 8.0, 8.0, dt, gravity=0.0)
-        e.set_state(velocities=v0, omegas=w0)
-        e.step(3000)
-        out[mu_pair] = e.get_state()
-        e.destroy()
+        out[mu_pair], dt = oblique_impact(t)
     ours = out[0.15]
     assert np.linalg.norm(ours["positions"][1] - ours["positions"][0]) > 1.0  # contact over
     assert np.abs(ours["omegas"] - out[None]["omegas"]).max() * 0.5 > 0.05

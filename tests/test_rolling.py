@@ -219,6 +219,26 @@ def test_a_state_with_rolling_springs_resumes_bit_for_bit(taichi_arch):
     sim2.close()
 
 
+#: a spinning light sphere (species 0) striking a heavy one (species 1) off-centre: positions,
+#: velocities, spins
+OBLIQUE_IMPACT = (np.array([[3.0, 5.0, 3.0], [3.0 + math.sqrt(1.0201 - 0.45 ** 2), 5.45, 3.0]]),
+                  np.array([[1.0, 0.0, 0.0], [-1.0 / 3.0, 0.0, 0.0]]),
+                  np.array([[0.0, 0.0, -4.0], [0.0, 0.0, 0.0]]))
+
+
+def oblique_impact(t, steps=3000):
+    """The state after ``OBLIQUE_IMPACT`` under tables ``t`` (no gravity, t_c/100), and dt."""
+    from taichi_chute.engine import Engine
+    x0, v0, w0 = OBLIQUE_IMPACT
+    dt = physics.choose_dt(t, steps_per_contact=100)
+    e = Engine(x0, [0, 1], t, 8.0, 8.0, dt, gravity=0.0)
+    e.set_state(velocities=v0, omegas=w0)
+    e.step(steps)
+    state = e.get_state()
+    e.destroy()
+    return state, dt
+
+
 def test_matches_lammps_rolling_sds(taichi_arch, tmp_path):
     """An oblique impact of a spinning light sphere on a heavy one, with rolling resistance,
     against LAMMPS ``pair granular hooke ... tangential linear_history ... damping
@@ -227,25 +247,17 @@ def test_matches_lammps_rolling_sds(taichi_arch, tmp_path):
     than that (the comparison sees it)."""
     from test_hertz_mindlin import _lammps
 
-    from taichi_chute.engine import Engine
     run = _lammps()
     if run is None:
         pytest.skip("LAMMPS with GRANULAR and mpirun not installed")
     k_roll, gamma_roll, mu_roll = 2e4, 5.0, 0.3
-    x0 = np.array([[3.0, 5.0, 3.0], [3.0 + math.sqrt(1.0201 - 0.45 ** 2), 5.45, 3.0]])
-    v0 = np.array([[1.0, 0.0, 0.0], [-1.0 / 3.0, 0.0, 0.0]])
-    w0 = np.array([[0.0, 0.0, -4.0], [0.0, 0.0, 0.0]])
+    x0, v0, w0 = OBLIQUE_IMPACT
     out = {}
     for rolling in (True, False):
         t = physics.build_tables([1.0, 3.0], [1.0, 1.0], K_N, gamma_n=50.0, mu=0.5)
         t.rolling = ({"model": "sds", "k_roll": k_roll, "gamma_roll": gamma_roll,
                       "mu_roll": mu_roll} if rolling else None)
-        dt = physics.choose_dt(t, steps_per_contact=100)
-        e = Engine(x0, [0, 1], t, 8.0, 8.0, dt, gravity=0.0)
-        e.set_state(velocities=v0, omegas=w0)
-        e.step(3000)
-        out[rolling] = e.get_state()
-        e.destroy()
+        out[rolling], dt = oblique_impact(t)
     ours = out[True]
     assert np.linalg.norm(ours["positions"][1] - ours["positions"][0]) > 1.0  # contact over
     # the rolling resistance matters here

@@ -26,6 +26,7 @@ def law_of(config: Dict[str, Any]) -> Optional[Dict[str, Any]]:
         from taichi_chute.config import config_from_dict, pair_tables
         from taichi_chute.config.validation import pair_values, submodel_coefficients
         from taichi_chute.contact import describe
+        from taichi_chute.contact.pairs import is_uniform
     except ImportError:
         return None
     try:
@@ -36,7 +37,7 @@ def law_of(config: Dict[str, Any]) -> Optional[Dict[str, Any]]:
                 cfg = config_from_dict(config)
                 declared = submodel_coefficients("contact.rolling", cfg.contact.rolling) or {}
                 values = pair_values(cfg, declared or None)
-                if any(not _one_value(a) for a in values.values()):
+                if any(not is_uniform(a) for a in values.values()):
                     # pairs that differ name the run's species: described on them
                     return describe(pair_tables(cfg))
                 # one value for every pair: the plain set of that value
@@ -52,10 +53,6 @@ def law_of(config: Dict[str, Any]) -> Optional[Dict[str, Any]]:
                                                               contact=contact))))
     except Exception:  # noqa: BLE001 - any config this version refuses
         return None
-
-
-def _one_value(a) -> bool:
-    return bool((a == a.flat[0]).all())
 
 
 def _same_law(a: Dict[str, Any], b: Dict[str, Any], rtol: float) -> bool:

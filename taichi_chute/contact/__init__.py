@@ -64,9 +64,8 @@ def law_spec(tables) -> LawSpec:
 def friction_on(tables) -> bool:
     """Whether the tangential sub-model is compiled in: mu > 0 for some pair (a frictionless
     scene keeps no tangential history)."""
-    import numpy as np
-    mu = getattr(tables, "per_pair", {}).get("mu")
-    return bool(tables.mu > 0.0) if mu is None else bool(np.any(np.asarray(mu) > 0.0))
+    from .base import pair_table
+    return bool((pair_table(tables, "mu", tables.mu) > 0.0).any())
 
 
 def law_switches(tables) -> dict:
@@ -88,13 +87,12 @@ def uniform_coefficients(tables, base_radius: float) -> frozenset:
     value for every pair, and not a species-pair quantity (an effective mass or radius is a
     table even where the species are alike: the kernels' operations then do not depend on
     the species' values)."""
-    import numpy as np
+    from .pairs import is_uniform
     out, per_pair = set(), set()
     for p in law_spec(tables).parts:
         per_pair.update(p.species_tables)
         for name, a in p.tables(tables, base_radius).items():
-            a = np.asarray(a, float)
-            if np.all(a == a.flat[0]):
+            if is_uniform(a):
                 out.add(name)
     return frozenset(out - per_pair)
 

@@ -106,7 +106,7 @@ def pair_table(t, name: str, value) -> np.ndarray:
         return uniform(t, value)
     table = np.asarray(table, float)
     S = table.shape[0]
-    return np.concatenate([table, table[:, S:S + 1]], 1)
+    return with_base_and_wall(table[:, :S], table[:, S], table[:, S])
 
 
 def base_masses(t):

@@ -57,7 +57,8 @@ class Tsuji(SubModel):
     @classmethod
     def tables(cls, t, base_radius):
         mb, mw = base_masses(t)
-        return {"m_eff": with_base_and_wall(t.m_eff, mb, mw), "alpha": pair_table(t, "alpha", t.alpha)}
+        return {"m_eff": with_base_and_wall(t.m_eff, mb, mw),
+                "alpha": pair_table(t, "alpha", t.alpha)}
 
     @staticmethod
     def device():
