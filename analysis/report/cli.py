@@ -40,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "the heavy species' centre of mass starts to fall, forward "
                         "differences, v_seg averaged over 100 time units per strip, b = "
                         "0.041, in-sample fits) and show each value beside ours")
+    p.add_argument("--calibrated", metavar="RUNS_DIR", default=None,
+                   help="runs of a second material (chosen to match the study's flow): "
+                        "analysed with the same options and shown beside ours as a "
+                        "'(calibrated material)' column, tallied apart")
     p.add_argument("--in-sample", action="store_true",
                    help="fit the empirical laws on all compositions, including the one "
                         "predicted (default: leave that composition out)")
@@ -71,7 +75,7 @@ def main(argv=None) -> int:
         doc = build_report(args.results_dir, args.out, bin_width=args.bin_width, b=args.b,
                            derivative=args.derivative, min_particles=args.min_particles,
                            dilation=args.dilation, out_of_sample=not args.in_sample,
-                           definitions=args.definitions)
+                           definitions=args.definitions, calibrated=args.calibrated)
     except ReportError as e:
         print(f"analysis.report: {e}", file=sys.stderr)
         return 2

@@ -32,6 +32,7 @@ from .tables import (
 from .figures import Figures, make_figures, make_study_figures
 from .marks import MARK_RULE, apply_marks, coverage, replicate_values, surface_height
 from .header import build_header, header_markdown, run_row, run_scene
+from . import calibrated as calibrated_mod
 from .definitions import DEFINITIONS, attach_definitions, explain_by_definitions
 # Of the spreads, those build_report uses, and those callers have long imported from here.
 from .spreads import (  # noqa: F401
@@ -85,7 +86,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                  b: Any = defaults.B, derivative: str = defaults.DERIVATIVE,
                  min_particles: float = sg.MIN_PARTICLES, dilation: str = defaults.DILATION,
                  out_of_sample: bool = True, error_bounds: Optional[str] = None,
-                 definitions: str = "ours") -> Dict[str, Any]:
+                 definitions: str = "ours", calibrated: Optional[str] = None) -> Dict[str, Any]:
     """Analyse every run under ``results_dir`` and write report.md, tables.json and figures.
 
     Parameters
@@ -117,6 +118,10 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         "study": analyse the runs a second time with the study's definitions
         (analyses.STUDY_DEFINITIONS) and put each compared value beside ours, with its mark
         under the same rule (not counted).
+    calibrated : str, optional
+        A directory of runs of a second material, the one chosen to match the study's flow
+        (``analysis.report.calibrated``): analysed with the same options, each compared value
+        beside ours as a "(calibrated material)" column with its mark, tallied apart.
 
     Returns
     -------
@@ -130,26 +135,11 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     """
     opts = make_options(bin_width, b, derivative, min_particles, dilation, out_of_sample)
     _checks.choice("definitions", definitions, DEFINITIONS)
-    if not os.path.isdir(results_dir):
-        raise ReportError(f"results directory {results_dir!r} does not exist")
-    dirs = find_run_dirs(results_dir)
-    indexes = sweep_indexes(results_dir)
-    index_entries = {}
-    for ix in indexes:
-        for name, e in (ix["doc"].get("runs") or {}).items():
-            if e.get("directory"):
-                index_entries[index_directory(e["directory"], ix["path"])] = {**e, "name": name}
-    runs, unreadable = [], []
-    for d in dirs:
-        try:
-            runs.append(load_run(d, results_dir, index_entries))
-        except Exception as e:  # noqa: BLE001
-            unreadable.append({"run": os.path.relpath(d, results_dir), "error": reason_of(e)})
-    if not runs:
-        why = (f"{len(unreadable)} profiles.nc file(s) could not be read: "
-               + "; ".join(f"{u['run']}: {u['error']}" for u in unreadable)) if unreadable \
-            else "no run directory (one holding profiles.nc) was found"
-        raise ReportError(f"nothing to report under {results_dir!r}: {why}")
+    if calibrated is not None and not os.path.isdir(calibrated):
+        raise ReportError(f"calibrated: results directory {calibrated!r} does not exist")
+    runs, unreadable, indexes = _load_runs(results_dir)
+    # before any analysis: a bad second directory fails now, not after the first one's
+    cal_runs = _load_runs(calibrated)[0] if calibrated is not None else []
     os.makedirs(out_dir, exist_ok=True)
     groups, mono = group_runs(runs)
     sd, cd, quad, pred, rheo, tables = _analyse(groups, mono, opts)
@@ -186,6 +176,11 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
             study_note = f"The study's definitions could not be analysed: {reason_of(e)}."
         for T in tables.values():
             T.notes.append(study_note)
+    cal_doc, cal_note = None, ""
+    if cal_runs:
+        cal_doc, cal_note = _calibrated(tables, groups, cal_runs, calibrated, opts, error_bounds)
+        for T in tables.values():
+            T.notes.append(cal_note)
     cover = coverage(tables, groups, F.drawn)
     header = build_header(runs, depth, error_bounds)
     header["replicates"] = replicate_notes
@@ -247,6 +242,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
                           "notes": tables[k].notes,
                           "figures": tables[k].figures} for k in order},
            "drag_calibration": {**tables["rmsd"].calibration, **drag_doc},
+           "calibrated_material": cal_doc,
            "figure_failures": F.failed}
     doc = _jsonable(doc)
     with open(os.path.join(out_dir, "tables.json"), "w", encoding="utf-8") as fh:
@@ -277,7 +273,8 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
         md.append(f"**{n_unsteady} group(s) did not reach steady state**: their last windows "
                   "stand in for the steady profile and are flagged NOT STEADY below.")
     md += ["", "Analysis choices: " + opts.describe() + "."
-           + (" " + study_note if study_note else ""), ""]
+           + (" " + study_note if study_note else "") + (" " + cal_note if cal_note else ""),
+           ""]
     md += ["Published values: " + PUBLISHED["source"], ""]
     md += _coverage_md(cover)
     md += ["## Runs", ""]
@@ -312,6 +309,54 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     with open(os.path.join(out_dir, "report.md"), "w", encoding="utf-8") as fh:
         fh.write("\n".join(md) + "\n")
     return doc
+
+
+def _load_runs(results_dir: str):
+    """The readable runs under results_dir, those that could not be read, and its sweep
+    indexes; ReportError when there is no readable run."""
+    if not os.path.isdir(results_dir):
+        raise ReportError(f"results directory {results_dir!r} does not exist")
+    dirs = find_run_dirs(results_dir)
+    indexes = sweep_indexes(results_dir)
+    index_entries = {}
+    for ix in indexes:
+        for name, e in (ix["doc"].get("runs") or {}).items():
+            if e.get("directory"):
+                index_entries[index_directory(e["directory"], ix["path"])] = {**e, "name": name}
+    runs, unreadable = [], []
+    for d in dirs:
+        try:
+            runs.append(load_run(d, results_dir, index_entries))
+        except Exception as e:  # noqa: BLE001
+            unreadable.append({"run": os.path.relpath(d, results_dir), "error": reason_of(e)})
+    if not runs:
+        why = (f"{len(unreadable)} profiles.nc file(s) could not be read: "
+               + "; ".join(f"{u['run']}: {u['error']}" for u in unreadable)) if unreadable \
+            else "no run directory (one holding profiles.nc) was found"
+        raise ReportError(f"nothing to report under {results_dir!r}: {why}")
+    return runs, unreadable, indexes
+
+
+def _calibrated(tables, groups, cal_runs, calibrated_dir, opts, error_bounds):
+    """The calibrated material's column (analysis.report.calibrated): its runs grouped and
+    analysed on their own (their own monodisperse runs give their rheology, if any)."""
+    cgroups, cmono = group_runs(cal_runs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        other = _analyse(cgroups, cmono, opts)[-1]
+    targets = calibrated_mod.target_labels(groups)
+    n, tally = calibrated_mod.attach_calibrated(tables, other, targets)
+    cdepth = {id(r): surface_height(r.ds, **run_scene(r)) for r in cal_runs}
+    sets = build_header(cal_runs, cdepth, error_bounds)["contact_sets"]
+    materials = [s["description"] for s in sets]
+    where = os.path.relpath(os.path.abspath(calibrated_dir))
+    if where.startswith(os.pardir):
+        where = os.path.abspath(calibrated_dir)
+    note = calibrated_mod.calibrated_note(n, tally, where, materials, len(cal_runs), bool(cmono))
+    doc = {"results_dir": where, "n_runs": len(cal_runs), "runs": [r.name for r in cal_runs],
+           "groups": [g.label for g in cgroups], "contact_sets": materials,
+           "values": n, "marks": tally, "note": note}
+    return doc, note
 
 
 def _analyse(groups: List[Group], mono: List[Run], opts: Options):
