@@ -11,7 +11,7 @@ headline counts.
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Tuple
 
 from .definitions import attach_definitions
 from .marks import MARK_SPECS, is_counted
