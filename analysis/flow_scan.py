@@ -11,7 +11,7 @@ of the per-window values. Mean over strips and windows as the report's D_avg
 (``analysis.report``), so the numbers compare with its tables.
 
     python -m analysis.flow_scan RUN_OR_ROOT... [--time-range 200 400] [--reference NAME]
-        [--out results/calibration_scan/scan]
+        [--steady LONG_RUN...] [--out results/calibration_scan/scan]
 
 A short run measures the flow of the still-mixed layer: at rho = 3, f_L = 0.5 the default
 material's shear rate over t = 200..400 is 0.41 at 25 degrees and 0.35 once segregated (t =
@@ -19,7 +19,10 @@ material's shear rate over t = 200..400 is 0.41 at 25 degrees and 0.35 once segr
 windows, and a material chosen on it is then checked at steady state.
 
 ``--reference`` names the run (or the name suffix, matched per angle: ``default``) the other
-rows are divided by, angle by angle; ``--out`` writes PATH.json and PATH.md.
+rows are divided by, angle by angle; ``--steady`` takes the reference material's long runs of
+the same case (the study runs and their replicates), whose steady D_avg times each row's early
+ratio to the reference estimates that row's steady D_avg against the study's; ``--out`` writes
+PATH.json and PATH.md.
 """
 from __future__ import annotations
 
@@ -133,10 +136,71 @@ def scan_table(runs: Sequence[str], time_range=(200.0, 400.0), reference: Option
     return rows
 
 
+def steady_reference(runs: Sequence[str], short_lag: float = 1.0) -> Dict[float, Dict[str, Any]]:
+    """The reference material's steady flow per angle, from long runs of the same case (e.g.
+    the study runs and their replicates): each run's summary over its steady windows (the
+    runner's plateau, which ends at status.json's ``steady_state_time``, as the report takes
+    it), averaged over the runs at one angle, with the standard error of that mean from the
+    runs' scatter (a single run: its windows')."""
+    from .report.published import RUNNER_PLATEAU_WINDOWS
+    per: Dict[float, List[Dict[str, Any]]] = {}
+    for run in runs:
+        try:
+            with open(os.path.join(run, "status.json")) as fh:
+                t_steady = json.load(fh).get("steady_state_time")
+        except (OSError, ValueError):
+            t_steady = None
+        if t_steady is None:
+            raise ValueError(f"{run}: no steady_state_time in status.json; --steady takes runs "
+                             "that reached steady state")
+        with xr.open_dataset(os.path.join(run, "profiles.nc")) as ds:
+            theta = _theta(ds)
+            t = np.asarray(ds.time.values, float)
+            spacing = float(np.median(np.diff(t)))
+            start = float(t_steady) - RUNNER_PLATEAU_WINDOWS * spacing
+            summ = flow_summary(ds.load(), (start, float(t[-1])), short_lag=short_lag)
+        per.setdefault(theta, []).append({"run": os.path.relpath(run), **summ})
+    out = {}
+    for theta, rs in per.items():
+        ref: Dict[str, Any] = {"runs": [r["run"] for r in rs]}
+        for k in ("shear_rate", "surface_velocity", "packing_fraction", "D_avg", "D_avg_short"):
+            vals = np.array([r[k] for r in rs if k in r], float)
+            if vals.size == 0:
+                continue
+            ref[k] = float(vals.mean())
+            ref[k + "_se"] = (float(vals.std(ddof=1) / math.sqrt(vals.size)) if vals.size > 1
+                              else float(rs[0].get(k + "_se", float("nan"))))
+        out[theta] = ref
+    return out
+
+
+def add_steady_estimates(rows: Sequence[Dict[str, Any]], steady: Dict[float, Dict[str, Any]]):
+    """Each row's steady D_avg estimated as its early ratio to the reference (``scan_table``'s
+    ``reference``) times the reference's steady D_avg at that angle, and that estimate against
+    the study's. The assumption: a material changes the early and the steady flow in the same
+    proportion; a material chosen on it is then run to steady state, which tests it."""
+    by_name = {r["name"]: r for r in rows}
+    for row in rows:
+        ref_steady = steady.get(row.get("theta"))
+        ref_early = by_name.get(row.get("reference", ""))
+        if ref_steady is None or ref_early is None:
+            continue
+        pub = PUBLISHED_D_AVG.get(row["theta"])
+        for k in ("D_avg", "D_avg_short"):
+            if k not in row or k not in ref_early or k not in ref_steady:
+                continue
+            est = row[k] / ref_early[k] * ref_steady[k]
+            row[k + "_steady_estimate"] = est
+            if pub is not None:
+                row[k + "_steady_estimate_vs_published"] = est / pub
+
+
 def markdown(rows: Sequence[Dict[str, Any]]) -> str:
+    steady = any("D_avg_steady_estimate" in r for r in rows)
     head = ("| run | theta | H | shear rate | surface v_x | phi bulk | D_avg | D_avg lags<=1 | "
-            "D_avg / study | D_avg(<=1) / study | vs reference: shear rate, v_s, D_avg |")
-    lines = [head, "|" + "---|" * 11]
+            "D_avg / study | D_avg(<=1) / study | vs reference: shear rate, v_s, D_avg |"
+            + (" steady estimate / study: D_avg, D_avg(<=1) |" if steady else ""))
+    lines = [head, "|" + "---|" * (12 if steady else 11)]
 
     def pm(row, k, fmt):
         if k not in row:
@@ -154,7 +218,10 @@ def markdown(rows: Sequence[Dict[str, Any]]) -> str:
             f"{pm(r, 'surface_velocity', '.2f')} | {pm(r, 'packing_fraction', '.3f')} | "
             f"{pm(r, 'D_avg', '.4f')} | {pm(r, 'D_avg_short', '.4f')} | "
             f"{r.get('D_avg_vs_published', float('nan')):.3f} | "
-            f"{r.get('D_avg_short_vs_published', float('nan')):.3f} | {ref} |")
+            f"{r.get('D_avg_short_vs_published', float('nan')):.3f} | {ref} |"
+            + (f" {r.get('D_avg_steady_estimate_vs_published', float('nan')):.3f}, "
+               f"{r.get('D_avg_short_steady_estimate_vs_published', float('nan')):.3f} |"
+               if steady else ""))
     return "\n".join(lines)
 
 
@@ -164,20 +231,37 @@ def main(argv=None) -> int:
     ap.add_argument("paths", nargs="+")
     ap.add_argument("--time-range", type=float, nargs=2, default=(200.0, 400.0))
     ap.add_argument("--reference", default=None)
+    ap.add_argument("--steady", nargs="+", default=None, metavar="RUN",
+                    help="long runs of the reference material (the same case, run to steady "
+                         "state): each row's steady D_avg is estimated from its early ratio to "
+                         "the reference (needs --reference)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
+    if a.steady and not a.reference:
+        print("flow_scan: --steady needs --reference (the short run of the same material)",
+              file=sys.stderr)
+        return 2
     runs = find_runs(a.paths)
     if not runs:
         print("flow_scan: no run directory (with profiles.nc) under " + ", ".join(a.paths),
               file=sys.stderr)
         return 2
     rows = scan_table(runs, tuple(a.time_range), a.reference)
+    steady = None
+    if a.steady:
+        try:
+            steady = steady_reference(find_runs(a.steady))
+        except ValueError as exc:
+            print(f"flow_scan: --steady: {exc}", file=sys.stderr)
+            return 2
+        add_steady_estimates(rows, steady)
     text = markdown(rows)
     print(text)
     if a.out:
         os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
         for ext, body in ((".json", json.dumps({"time_range": list(a.time_range),
                                                 "published_D_avg": PUBLISHED_D_AVG,
+                                                "steady_reference": steady,
                                                 "rows": rows}, indent=1, default=float)),
                           (".md", text + "\n")):
             tmp = a.out + ext + ".tmp"

@@ -49,3 +49,34 @@ def test_too_short_a_record_is_refused_naming_the_range(tmp_path):
     ds, _ = _run(tmp_path, "a", 6.0)
     with pytest.raises(ValueError, match="time_range"):
         flow_scan.flow_summary(ds, (5000.0, 6000.0))
+
+
+def test_a_steady_estimate_scales_the_references_steady_d_avg(tmp_path):
+    scan = tmp_path / "scan"
+    scan.mkdir()
+    _run(scan, "default_theta25", 6.0)
+    _run(scan, "fast_theta25", 9.0)
+    long_root = tmp_path / "long"
+    long_root.mkdir()
+    for name, vs in (("seed1", 5.0), ("seed2", 5.5)):
+        _, d = _run(long_root, name, vs)
+        (d / "status.json").write_text(json.dumps({"steady_state_time": 580.0}))
+    steady = flow_scan.steady_reference(flow_scan.find_runs([str(long_root)]))
+    # the runner's plateau (5 windows) ending at the steady time, the two seeds averaged
+    per = [flow_scan.flow_summary(ds, (480.0, 590.0)) for ds in
+           (segregating_run(surface_velocity=v, theta=25.0, t_end=600.0) for v in (5.0, 5.5))]
+    assert steady[25.0]["D_avg"] == pytest.approx((per[0]["D_avg"] + per[1]["D_avg"]) / 2)
+    rows = flow_scan.scan_table(flow_scan.find_runs([str(scan)]), (200.0, 400.0), "default")
+    flow_scan.add_steady_estimates(rows, steady)
+    fast = next(r for r in rows if r["name"] == "fast_theta25")
+    default = next(r for r in rows if r["name"] == "default_theta25")
+    # D = b shear rate and shear rate ~ v_s: the fast material's estimate is 1.5x the steady one
+    assert default["D_avg_steady_estimate"] == pytest.approx(steady[25.0]["D_avg"])
+    assert fast["D_avg_steady_estimate"] == pytest.approx(1.5 * steady[25.0]["D_avg"], rel=0.02)
+    assert fast["D_avg_steady_estimate_vs_published"] == pytest.approx(
+        fast["D_avg_steady_estimate"] / 0.0113)
+    # a long run without a steady verdict is refused, and --steady needs --reference
+    (long_root / "seed2" / "status.json").write_text("{}")
+    with pytest.raises(ValueError, match="steady_state_time"):
+        flow_scan.steady_reference([str(long_root / "seed2")])
+    assert flow_scan.main([str(scan), "--steady", str(long_root / "seed1")]) == 2
