@@ -134,6 +134,10 @@ def run_seed(seed: int, root: str, cores: int, overrides=(), dump: bool = False)
     if overrides:  # e.g. a short smoke test: time.duration=2
         from taichi_chute.config import apply_overrides, config_from_dict, config_to_dict
         cfg = config_from_dict(apply_overrides(config_to_dict(cfg), overrides))
+    if cfg.contact.materials or cfg.contact.pairs:
+        # the script below writes one pair_coeff for every type pair
+        raise ValueError("contact.materials / contact.pairs: this LAMMPS peer run writes one "
+                         "pair_coeff for every type pair; remove them from the overrides")
     t, dt = pair_tables(cfg), default_dt(cfg)
     if not np.allclose(t.gamma_n, t.gamma_n.flat[0]) or not np.allclose(t.gamma_n_base,
                                                                           t.gamma_n.flat[0]):
