@@ -63,6 +63,6 @@ def test_lammps_dumps_ingest_to_the_dataset(tmp_path, capsys):
 
 def test_per_pair_materials_are_refused_before_lammps_starts(tmp_path):
     # the script writes one pair_coeff for every type pair: a base material would be dropped
-    with pytest.raises(ValueError, match="contact.materials"):
-        run_seed(7, str(tmp_path), 1, (*TINY, "contact.materials.base.friction=1.0"))
+    with pytest.raises(ValueError, match="one pair_coeff for every type pair"):
+        run_seed(7, str(tmp_path), 1, (*TINY, "contact.materials={base={friction=1.0}}"))
     assert not any(tmp_path.iterdir())
