@@ -80,6 +80,7 @@ def test_the_target_is_shown_not_tallied_and_the_headline_is_the_defaults(report
                 if (m and m["mark"] in n and report.marks.is_counted(key, r, col)
                         and not calibrated.is_target(key, r, col, [target[0]["group"]])):
                     n[m["mark"]] += 1
+                    assert m["text"].endswith("[calibrated tally]")
     assert cal["marks"]["total"] == n and sum(n.values()) > 0
     # the headline counts are the default material's alone
     assert doc["independent_marks"] == plain["independent_marks"]

@@ -63,6 +63,8 @@ def attach_calibrated(tables: Dict[str, Table], other: Dict[str, Table],
                     continue
                 if not is_counted(key, row, col):
                     continue
+                # out of the headline counts, but in the material's own tally
+                m["text"] = m["text"].replace("[not counted]", "[calibrated tally]")
                 c = per.setdefault(key, {"reproduced": 0, "differs": 0})
                 c["reproduced" if m["mark"] == "reproduced" else "differs"] += 1
     total = {k: sum(c[k] for c in per.values()) for k in ("reproduced", "differs")}
