@@ -27,8 +27,7 @@ def target_labels(groups) -> List[str]:
     """Labels of the groups whose D_avg the material was chosen to match."""
     t = CALIBRATION_TARGET
     return [g.label for g in groups
-            if g.binary and g.ratio_value is not None
-            and abs(g.ratio_value - t["ratio"]) < 1e-6
+            if g.binary and abs(g.ratio_value - t["ratio"]) < 1e-6
             and abs(g.f_light - t["f_light"]) < 1e-6
             and any(abs(g.theta - th) < 1e-6 for th in t["thetas"])]
 
@@ -57,7 +56,7 @@ def attach_calibrated(tables: Dict[str, Table], other: Dict[str, Table],
                 if not m or m.get("mark") not in ("reproduced", "differs"):
                     continue
                 if is_target(key, row, col, targets):
-                    m["text"] = (m.get("text") or m["mark"]) + " (the calibration's target)"
+                    m["text"] += " (the calibration's target)"
                     target_marks.append({"group": row.get("group"), "column": col,
                                          "mark": m["mark"]})
                     continue

@@ -135,11 +135,9 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     """
     opts = make_options(bin_width, b, derivative, min_particles, dilation, out_of_sample)
     _checks.choice("definitions", definitions, DEFINITIONS)
-    if calibrated is not None and not os.path.isdir(calibrated):
-        raise ReportError(f"calibrated: results directory {calibrated!r} does not exist")
-    runs, unreadable, indexes = _load_runs(results_dir)
-    # before any analysis: a bad second directory fails now, not after the first one's
+    # a bad second directory fails first, before anything is read or analysed
     cal_runs = _load_runs(calibrated)[0] if calibrated is not None else []
+    runs, unreadable, indexes = _load_runs(results_dir)
     os.makedirs(out_dir, exist_ok=True)
     groups, mono = group_runs(runs)
     sd, cd, quad, pred, rheo, tables = _analyse(groups, mono, opts)
@@ -207,11 +205,7 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
     order = ["timescale", "segregation_length", "c_d", "quadratic", "diffusivity", "rheology",
              "rmsd"]
-    # Relative to the working directory when inside it, so a committed report names no machine.
-    where = os.path.abspath(results_dir)
-    rel = os.path.relpath(where)
-    if not rel.startswith(os.pardir):
-        where = rel
+    where = _display_path(results_dir)
     doc = {"generated": now, "results_dir": where, "header": header,
            "mark_rule": MARK_RULE, "coverage": cover,
            "independent_marks": {
@@ -311,6 +305,14 @@ def build_report(results_dir: str, out_dir: str, bin_width: float = 0.02,
     return doc
 
 
+def _display_path(path: str) -> str:
+    """Relative to the working directory when inside it, so a committed report names no
+    machine; absolute otherwise."""
+    where = os.path.abspath(path)
+    rel = os.path.relpath(where)
+    return where if rel.startswith(os.pardir) else rel
+
+
 def _load_runs(results_dir: str):
     """The readable runs under results_dir, those that could not be read, and its sweep
     indexes; ReportError when there is no readable run."""
@@ -349,9 +351,7 @@ def _calibrated(tables, groups, cal_runs, calibrated_dir, opts, error_bounds):
     cdepth = {id(r): surface_height(r.ds, **run_scene(r)) for r in cal_runs}
     sets = build_header(cal_runs, cdepth, error_bounds)["contact_sets"]
     materials = [s["description"] for s in sets]
-    where = os.path.relpath(os.path.abspath(calibrated_dir))
-    if where.startswith(os.pardir):
-        where = os.path.abspath(calibrated_dir)
+    where = _display_path(calibrated_dir)
     note = calibrated_mod.calibrated_note(n, tally, where, materials, len(cal_runs), bool(cmono))
     doc = {"results_dir": where, "n_runs": len(cal_runs), "runs": [r.name for r in cal_runs],
            "groups": [g.label for g in cgroups], "contact_sets": materials,
