@@ -60,10 +60,15 @@ def run(case: str, strategy: str, steps: int, threads: int) -> dict:
     e.set_theta(25.0)
     e.step(steps)
     st = e.get_state(history=True)
+    # the rows' live slots only: the list's capacity (row length) changes no arithmetic
+    live = np.arange(st["nbr_nbr"].shape[1])[None, :] < st["nbr_count"][:, None]
     h = hashlib.sha256()
     for k in sorted(st):
+        a = st[k]
+        if k.startswith("nbr_") and np.ndim(a) >= 2 and a.shape[:2] == live.shape:
+            a = a[live]
         h.update(k.encode())
-        h.update(np.ascontiguousarray(st[k]).tobytes())
+        h.update(np.ascontiguousarray(a).tobytes())
     return {"sha256": h.hexdigest(), "rebuilds": e.rebuilds, "sorts": e.sorts,
             "v_rms": float(np.sqrt((st["velocities"] ** 2).sum(1).mean()))}
 

@@ -16,9 +16,13 @@ REDUCTION_BLOCK_SIZE = 64
 def default_neighbor_capacity(d_min: float, d_max: float, skin: float) -> int:
     """Neighbour-list row length for diameters d_min..d_max and the skin."""
     # neighbours within d + skin at random close packing (phi ~0.64), plus headroom for
-    # transient compression; rows that overflow grow the list anyway
+    # transient compression; rows that overflow grow the list anyway. The row length is the
+    # stride of the hot loops' walk through the rows (they read a few leading slots of each),
+    # so headroom costs speed once the rows outgrow the cache: sized at phi 0.74 (17 slots at
+    # skin 0.15 where the study's flow holds at most 12 partners) the 100 000-particle flow
+    # stepped ~20 % slower than at 15 (docs/performance.md)
     rc = (d_max + skin) / d_min
-    return int(math.ceil(0.74 / (math.pi / 6.0) * (4.0 / 3.0) * math.pi * rc ** 3 * 1.4)) + 4
+    return int(math.ceil(0.64 / (math.pi / 6.0) * (4.0 / 3.0) * math.pi * rc ** 3 * 1.4)) + 4
 
 
 def default_teams(threads: int, n: int, rows_per_team: int = ROWS_PER_TEAM) -> int:
