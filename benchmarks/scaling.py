@@ -39,7 +39,9 @@ a batch), then restores the tiled state (which rebuilds the list); that costs a 
 any N, where ``throughput.py`` steps until two rebuilds happen by themselves.
 
 ``--before-round`` / ``--after-round`` run shell commands around each round (e.g. to pause
-background work on a shared machine); ``--engine-root`` adds an older checkout's engine as a
+background work on a shared machine: ``--before-round "pkill -STOP -f 'taichi_chute[.]run'"``
+and ``-CONT`` after; the bracket keeps the pattern from matching this benchmark's own command
+line, and the shell running it, which hold the pattern's text); ``--engine-root`` adds an older checkout's engine as a
 "baseline" f64 two-thread row in the same rounds.
 
     python benchmarks/scaling.py [--sizes 10k 100k 1M] [--steps 2000 600 100] [--rounds 3]
