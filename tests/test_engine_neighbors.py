@@ -148,3 +148,36 @@ def test_spring_history_survives_rebuilds(taichi_arch):
     # static friction held it: moved far less than a sliding sphere would
     assert np.abs(runs[0][-1] - runs[0][0]).max() < 0.05
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.slow
+def test_row_length_changes_no_bit_of_the_trajectory(taichi_arch, tables):
+    """The row length is a layout choice (the hot loops' stride): the default rows, rows of
+    40 slots, and rows too short for the scene (which grow at the first build and again as
+    the gas is compressed by gravity) step the same trajectory bit for bit, spring history
+    included."""
+    rng = np.random.default_rng(5)
+    g = np.stack(np.meshgrid(np.arange(6) * 1.16 + 0.4, np.arange(5) * 1.16 + 0.6,
+                             np.arange(6) * 1.16 + 0.4, indexing="ij"), -1).reshape(-1, 3)
+    n = len(g)
+    base = random_scene(rng, 0, 60)[1]
+    species = rng.integers(0, 2, n)
+    v0 = rng.normal(0, 2.0, (n, 3))
+    states, grows = [], []
+    for capacity in (0, 40, 3):
+        e = make_engine(g, species, base, tables, capacity=capacity, gravity=1.0)
+        e.set_state(velocities=v0)
+        e.step(400)
+        assert e.rebuilds >= 3
+        s = e.get_state(history=True)
+        live = np.arange(s["nbr_nbr"].shape[1])[None, :] < s["nbr_count"][:, None]
+        states.append({k: (a[live] if k in ("nbr_nbr", "nbr_xi") else a) for k, a in s.items()
+                       if k in ("positions", "velocities", "omegas", "forces", "nbr_count",
+                                "nbr_nbr", "nbr_xi")})
+        grows.append(e.list_grows)
+        e.destroy()
+    assert grows[1] == 0 and grows[2] >= 1
+    assert np.abs(states[0]["nbr_xi"]).max() > 0  # springs were carried, not all zero
+    for other in states[1:]:
+        for k, a in states[0].items():
+            assert np.array_equal(a, other[k]), k
