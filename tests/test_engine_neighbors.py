@@ -4,6 +4,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from taichi_chute import physics
+from trajectory_digest import live_slots
 
 BOX = 7.0
 SKIN = 0.3
@@ -169,11 +170,9 @@ def test_row_length_changes_no_bit_of_the_trajectory(taichi_arch, tables):
         e.set_state(velocities=v0)
         e.step(400)
         assert e.rebuilds >= 3
-        s = e.get_state(history=True)
-        live = np.arange(s["nbr_nbr"].shape[1])[None, :] < s["nbr_count"][:, None]
-        states.append({k: (a[live] if k in ("nbr_nbr", "nbr_xi") else a) for k, a in s.items()
-                       if k in ("positions", "velocities", "omegas", "forces", "nbr_count",
-                                "nbr_nbr", "nbr_xi")})
+        s = live_slots(e.get_state(history=True))
+        states.append({k: s[k] for k in ("positions", "velocities", "omegas", "forces",
+                                         "nbr_count", "nbr_nbr", "nbr_xi")})
         grows.append(e.list_grows)
         e.destroy()
     assert grows[1] == 0 and grows[2] >= 1

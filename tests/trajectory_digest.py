@@ -38,6 +38,14 @@ def _config(case):
     return cfg
 
 
+def live_slots(state: dict) -> dict:
+    """``get_state(history=True)`` with each per-slot row array cut to the rows' live slots:
+    the list's capacity (row length) is layout, and changes no arithmetic."""
+    live = np.arange(state["nbr_nbr"].shape[1])[None, :] < state["nbr_count"][:, None]
+    return {k: (a[live] if k.startswith("nbr_") and np.ndim(a) >= 2
+                and a.shape[:2] == live.shape else a) for k, a in state.items()}
+
+
 def run(case: str, strategy: str, steps: int, threads: int) -> dict:
     from taichi_chute import Simulation
     from taichi_chute.engine import Engine
@@ -59,16 +67,11 @@ def run(case: str, strategy: str, steps: int, threads: int) -> dict:
     e.step(steps)
     e.set_theta(25.0)
     e.step(steps)
-    st = e.get_state(history=True)
-    # the rows' live slots only: the list's capacity (row length) changes no arithmetic
-    live = np.arange(st["nbr_nbr"].shape[1])[None, :] < st["nbr_count"][:, None]
+    st = live_slots(e.get_state(history=True))
     h = hashlib.sha256()
     for k in sorted(st):
-        a = st[k]
-        if k.startswith("nbr_") and np.ndim(a) >= 2 and a.shape[:2] == live.shape:
-            a = a[live]
         h.update(k.encode())
-        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(np.ascontiguousarray(st[k]).tobytes())
     return {"sha256": h.hexdigest(), "rebuilds": e.rebuilds, "sorts": e.sorts,
             "v_rms": float(np.sqrt((st["velocities"] ** 2).sum(1).mean()))}
 
