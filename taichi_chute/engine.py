@@ -321,7 +321,7 @@ class Engine(TeamSteps, ScatterSteps, ListForces, RowSums, Integrator, Resort, S
             return
         if self.scatter:
             record = bool(record and nl.contact_force is not None)
-            self._scatter_forces(nl.nbr, nl.half, xi,
+            self._scatter_forces(*self._packed_rows(),
                                  nl.contact_force if record else placeholder, record,
                                  bool(record and self.wall_force is not None), kick)
             return
@@ -335,6 +335,11 @@ class Engine(TeamSteps, ScatterSteps, ListForces, RowSums, Integrator, Resort, S
         record = bool(record and nl.contact_force is not None)
         self._forces(nl.nbr, nl.half, nl.count, xi,
                      nl.contact_force if record else placeholder, kick, record)
+
+    def _packed_rows(self) -> tuple:
+        """The scatter passes' rows: the packed higher partners, their starts and springs."""
+        nl = self.nl
+        return nl.up_nbr, nl.up_start, nl.up_xi if self.history else nl.up_nbr
 
     def enable_contact_force_record(self):
         """Keep each contact's force from now on (for the stress). The list is moved to one
@@ -420,7 +425,7 @@ class Engine(TeamSteps, ScatterSteps, ListForces, RowSums, Integrator, Resort, S
                 nl = self.nl
                 record = bool(self.record_contact_forces and done + m == n
                               and nl.contact_force is not None)
-                self._scatter_steps(m, nl.nbr, nl.half, nl.xi if self.history else nl.nbr,
+                self._scatter_steps(m, *self._packed_rows(),
                                     nl.contact_force if record else nl.nbr, record,
                                     bool(record and self.wall_force is not None))
             else:

@@ -19,6 +19,12 @@
 * Layout: rows are contiguous on the CPU (one thread walks one row); on GPUs slot k of
   consecutive particles is contiguous instead, so a warp's loads of ``nbr[i, k]`` coalesce.
 * Capacity is checked: a row that would overflow is detected, the list grows and is rebuilt.
+* Packed rows (``scatter``): the force pass walks only each row's higher partners and their
+  springs, so after every build those are copied end to end into ``up_nbr`` / ``up_xi`` (row i
+  at ``up_start[i]``), which the passes read and update in place; the rows' own ``xi`` gets
+  the springs back (``unpack``) before anything else reads it (the next build, an export, a
+  re-sort). In the rows the walk's stride was the row length (15 slots, 360 bytes of spring
+  at f64, to read ~4 of them); packed, it is the ~100 bytes it reads.
 """
 
 import math
@@ -122,7 +128,18 @@ class NeighborList:
                 self._place_slots(fb, self.pair_torque)
         self.max_count = field(ti.i32)
         fb.place(self.max_count)
+        self.packed = self.scatter
+        self.up_start = None
+        if self.packed:
+            self.up_start = field(ti.i32)
+            fb.dense(ti.i, n1 + 1).place(self.up_start)
         self._tree = fb.finalize()
+        self.up_nbr = self.up_xi = self._packed_tree = None
+        self.packed_capacity = 0
+        if self.packed:
+            # half a row per particle: the study's flow holds ~4.2 higher partners a row
+            # (99th percentile 8); a denser state grows it at the pack
+            self._allocate_packed(max(self.n, 1) * ((self.capacity + 1) // 2))
 
     def _place_slots(self, fb, fld):
         n1 = max(self.n, 1)
@@ -133,6 +150,65 @@ class NeighborList:
 
     def destroy(self):
         self._tree.destroy()
+        if self._packed_tree is not None:
+            self._packed_tree.destroy()
+
+    # --------------------------------------------------------- packed rows
+    def _allocate_packed(self, size: int):
+        if self._packed_tree is not None:
+            self._packed_tree.destroy()
+        fb = FieldTree()
+        self.packed_capacity = int(size)
+        self.up_nbr = field(ti.i32)
+        fb.dense(ti.i, self.packed_capacity).place(self.up_nbr)
+        if self.history:
+            self.up_xi = vector_field(self.history, real())
+            fb.dense(ti.i, self.packed_capacity).place(self.up_xi)
+        self._packed_tree = fb.finalize()
+
+    @ti.kernel
+    def _pack_offsets(self) -> ti.i32:
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            s = 0
+            for i in range(self.n):
+                self.up_start[i] = s
+                s += self.half[i]
+            self.up_start[self.n] = s
+        return self.up_start[self.n]
+
+    @ti.kernel
+    def _pack(self, up_nbr: ti.template(), up_xi: ti.template()):
+        ti.loop_config(serialize=self.serial_build)
+        for i in range(self.n):
+            s = self.up_start[i]
+            for k in range(self.half[i]):
+                up_nbr[s + k] = self.nbr[i, k]
+                if ti.static(self.history):
+                    up_xi[s + k] = self.xi[i, k]
+
+    @ti.kernel
+    def _unpack(self, up_xi: ti.template()):
+        ti.loop_config(serialize=self.serial_build)
+        for i in range(self.n):
+            s = self.up_start[i]
+            for k in range(self.half[i]):
+                self.xi[i, k] = up_xi[s + k]
+
+    def pack(self):
+        """The rows' higher partners and springs into the packed rows (after a build or a
+        load); they grow if the rows hold more."""
+        if not self.packed:
+            return
+        total = int(self._pack_offsets())
+        if total > self.packed_capacity:
+            self._allocate_packed(int(math.ceil(total * 1.25)))
+        self._pack(self.up_nbr, self.up_xi if self.history else self.up_nbr)
+
+    def unpack(self):
+        """The packed springs, which the force passes updated, back into the rows."""
+        if self.packed and self.history:
+            self._unpack(self.up_xi)
 
     # ----------------------------------------------------------------- grid
     @ti.func
@@ -369,6 +445,7 @@ class NeighborList:
         """Newton mode updates only the lower index's copy of each spring; write the other
         row's copy (its negative) before the rows are exported, so that saved states are the
         full list's."""
+        self.unpack()
         if self.scatter:
             self._mirror()  # not kept up to date between exports: the force pass never reads it
         self._sync_lower_history()
@@ -381,16 +458,25 @@ class NeighborList:
     def build(self, x, xb, species, radius, save_old=True) -> bool:
         """Rebuild the list; return False (list unusable) if some row overflowed."""
         if save_old:
+            self.unpack()
             self._save_old()
         self.bin(x, xb)
         self._build(x, xb, species, radius)
         ok = self.max_count[None] <= self.capacity
         if ok and self.newton and not self.scatter:
             self._mirror()
+        if ok:
+            self.pack()
         return ok
+
+    def load_renumbered(self, perm, new_of_old):
+        """The current rows, renumbered, as the previous list (``_load_renumbered``)."""
+        self.unpack()
+        self._load_renumbered(perm, new_of_old)
 
     # ------------------------------------------------------- host transfers
     def export(self) -> dict:
+        self.unpack()
         out = {"nbr": self.nbr.to_numpy(), "count": self.count.to_numpy(),
                "half": self.half.to_numpy(), "touching": self.touching.to_numpy(),
                "both_copies": np.array(True)}
@@ -462,3 +548,5 @@ class NeighborList:
             (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
         if self.newton and not self.scatter and not into_old:
             self._mirror()
+        if not into_old:
+            self.pack()

@@ -84,8 +84,11 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
     slots = n * C * (2 * _I32 + (2 * 3 * R if friction else 0) + (3 * R if stress else 0))
     cpu = cfg.engine.arch in ("cpu", "auto")
     if cpu:
-        # each pair once (the CPU's way): the mirror slot of every pair, for exports
+        # each pair once (the CPU's way): the mirror slot of every pair, for exports; and the
+        # packed rows the force pass walks, half a row per particle (higher partners and their
+        # springs) plus one start per row
         slots += n * C * _I32
+        slots += n * ((C + 1) // 2) * (_I32 + (3 * R if friction else 0)) + (n + 1) * _I32
     rows = n * 5 * _I32 + (n + nb) * 2 * _I32
     # thread teams' private force and torque sums for every particle
     threads = int(cfg.engine.threads or os.cpu_count() or 1)

@@ -73,7 +73,7 @@ class Resort:
         nl = self.nl
         if self.newton and self.history:
             nl.sync_lower_history()  # both copies of each spring: which index is lower changes
-        nl._load_renumbered(self._perm, self._new_of_old)
+        nl.load_renumbered(self._perm, self._new_of_old)
         self._permute_particles()
         self.order = self.order[perm]
         self.sorts += 1

@@ -11,12 +11,17 @@ class RowSums:
 
     @ti.func
     def _contact(self, i, k, si, Ri, xi_pos, vi, wi, nbr: ti.template(), xi: ti.template(),
-                 lower: ti.template(), partner: ti.template()):
+                 lower: ti.template(), partner: ti.template(), packed: ti.template() = False):
         """Force and torque on i from its listed partner in slot k (zero if not touching),
         its dissipation rate and elastic energy. ``lower``: the partner has the lower index;
         the pair is then evaluated with the operands in the lower index's order, which makes
-        the result the exact negative of the partner's own evaluation."""
-        j = nbr[i, k]
+        the result the exact negative of the partner's own evaluation. ``packed``: nbr and xi
+        are the packed rows (``NeighborList.up_nbr``, ``up_xi``) and k a place in them."""
+        j = 0
+        if ti.static(packed):
+            j = nbr[k]
+        else:
+            j = nbr[i, k]
         # only the position (and radius) of a listed partner is needed to tell whether it
         # touches; most listed pairs do not (skin), so its velocity, spin and the pair tables
         # are loaded only for actual contacts
@@ -48,17 +53,27 @@ class RowSums:
                 pj = sj
             h = self.law.no_history()
             if ti.static(self.history):
-                h = xi[i, k]
+                if ti.static(packed):
+                    h = xi[k]
+                else:
+                    h = xi[i, k]
             h_new = self.law.no_history()
             fc, tc, tcj, h_new, dr, el = self.law.pair(
                 d, ti.sqrt(r2), rsum, Ri, Rj, vi - vj, wi, wj, si, pj, h, self.dt[None],
                 self.track_energy, lower, partner, False)
             if ti.static(self.history):
-                xi[i, k] = h_new
+                self._keep_history(xi, i, k, h_new, packed)
         else:
             if ti.static(self.history):
-                xi[i, k] = self.law.no_history()
+                self._keep_history(xi, i, k, self.law.no_history(), packed)
         return fc, tc, tcj, dr, el
+
+    @ti.func
+    def _keep_history(self, xi: ti.template(), i, k, h, packed: ti.template()):
+        if ti.static(packed):
+            xi[k] = h
+        else:
+            xi[i, k] = h
 
     @ti.func
     def _wall(self, i, si, Ri, xi_pos, vi, wi, dt, record: ti.template()):
@@ -103,34 +118,43 @@ class RowSums:
                    record_wall: ti.template(), c=0, hi=0):
         """Gravity, the pairs with higher partners (each pair's energy is booked once, by its
         lower index) and the wall: the part of i's force every force pass computes alike.
-        ``record_pairs`` keeps each pair's force in cf. The partner's share (``share``):
-        0 none (it evaluates the pair itself), 1 its torque into pt (it gathers later),
-        2 added straight into its force and torque sums (serial loops only), 3 the same for a
-        partner of team c's own (rows below ``hi``), else into team c's private sums for it."""
+        ``record_pairs`` keeps each pair's force in cf (slot k of the row's leading half).
+        The partner's share (``share``): 0 none (it evaluates the pair itself), 1 its torque
+        into pt (it gathers later), 2 added straight into its force and torque sums (serial
+        loops only), 3 the same for a partner of team c's own (rows below ``hi``), else into
+        team c's private sums for it. Shares 2 and 3 walk the packed rows: nbr and xi are
+        ``up_nbr`` and ``up_xi``, and half is ``up_start`` (row i's higher partners are
+        places half[i] .. half[i + 1] - 1)."""
+        packed = ti.static(share >= 2)
         force = self.mass[si] * g
         torque = ti.Vector([0.0, 0.0, 0.0])
         diss = 0.0
         elastic = 0.0
-        for k in range(half[i]):
+        k0 = 0
+        k1 = half[i]
+        if ti.static(packed):
+            k0 = half[i]
+            k1 = half[i + 1]
+        for k in range(k0, k1):
             fc, tc, tcj, dr, el = self._contact(i, k, si, Ri, xi_pos, vi, wi, nbr, xi, False,
-                                                share > 0)
+                                                share > 0, packed)
             force += fc
             torque += tc
             if ti.static(self.track_energy):
                 diss += dr
                 elastic += el
             if ti.static(record_pairs):
-                cf[i, k] = fc
+                cf[i, k - k0] = fc
             if ti.static(share == 1):
                 pt[i, k] = tcj
             if ti.static(share == 2):
-                j = nbr[i, k]
+                j = nbr[k]
                 # base particles are not integrated; most listed pairs do not touch
                 if j < self.n and fc.norm_sqr() + tcj.norm_sqr() > 0.0:
                     self.f[j] = self.f[j] - fc
                     self.tq[j] = self.tq[j] + tcj
             if ti.static(share == 3):
-                j = nbr[i, k]
+                j = nbr[k]
                 if j < self.n and fc.norm_sqr() + tcj.norm_sqr() > 0.0:
                     if j < hi:
                         self.f[j] = self.f[j] - fc

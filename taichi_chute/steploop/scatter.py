@@ -1,6 +1,7 @@
 """Each pair once on one CPU thread (``scatter``): the lower row adds the pair's share straight
 into the partner's sums (no pair buffer, no gather pass: LAMMPS's newton on), and a whole
-batch of steps is one kernel launch."""
+batch of steps is one kernel launch. The passes walk the packed rows (``nbr``, ``half``,
+``xi`` here are ``NeighborList.up_nbr``, ``up_start``, ``up_xi``; see ``RowSums._own_share``)."""
 
 from .._ti import ti
 

@@ -1,7 +1,7 @@
 """Thread teams: with T > 1 CPU threads, one launch runs a batch of steps on T threads that
 meet at spinning barriers inside the kernel (the one-thread scatter of ``scatter.py``, split by
-rows). The team count is chosen and the teams' fields are placed here too, for
-``Engine.__init__``."""
+rows, over the same packed rows). The team count is chosen and the teams' fields are placed
+here too, for ``Engine.__init__``."""
 
 import warnings
 
@@ -306,7 +306,7 @@ class TeamSteps:
         record = bool(record and nl.contact_force is not None)
         for attempt in range(self.team_retries + 1):
             self.barrier[self.SYNC] = 0
-            self._team_steps(m, nl.nbr, nl.half, nl.xi if self.history else nl.nbr,
+            self._team_steps(m, *self._packed_rows(),
                              nl.contact_force if record else nl.nbr, record,
                              bool(record and self.wall_force is not None), drift_first)
             where = int(self.team_abort[self.SYNC])
