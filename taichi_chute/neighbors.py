@@ -136,6 +136,9 @@ class NeighborList:
         self._tree = fb.finalize()
         self.up_nbr = self.up_xi = self._packed_tree = None
         self.packed_capacity = 0
+        # whether the packed rows are the current rows' (a build that overflowed left rows
+        # the packed ones do not match, and the list is then rebuilt from its previous rows)
+        self._packed_valid = False
         if self.packed:
             # half a row per particle: the study's flow holds ~4.2 higher partners a row
             # (99th percentile 8); a denser state grows it at the pack
@@ -204,10 +207,11 @@ class NeighborList:
         if total > self.packed_capacity:
             self._allocate_packed(int(math.ceil(total * 1.25)))
         self._pack(self.up_nbr, self.up_xi if self.history else self.up_nbr)
+        self._packed_valid = True
 
     def unpack(self):
         """The packed springs, which the force passes updated, back into the rows."""
-        if self.packed and self.history:
+        if self.packed and self.history and self._packed_valid:
             self._unpack(self.up_xi)
 
     # ----------------------------------------------------------------- grid
@@ -461,6 +465,7 @@ class NeighborList:
             self.unpack()
             self._save_old()
         self.bin(x, xb)
+        self._packed_valid = False
         self._build(x, xb, species, radius)
         ok = self.max_count[None] <= self.capacity
         if ok and self.newton and not self.scatter:

@@ -180,3 +180,37 @@ def test_row_length_changes_no_bit_of_the_trajectory(taichi_arch, tables):
     for other in states[1:]:
         for k, a in states[0].items():
             assert np.array_equal(a, other[k]), k
+
+
+@pytest.mark.slow
+def test_packed_rows_repack_and_grow_without_changing_a_bit(taichi_arch, tables):
+    """The scatter passes walk packed rows (each row's higher partners and springs end to end)
+    and update the springs there: packing them again mid-run, into storage too small so that
+    it grows, continues the same trajectory bit for bit, and the rows the state exports carry
+    the springs the packed rows hold."""
+    rng = np.random.default_rng(7)
+    pos, base = random_scene(rng, 150, 60)
+    species = rng.integers(0, 2, len(pos))
+    v0 = rng.normal(0, 1.0, (len(pos), 3))
+    states = []
+    for repack in (False, True):
+        e = make_engine(pos, species, base, tables, gravity=1.0)
+        if not e.nl.packed:
+            e.destroy()
+            pytest.skip("packed rows are the scatter passes' (CPU backend)")
+        e.set_state(velocities=v0)
+        e.step(150)
+        if repack:
+            e.nl.unpack()
+            e.nl._allocate_packed(1)
+            e.nl.pack()
+            half = e.nl.half.to_numpy()[: e.n]
+            assert e.nl.packed_capacity >= half.sum() > 1
+        e.step(250)
+        s = live_slots(e.get_state(history=True))
+        states.append({k: s[k] for k in ("positions", "velocities", "omegas", "forces",
+                                         "nbr_count", "nbr_nbr", "nbr_xi")})
+        e.destroy()
+    assert np.abs(states[0]["nbr_xi"]).max() > 0  # springs were carried, not all zero
+    for k, a in states[0].items():
+        assert np.array_equal(a, states[1][k]), k
