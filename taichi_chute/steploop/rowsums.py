@@ -17,11 +17,7 @@ class RowSums:
         the pair is then evaluated with the operands in the lower index's order, which makes
         the result the exact negative of the partner's own evaluation. ``packed``: nbr and xi
         are the packed rows (``NeighborList.up_nbr``, ``up_xi``) and k a place in them."""
-        j = 0
-        if ti.static(packed):
-            j = nbr[k]
-        else:
-            j = nbr[i, k]
+        j = self._at(nbr, i, k, packed)
         # only the position (and radius) of a listed partner is needed to tell whether it
         # touches; most listed pairs do not (skin), so its velocity, spin and the pair tables
         # are loaded only for actual contacts
@@ -53,10 +49,7 @@ class RowSums:
                 pj = sj
             h = self.law.no_history()
             if ti.static(self.history):
-                if ti.static(packed):
-                    h = xi[k]
-                else:
-                    h = xi[i, k]
+                h = self._at(xi, i, k, packed)
             h_new = self.law.no_history()
             fc, tc, tcj, h_new, dr, el = self.law.pair(
                 d, ti.sqrt(r2), rsum, Ri, Rj, vi - vj, wi, wj, si, pj, h, self.dt[None],
@@ -67,6 +60,14 @@ class RowSums:
             if ti.static(self.history):
                 self._keep_history(xi, i, k, self.law.no_history(), packed)
         return fc, tc, tcj, dr, el
+
+    @ti.func
+    def _at(self, rows: ti.template(), i, k, packed: ti.template()):
+        """Slot k of row i, or place k of the packed rows."""
+        if ti.static(packed):
+            return rows[k]
+        else:
+            return rows[i, k]
 
     @ti.func
     def _keep_history(self, xi: ti.template(), i, k, h, packed: ti.template()):
