@@ -24,7 +24,10 @@
   at ``up_start[i]``), which the passes read and update in place; the rows' own ``xi`` gets
   the springs back (``unpack``) before anything else reads it (the next build, an export, a
   re-sort). In the rows the walk's stride was the row length (15 slots, 360 bytes of spring
-  at f64, to read ~4 of them); packed, it is the ~100 bytes it reads.
+  at f64, to read ~4 of them); packed, it is the ~100 bytes it reads. At a build the packed
+  rows are also the previous list the springs are carried from: with each pair once, a build
+  reads only the previous rows' higher partners and their springs, which is what they hold, so
+  a list with packed rows keeps no copy of the previous rows (0.42 kB per particle at f64).
 """
 
 import math
@@ -88,29 +91,39 @@ class NeighborList:
         self.cell_items = field(ti.i32)
         self.item_cell = field(ti.i32)
         fb.dense(ti.i, max(items, 1)).place(self.cell_items, self.item_cell)
+        # packed rows (see the module's notes) with scatter; they are then the previous list
+        # too, and the rows' own copy of it (``nbr_old``, ``xi_old``, ...) is not allocated
+        self.packed = self.scatter
+        keep_old = not self.packed
         self.nbr = field(ti.i32)
-        self.nbr_old = field(ti.i32)
+        self.nbr_old = field(ti.i32) if keep_old else None
         n1 = max(self.n, 1)
         # separate blocks: the hot loops stream nbr (and xi) row by row, and interleaving them
         # with the previous list's copies would halve the useful bytes per cache line
         self._place_slots(fb, self.nbr)
-        self._place_slots(fb, self.nbr_old)
         self.count = field(ti.i32)
-        self.count_old = field(ti.i32)
-        fb.dense(ti.i, n1).place(self.count, self.count_old)
         self.half = field(ti.i32)  # leading slots of row i hold j > i, the rest j < i
-        self.half_old = field(ti.i32)
         # of row i's higher partners, those touching at the build (thread teams balance their
         # rows by it: a touching pair costs several times a listed one)
         self.touching = field(ti.i32)
-        fb.dense(ti.i, n1).place(self.half, self.half_old, self.touching)
+        self.count_old = self.half_old = self.xi_old = None
+        if keep_old:
+            self._place_slots(fb, self.nbr_old)
+            self.count_old = field(ti.i32)
+            self.half_old = field(ti.i32)
+            fb.dense(ti.i, n1).place(self.count, self.count_old)
+            fb.dense(ti.i, n1).place(self.half, self.half_old, self.touching)
+        else:
+            fb.dense(ti.i, n1).place(self.count)
+            fb.dense(ti.i, n1).place(self.half, self.touching)
         if self.history:
             self.xi = vector_field(self.history, real())
-            self.xi_old = vector_field(self.history, real())
             self._place_slots(fb, self.xi)
-            self._place_slots(fb, self.xi_old)
+            if keep_old:
+                self.xi_old = vector_field(self.history, real())
+                self._place_slots(fb, self.xi_old)
         else:
-            self.xi = self.xi_old = None
+            self.xi = None
         # the force each contact applied at the last recorded step (leading half of the row:
         # each pair once), for the stress; only allocated when a reduction asks for it
         self.contact_force = None
@@ -128,7 +141,6 @@ class NeighborList:
                 self._place_slots(fb, self.pair_torque)
         self.max_count = field(ti.i32)
         fb.place(self.max_count)
-        self.packed = self.scatter
         self.up_start = None
         if self.packed:
             self.up_start = field(ti.i32)
@@ -286,25 +298,33 @@ class NeighborList:
                     self.xi_old[i, k] = self.xi[i, k]
 
     @ti.func
-    def _carried(self, i, j, sweep: ti.template()):
+    def _carried(self, i, j, sweep: ti.template(), up_nbr: ti.template(),
+                 up_xi: ti.template()):
         """The spring of pair (i, j) in the previous list, looked up in the half of row i
         where j must be (higher partners lead). With each pair evaluated once (newton) the
         higher index's copy is never read between exports, which rewrite it from the lower
-        one's, so it is not carried (the row's search was most of a rebuild's cost)."""
+        one's, so it is not carried (the row's search was most of a rebuild's cost). With
+        packed rows the previous list is the packed rows (``up_nbr``, ``up_xi``)."""
         h = ti.Vector.zero(self._real, self.history)
-        k0, k1 = 0, self.half_old[i]
-        if ti.static(sweep == 1):
-            k0, k1 = self.half_old[i], self.count_old[i]
-            if ti.static(self.newton):
-                k1 = k0
-        for k in range(k0, k1):
-            if self.nbr_old[i, k] == j:
-                h = self.xi_old[i, k]
+        if ti.static(self.packed):
+            if ti.static(sweep == 0):
+                for k in range(self.up_start[i], self.up_start[i + 1]):
+                    if up_nbr[k] == j:
+                        h = up_xi[k]
+        else:
+            k0, k1 = 0, self.half_old[i]
+            if ti.static(sweep == 1):
+                k0, k1 = self.half_old[i], self.count_old[i]
+                if ti.static(self.newton):
+                    k1 = k0
+            for k in range(k0, k1):
+                if self.nbr_old[i, k] == j:
+                    h = self.xi_old[i, k]
         return h
 
     @ti.kernel
     def _build(self, x: ti.template(), xb: ti.template(), species: ti.template(),
-               radius: ti.template()):
+               radius: ti.template(), up_nbr: ti.template(), up_xi: ti.template()):
         self.max_count[None] = 0
         ti.loop_config(serialize=self.serial_build)
         for i in range(self.n):
@@ -358,14 +378,15 @@ class NeighborList:
                                             if n_up < C:
                                                 self.nbr[i, n_up] = j
                                                 if ti.static(self.history):
-                                                    self.xi[i, n_up] = self._carried(i, j, 0)
+                                                    self.xi[i, n_up] = self._carried(
+                                                        i, j, 0, up_nbr, up_xi)
                                             n_up += 1
                                         else:
                                             if n_lo < C:
                                                 self.nbr[i, C - 1 - n_lo] = j
                                                 if ti.static(self.history):
                                                     self.xi[i, C - 1 - n_lo] = self._carried(
-                                                        i, j, 1)
+                                                        i, j, 1, up_nbr, up_xi)
                                             n_lo += 1
             cnt = n_up + n_lo
             half = ti.min(n_up, C)
@@ -396,6 +417,15 @@ class NeighborList:
             self.count[i] = ti.min(cnt, C)
             ti.atomic_max(self.max_count[None], cnt)
 
+    @ti.func
+    def _renumbered(self, j, new_of_old: ti.template()):
+        """A partner's number after a renumbering of the flowing particles (base items keep
+        theirs)."""
+        jn = j
+        if j < self.n:
+            jn = new_of_old[j]
+        return jn
+
     @ti.kernel
     def _load_renumbered(self, perm: ti.template(), new_of_old: ti.template()):
         """The current rows as the previous list of a renumbering: row i := row perm[i], each
@@ -411,16 +441,47 @@ class NeighborList:
                 if ti.static(sweep == 1):
                     self.half_old[i] = m
                 for k in range(c):
-                    j = self.nbr[o, k]
-                    jn = j
-                    if j < self.n:
-                        jn = new_of_old[j]
+                    jn = self._renumbered(self.nbr[o, k], new_of_old)
                     if (jn > i) == (sweep == 0):
                         self.nbr_old[i, m] = jn
                         if ti.static(self.history):
                             self.xi_old[i, m] = self.xi[o, k]
                         m += 1
             self.count_old[i] = c
+
+    @ti.kernel
+    def _renumbered_starts(self, perm: ti.template(), new_of_old: ti.template()) -> ti.i32:
+        """Packed rows: where each row of the renumbering starts (its higher partners under
+        the new numbers), as ``_load_renumbered`` sorts them; returns their total."""
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            s = 0
+            for i in range(self.n):
+                o = perm[i]
+                self.up_start[i] = s
+                for k in range(self.count[o]):
+                    jn = self._renumbered(self.nbr[o, k], new_of_old)
+                    if jn > i:
+                        s += 1
+            self.up_start[self.n] = s
+        return self.up_start[self.n]
+
+    @ti.kernel
+    def _pack_renumbered(self, perm: ti.template(), new_of_old: ti.template(),
+                         up_nbr: ti.template(), up_xi: ti.template()):
+        """Packed rows: the current rows, renumbered, as the previous list (the higher
+        partners of ``_load_renumbered``'s rows, in its order)."""
+        ti.loop_config(serialize=self.serial)
+        for i in range(self.n):
+            o = perm[i]
+            s = self.up_start[i]
+            for k in range(self.count[o]):
+                jn = self._renumbered(self.nbr[o, k], new_of_old)
+                if jn > i:
+                    up_nbr[s] = jn
+                    if ti.static(self.history):
+                        up_xi[s] = self.xi[o, k]
+                    s += 1
 
     @ti.kernel
     def _mirror(self):
@@ -459,14 +520,21 @@ class NeighborList:
         self._scan()
         self._fill_and_sort()
 
+    def _packed_args(self) -> tuple:
+        """The packed rows as kernel arguments (placeholders without them)."""
+        if not self.packed:
+            return self.nbr, self.nbr
+        return self.up_nbr, self.up_xi if self.history else self.up_nbr
+
     def build(self, x, xb, species, radius, save_old=True) -> bool:
-        """Rebuild the list; return False (list unusable) if some row overflowed."""
-        if save_old:
-            self.unpack()
+        """Rebuild the list; return False (list unusable) if some row overflowed. save_old:
+        the current rows are the previous list (else a load or a re-sort has put it in place);
+        packed rows already are."""
+        if save_old and not self.packed:
             self._save_old()
         self.bin(x, xb)
         self._packed_valid = False
-        self._build(x, xb, species, radius)
+        self._build(x, xb, species, radius, *self._packed_args())
         ok = self.max_count[None] <= self.capacity
         if ok and self.newton and not self.scatter:
             self._mirror()
@@ -475,9 +543,18 @@ class NeighborList:
         return ok
 
     def load_renumbered(self, perm, new_of_old):
-        """The current rows, renumbered, as the previous list (``_load_renumbered``)."""
+        """The current rows, renumbered, as the previous list (``_load_renumbered``; with
+        packed rows, into them: the rows' springs are unpacked first, and the packed rows then
+        no longer match the rows)."""
         self.unpack()
-        self._load_renumbered(perm, new_of_old)
+        if not self.packed:
+            self._load_renumbered(perm, new_of_old)
+            return
+        self._packed_valid = False
+        total = int(self._renumbered_starts(perm, new_of_old))
+        if total > self.packed_capacity:
+            self._allocate_packed(int(math.ceil(total * 1.25)))
+        self._pack_renumbered(perm, new_of_old, *self._packed_args())
 
     # ------------------------------------------------------- host transfers
     def export(self) -> dict:
@@ -490,11 +567,52 @@ class NeighborList:
         return out
 
     def export_old(self) -> dict:
+        """The previous list, as rows; with packed rows, their higher partners (all a build
+        carries from, each pair once)."""
+        if self.packed:
+            return self._export_packed()
         out = {"nbr": self.nbr_old.to_numpy(), "count": self.count_old.to_numpy(),
                "both_copies": np.array(True)}
         if self.history:
             out["xi"] = self.xi_old.to_numpy()
         return out
+
+    def _export_packed(self) -> dict:
+        n1 = max(self.n, 1)
+        start = self.up_start.to_numpy()[:self.n + 1].astype(np.int64)
+        cnt = np.zeros(n1, np.int32)
+        cnt[:self.n] = np.diff(start)
+        total = int(start[-1])
+        row = np.repeat(np.arange(self.n), cnt[:self.n])
+        col = np.arange(total) - start[row]
+        nbr = np.zeros((n1, self.capacity), np.int32)
+        nbr[row, col] = self.up_nbr.to_numpy()[:total]
+        out = {"nbr": nbr, "count": cnt, "both_copies": np.array(True)}
+        if self.history:
+            xi = np.zeros((n1, self.capacity, self.history), np_real())
+            xi[row, col] = self.up_xi.to_numpy()[:total]
+            out["xi"] = xi
+        return out
+
+    def _load_packed(self, nbr, half, xi):
+        """Rows whose higher partners lead (half[i] of them) into the packed rows, as the
+        previous list."""
+        n = self.n
+        start = np.zeros(max(n, 1) + 1, np.int64)
+        start[1:n + 1] = np.cumsum(half[:n])
+        total = int(start[n])
+        if total > self.packed_capacity:
+            self._allocate_packed(int(math.ceil(total * 1.25)))
+        lead = np.arange(self.capacity)[None, :] < half[:, None]
+        flat = np.zeros(self.packed_capacity, np.int32)
+        flat[:total] = nbr[lead]
+        self.up_nbr.from_numpy(flat)
+        if self.history:
+            flat_xi = np.zeros((self.packed_capacity, self.history), np_real())
+            flat_xi[:total] = xi[lead]
+            self.up_xi.from_numpy(flat_xi)
+        self.up_start.from_numpy(start.astype(np.int32))
+        self._packed_valid = False
 
     def load(self, data: dict, into_old: bool = False):
         """Load rows (possibly from a list of another capacity).
@@ -518,11 +636,14 @@ class NeighborList:
             # the rebuild looks a spring up in the half of the previous row where it must be:
             # higher partners first (stable: rows that already lead with them stay as they are)
             order = np.argsort(~upper, axis=1, kind="stable")
-            self.half_old.from_numpy(upper.sum(1).astype(np.int32))
-            self.nbr_old.from_numpy(np.take_along_axis(nbr, order, 1))
+            nbr_old = np.take_along_axis(nbr, order, 1)
+            if not self.packed:
+                self.half_old.from_numpy(upper.sum(1).astype(np.int32))
+                self.nbr_old.from_numpy(nbr_old)
+                self.count_old.from_numpy(cnt)
         else:
             self.nbr.from_numpy(nbr)
-        (self.count_old if into_old else self.count).from_numpy(cnt)
+            self.count.from_numpy(cnt)
         if not into_old:
             half = upper.sum(1).astype(np.int32)
             if not np.array_equal(upper, np.arange(self.capacity)[None, :] < half[:, None]):
@@ -550,7 +671,10 @@ class NeighborList:
                 xi[i_lo, k_lo] = np.asarray(self.history_signs) * xi[j, match.argmax(1)]
             if order is not None:
                 xi = np.take_along_axis(xi, order[:, :, None], 1)
-            (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
+            if not (into_old and self.packed):
+                (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
+        if into_old and self.packed:
+            self._load_packed(nbr_old, upper.sum(1), xi if self.history else None)
         if self.newton and not self.scatter and not into_old:
             self._mirror()
         if not into_old:

@@ -78,18 +78,22 @@ def device_bytes(cfg: Config, n_base: Optional[int] = None) -> Dict[str, int]:
     # species; a frictional flat wall keeps a spring, and the stress records its force
     particles = (n * (8 * 3 * R + _I32) + (n * 3 * R if flat and friction else 0)
                  + (n * 3 * R if flat and stress else 0) + nb * 3 * R)
-    # nbr, nbr_old (int32) per slot; xi, xi_old (3 reals) per slot with friction; the applied
-    # contact force (3 reals) per slot when the stress is sampled; count, count_old, half,
-    # half_old, touching per row; two ints per cell item
-    slots = n * C * (2 * _I32 + (2 * 3 * R if friction else 0) + (3 * R if stress else 0))
+    # nbr (int32) and xi (3 reals, with friction) per slot; the applied contact force (3
+    # reals) per slot when the stress is sampled; count, half, touching per row; two ints
+    # per cell item
+    slots = n * C * (_I32 + (3 * R if friction else 0) + (3 * R if stress else 0))
+    rows = n * 3 * _I32 + (n + nb) * 2 * _I32
     cpu = cfg.engine.arch in ("cpu", "auto")
     if cpu:
         # each pair once (the CPU's way): the mirror slot of every pair, for exports; and the
-        # packed rows the force pass walks, half a row per particle (higher partners and their
-        # springs) plus one start per row
+        # packed rows the force pass walks and the builds carry the springs from, half a row
+        # per particle (higher partners and their springs) plus one start per row
         slots += n * C * _I32
         slots += n * ((C + 1) // 2) * (_I32 + (3 * R if friction else 0)) + (n + 1) * _I32
-    rows = n * 5 * _I32 + (n + nb) * 2 * _I32
+    else:
+        # the full list's copy of the previous rows (nbr_old, xi_old, count_old, half_old)
+        slots += n * C * (_I32 + (3 * R if friction else 0))
+        rows += n * 2 * _I32
     # thread teams' private force and torque sums for every particle
     threads = int(cfg.engine.threads or os.cpu_count() or 1)
     teams = default_teams(threads, n) if cpu else 1

@@ -50,6 +50,29 @@ def make_engine(pos, species, base, tables, capacity=0, gravity=0.0):
                   skin=SKIN, capacity=capacity, gravity=gravity, y_hi=7.0)
 
 
+# what a bit-for-bit comparison of two runs compares
+TRAJECTORY = ("positions", "velocities", "omegas", "forces", "nbr_count", "nbr_nbr", "nbr_xi")
+
+
+def trajectory_bits(e, keys=TRAJECTORY):
+    """The engine's state and its live neighbour slots (springs included)."""
+    s = live_slots(e.get_state(history=True))
+    return {k: s[k] for k in keys}
+
+
+def assert_same_bits(states):
+    for other in states[1:]:
+        for k, a in states[0].items():
+            assert np.array_equal(a, other[k]), k
+
+
+def gas(seed, n=150):
+    """A random gas over a random base, two species, and its initial velocities."""
+    rng = np.random.default_rng(seed)
+    pos, base = random_scene(rng, n, 60)
+    return pos, rng.integers(0, 2, len(pos)), base, rng.normal(0, 1.0, (len(pos), 3))
+
+
 def test_random_configuration_equals_brute_force(taichi_arch, tables):
     rng = np.random.default_rng(1)
     pos, base = random_scene(rng, 300, 60)
@@ -170,16 +193,12 @@ def test_row_length_changes_no_bit_of_the_trajectory(taichi_arch, tables):
         e.set_state(velocities=v0)
         e.step(400)
         assert e.rebuilds >= 3
-        s = live_slots(e.get_state(history=True))
-        states.append({k: s[k] for k in ("positions", "velocities", "omegas", "forces",
-                                         "nbr_count", "nbr_nbr", "nbr_xi")})
+        states.append(trajectory_bits(e))
         grows.append(e.list_grows)
         e.destroy()
     assert grows[1] == 0 and grows[2] >= 1
     assert np.abs(states[0]["nbr_xi"]).max() > 0  # springs were carried, not all zero
-    for other in states[1:]:
-        for k, a in states[0].items():
-            assert np.array_equal(a, other[k]), k
+    assert_same_bits(states)
 
 
 @pytest.mark.slow
@@ -188,10 +207,7 @@ def test_packed_rows_repack_and_grow_without_changing_a_bit(taichi_arch, tables)
     and update the springs there: packing them again mid-run, into storage too small so that
     it grows, continues the same trajectory bit for bit, and the rows the state exports carry
     the springs the packed rows hold."""
-    rng = np.random.default_rng(7)
-    pos, base = random_scene(rng, 150, 60)
-    species = rng.integers(0, 2, len(pos))
-    v0 = rng.normal(0, 1.0, (len(pos), 3))
+    pos, species, base, v0 = gas(7)
     states = []
     for repack in (False, True):
         e = make_engine(pos, species, base, tables, gravity=1.0)
@@ -207,10 +223,66 @@ def test_packed_rows_repack_and_grow_without_changing_a_bit(taichi_arch, tables)
             half = e.nl.half.to_numpy()[: e.n]
             assert e.nl.packed_capacity >= half.sum() > 1
         e.step(250)
-        s = live_slots(e.get_state(history=True))
-        states.append({k: s[k] for k in ("positions", "velocities", "omegas", "forces",
-                                         "nbr_count", "nbr_nbr", "nbr_xi")})
+        states.append(trajectory_bits(e))
         e.destroy()
     assert np.abs(states[0]["nbr_xi"]).max() > 0  # springs were carried, not all zero
-    for k, a in states[0].items():
-        assert np.array_equal(a, states[1][k]), k
+    assert_same_bits(states)
+
+
+@pytest.mark.slow
+def test_list_moved_mid_run_to_one_with_force_slots_changes_no_bit(taichi_arch, tables):
+    """Asking for the contact forces mid-run (the stress) moves the rows to a new list with a
+    force slot per entry, the previous list included (with packed rows, the packed rows are
+    the previous list the next build carries the springs from): the trajectory goes on bit for
+    bit as the one that never asked, through the rebuilds after the move."""
+    pos, species, base, v0 = gas(11)
+    states = []
+    for record in (False, True):
+        e = make_engine(pos, species, base, tables, gravity=1.0)
+        e.set_state(velocities=v0)
+        e.step(150)
+        built = e.rebuilds
+        if record:
+            e.enable_contact_force_record()
+        e.step(250)
+        assert e.rebuilds > built  # the springs were carried from the moved list
+        states.append(trajectory_bits(e))
+        e.destroy()
+    assert np.abs(states[0]["nbr_xi"]).max() > 0
+    assert_same_bits(states)
+
+
+@pytest.mark.slow
+def test_overflow_with_live_springs_carries_them_to_the_grown_list(taichi_arch, tables):
+    """A build whose rows overflow (made to, once, in a packed bed under gravity, where many
+    springs are live) hands the previous list to a longer one, which builds again and carries
+    the springs from it: the trajectory goes on bit for bit as the one that never overflowed.
+    (With packed rows the previous list is the packed rows; without, the rows' copy of it.)"""
+    rng = np.random.default_rng(13)
+    g = np.stack(np.meshgrid(np.arange(6) * 1.02 + 0.4, np.arange(4) * 1.02 + 0.6,
+                             np.arange(6) * 1.02 + 0.4, indexing="ij"), -1).reshape(-1, 3)
+    base = random_scene(rng, 0, 60)[1]
+    species = rng.integers(0, 2, len(g))
+    v0 = rng.normal(0, 0.5, (len(g), 3))
+    states, live = [], []
+    for overflow in (False, True):
+        e = make_engine(g, species, base, tables, gravity=1.0)
+        e.set_state(velocities=v0)
+        e.step(300)
+        nl = e.nl
+        live.append(int((np.abs(trajectory_bits(e, ["nbr_xi"])["nbr_xi"]) > 0).sum()))
+        if overflow:
+            def build_once(*args, nl=nl, kernel=nl._build):
+                kernel(*args)
+                nl.max_count[None] = nl.capacity + 1  # as a row that did not fit
+                del nl._build
+            nl._build = build_once
+        built = e.rebuilds
+        e.step(300)
+        assert e.rebuilds > built
+        if overflow:
+            assert e.list_grows == 1 and e.nl is not nl
+        states.append(trajectory_bits(e))
+        e.destroy()
+    assert min(live) > 20  # the overflow came with springs to carry
+    assert_same_bits(states)
