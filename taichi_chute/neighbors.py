@@ -594,32 +594,18 @@ class NeighborList:
             out["xi"] = xi
         return out
 
-    def _load_packed(self, nbr, half, xi):
-        """Rows whose higher partners lead (half[i] of them) into the packed rows, as the
-        previous list."""
-        n = self.n
-        start = np.zeros(max(n, 1) + 1, np.int64)
-        start[1:n + 1] = np.cumsum(half[:n])
-        total = int(start[n])
-        if total > self.packed_capacity:
-            self._allocate_packed(int(math.ceil(total * 1.25)))
-        lead = np.arange(self.capacity)[None, :] < half[:, None]
-        flat = np.zeros(self.packed_capacity, np.int32)
-        flat[:total] = nbr[lead]
-        self.up_nbr.from_numpy(flat)
-        if self.history:
-            flat_xi = np.zeros((self.packed_capacity, self.history), np_real())
-            flat_xi[:total] = xi[lead]
-            self.up_xi.from_numpy(flat_xi)
-        self.up_start.from_numpy(start.astype(np.int32))
-        self._packed_valid = False
-
     def load(self, data: dict, into_old: bool = False):
         """Load rows (possibly from a list of another capacity).
 
         Rows saved by an engine that kept one history copy per pair (in the lower index's row;
         no "both_copies" entry) load too: the copy in the higher index's row becomes its
         negative."""
+        if into_old and self.packed:
+            # the packed rows are the previous list: its rows loaded (higher partners first, as
+            # every export writes them) and packed
+            self.load(data)
+            self._packed_valid = False
+            return
         k = min(self.capacity, data["nbr"].shape[1])
         if int(data["count"].max(initial=0)) > self.capacity:
             raise ValueError("neighbour rows do not fit this capacity")
@@ -636,11 +622,9 @@ class NeighborList:
             # the rebuild looks a spring up in the half of the previous row where it must be:
             # higher partners first (stable: rows that already lead with them stay as they are)
             order = np.argsort(~upper, axis=1, kind="stable")
-            nbr_old = np.take_along_axis(nbr, order, 1)
-            if not self.packed:
-                self.half_old.from_numpy(upper.sum(1).astype(np.int32))
-                self.nbr_old.from_numpy(nbr_old)
-                self.count_old.from_numpy(cnt)
+            self.half_old.from_numpy(upper.sum(1).astype(np.int32))
+            self.nbr_old.from_numpy(np.take_along_axis(nbr, order, 1))
+            self.count_old.from_numpy(cnt)
         else:
             self.nbr.from_numpy(nbr)
             self.count.from_numpy(cnt)
@@ -671,10 +655,7 @@ class NeighborList:
                 xi[i_lo, k_lo] = np.asarray(self.history_signs) * xi[j, match.argmax(1)]
             if order is not None:
                 xi = np.take_along_axis(xi, order[:, :, None], 1)
-            if not (into_old and self.packed):
-                (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
-        if into_old and self.packed:
-            self._load_packed(nbr_old, upper.sum(1), xi if self.history else None)
+            (self.xi_old if into_old else self.xi).from_numpy(xi.astype(np_real()))
         if self.newton and not self.scatter and not into_old:
             self._mirror()
         if not into_old:
