@@ -137,13 +137,16 @@ class SteadyStateDetector:
         earliest flow time the relaxation rule allows on that fit (``relaxation_times`` tau; the
         plateau must hold there too, so steady state comes then or later). Once steady, the
         steady time. None where the rule cannot tell: one species, a mixture that does not
-        separate (judged on the plateau alone), or no exponential fitting yet."""
+        separate (judged on the plateau alone), or no exponential fitting yet.
+        ``projection_constrained`` says whether the record pins that tau (``constrained``: it
+        reaches one tau); an unconstrained ``steady_not_before`` is a guess from curvature."""
         if self.steady_time is not None:
             return {"relaxation_time": self.relaxation_time,
-                    "steady_not_before": self.steady_time}
+                    "steady_not_before": self.steady_time, "projection_constrained": True}
         _, tau = self._separation_tau()
         return {"relaxation_time": tau,
-                "steady_not_before": None if tau is None else self.relaxation_times * tau}
+                "steady_not_before": None if tau is None else self.relaxation_times * tau,
+                "projection_constrained": self.constrained(tau, self.t[-1] if self.t else 0.0)}
 
     @staticmethod
     def constrained(tau: float | None, now: float) -> bool:

@@ -231,6 +231,7 @@ def test_sigkill_and_resume_equals_uninterrupted_run(tmp_path, test_arch):
     assert 0.0 <= st["flow_time"] < st["time"] and st["wall_time_so_far"] > 0
     assert st["wall_per_time_unit"] > 0
     assert "steady_not_before" in st and "relaxation_time" in st
+    assert isinstance(st["projection_constrained"], bool)
     p = _run([*TINY, "--quiet", "--resume", "--output", str(killed)], cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     a = xr.open_dataset(ref / "profiles.nc")

@@ -107,6 +107,8 @@ def test_the_projection_says_when_the_rule_can_first_call_a_separating_run_stead
     early = dict(projections)[80.0]  # 0.1 tau: an almost straight record, tau not pinned
     assert not SteadyStateDetector.constrained(early["relaxation_time"], 80.0)
     assert SteadyStateDetector.constrained(half["relaxation_time"], 1600.0)
+    # the status a run writes says so itself
+    assert not early["projection_constrained"] and half["projection_constrained"]
     # one fitted tau of record pins it; less (still near the tilt's dilation) does not
     assert not SteadyStateDetector.constrained(800.0, 700.0)
     assert SteadyStateDetector.constrained(800.0, 800.0)
@@ -117,7 +119,7 @@ def test_no_projection_where_the_plateau_alone_decides():
     from taichi_chute.steady import project
 
     t = np.arange(1, 50) * WINDOW
-    none = {"relaxation_time": None, "steady_not_before": None}
+    none = {"relaxation_time": None, "steady_not_before": None, "projection_constrained": False}
     assert project(t, np.full((t.size, 1), 12.0)) == none
     assert project(t, np.column_stack([np.full(t.size, 12.0), np.full(t.size, 12.01)])) == none
     assert project(t[:3], np.array([[12.0, 12.0], [12.5, 11.5], [12.8, 11.2]])) == none
