@@ -153,7 +153,6 @@ def ours(model, rho, fT, kw, repeats):
 
 def baseline(kind, model, rho, fT, kw, f0_star, repeats):
     fT = np.asarray(fT)
-    n = fT.size
     f_init = fT[:-1].copy()
     # time of one stepping iteration (one forward solve + update), median over a few
     ts = []

@@ -41,7 +41,6 @@ import math
 import os
 import subprocess
 import sys
-import tempfile
 
 import numpy as np
 

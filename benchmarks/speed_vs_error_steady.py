@@ -445,7 +445,7 @@ def write_outputs(a, tag, rows, runs, develop):
         rep["range"] = {k: (min(r[f"err_{k}"] for r in reps), max(r[f"err_{k}"] for r in reps))
                         for k in ("vx", "phi", "fL", "com")}
     lines = [
-        f"# Speed against error from a common developed flow\n",
+        "# Speed against error from a common developed flow\n",
         f"Chute: {a.n} particles, {a.box:g}d x {a.box:g}d, {mix}, 25 degrees. Start: settle 6, "
         f"tilt, {a.develop:g} t.u. of flow with the fast preset (relative KE change over the "
         f"last half of that development: " + ", ".join(

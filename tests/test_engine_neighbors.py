@@ -13,7 +13,6 @@ SKIN = 0.3
 def brute_force_pairs(pos, base, box_x, box_z, cut):
     """Directed pairs (i, j) with |r_ij| < cut; base items are numbered n + b."""
     allp = np.concatenate([pos, base]) if len(base) else pos
-    n = len(pos)
     d = pos[:, None, :] - allp[None, :, :]
     d[..., 0] -= box_x * np.round(d[..., 0] / box_x)
     d[..., 2] -= box_z * np.round(d[..., 2] / box_z)

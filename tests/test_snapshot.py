@@ -137,7 +137,7 @@ def test_run_writes_snapshots_matching_the_final_state(tmp_path):
     ck, meta = read_checkpoint(str(out / "checkpoint.npz"))
     import xarray as xr
     with xr.open_dataset(out / "profiles.nc") as ds:
-        n, nb, dt = ds.attrs["n_particles"], ds.attrs["n_base_particles"], ds.attrs["dt"]
+        n, nb = ds.attrs["n_particles"], ds.attrs["n_base_particles"]
         sample = ds.attrs["sample_interval"]  # a whole number of steps, so ~0.1
     frames = [ase_io.read(str(out / "snapshots" / f), format="extxyz") for f in files]
     times = [f.info["Time"] for f in frames]

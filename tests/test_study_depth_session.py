@@ -250,7 +250,6 @@ def test_resume_gives_the_worktree_this_checkouts_sweep_files(checkout, tmp_path
                     reason="needs Linux /proc and pgrep")
 def test_autosave_amends_its_own_commit_but_never_a_landing(repo, tmp_path):
     import sys
-    import textwrap
 
     wt = tmp_path / "wt"
     sub = wt / "results" / "study_depth"
