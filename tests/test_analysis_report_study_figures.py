@@ -219,3 +219,37 @@ def test_friction_coefficient_of_a_committed_engine_run_is_tan_theta():
     assert int(bulk.sum()) >= 10
     np.testing.assert_allclose(mu.dropna("y").values, np.tan(np.radians(22.0)), rtol=0.02)
     assert float(loc["inertial_number"].where(bulk).min()) > 0
+
+
+@pytest.mark.slow
+def test_a_calibrated_material_brings_its_own_rheology(built, tmp_path):
+    """A second material's monodisperse runs give its own mu(I), phi(I), shown beside the
+    default's, and its particle force-based RMSDs (with the linear model's) sit in its column."""
+    root, _, _ = built
+    other = rheology.rheology_dataset(0.33, 0.70, 0.35, 0.59, 0.20)
+    cal = tmp_path / "calibrated"
+    for k, (fL, tau) in enumerate(((0.2, 430.0), (0.5, 350.0), (0.8, 250.0))):
+        _binary(cal, f"rho3_fL{fL:g}_theta25", 3.0, fL, tau, seed=30 + k)
+    for k, th in enumerate(MONO_ANGLES):
+        ds = synthetic.rheology_run(th, other, height=24.0, n_windows=5, seed=40 + k)
+        t_end = float(ds.time_bounds.values[-1, 1])
+        _write(cal / "rheology", f"mono_theta{th:g}", ds, [("grain", 1.0, 1.0)], th, "mixed",
+               40 + k, {"state": "finished", "wall_time": 5.0, "steady_state_time": t_end,
+                        "flow_regime": "steady"})
+    out = tmp_path / "out"
+    assert report.main([str(root), "--out", str(out), "--calibrated", str(cal)]) == 0
+    doc = json.loads((out / "tables.json").read_text())
+    rheo = doc["tables"]["rheology"]
+    assert "value (calibrated material)" in rheo["headers"]
+    for r in rheo["rows"]:
+        k = r["parameter"]
+        mine, theirs = r["value"], r["value_calibrated"]
+        assert abs(mine["value"] - float(TRUTH[k])) <= 3 * mine["stderr"], k
+        assert abs(theirs["value"] - float(other[k])) <= 3 * theirs["stderr"], k
+    assert any("monodisperse runs under" in n and "calibrated" in n for n in rheo["notes"])
+    assert "No monodisperse run of this material" not in doc["calibrated_material"]["note"]
+    rows = [r for r in doc["tables"]["rmsd"]["rows"]
+            if r.get("group") == "rho=3 f_L=0.5 theta=25 mixed" and r.get("species") == "light"]
+    assert rows and all(k in rows[0] for k in ("particle_force_calibrated", "linear_calibrated"))
+    pfb = rows[0]["particle_force_calibrated"]
+    assert pfb is not None and (pfb["value"] if isinstance(pfb, dict) else pfb) > 0

@@ -72,6 +72,31 @@ def attach_calibrated(tables: Dict[str, Table], other: Dict[str, Table],
                    CALIBRATION_TARGET["thetas"]))}
 
 
+def attach_rheology(tables: Dict[str, Table], other: Dict[str, Table], where: str) -> int:
+    """The calibrated material's own mu(I), phi(I), fitted to its monodisperse runs, beside the
+    default's (``value_calibrated``); its particle force-based RMSDs use it. Returns the
+    parameters filled (0 where either material has no fit)."""
+    T, O = tables.get("rheology"), other.get("rheology")
+    if T is None or O is None:
+        return 0
+    by = {r.get("parameter"): r.get("value") for r in O.rows}
+    if not any(isinstance(v, dict) and v.get("value") is not None for v in by.values()):
+        return 0
+    names = [c for c, _ in T.columns]
+    if "value" + SUFFIX not in names:
+        T.columns.insert(names.index("value") + 1, ("value" + SUFFIX, f"value ({WHAT})"))
+    n = 0
+    for row in T.rows:
+        v = by.get(row.get("parameter"))
+        row["value" + SUFFIX] = v
+        n += isinstance(v, dict) and v.get("value") is not None
+    used = [x for x in O.notes if x.startswith("Used:")]
+    T.notes.append(f"Column 'value ({WHAT})': the same fit to the monodisperse runs under "
+                   f"`{where}`" + (f" ({used[0][len('Used: '):].split('. ')[0]})" if used else "")
+                   + "; the calibrated column's particle force-based RMSDs use it.")
+    return n
+
+
 def calibrated_note(n: int, tally: Dict[str, Any], where: str, materials: List[str],
                     n_runs: int, has_rheology: bool) -> str:
     t = tally["total"]

@@ -11,7 +11,9 @@ from .marks import MARK_SPECS, ROW_KEYS, explain, mark
 DEFINITIONS = ("ours", "study")
 #: The columns a ``--definitions study`` analysis adds beside each compared value, besides the
 #: MARK_SPECS ones: what moves them.
-STUDY_EXTRA_COLUMNS = {"timescale": ["t0"]}
+#: values shown beside ours that carry no mark of their own (no published value): the t0 a tau
+#: is fitted from, and the RMSDs of the models the study gives no number for
+STUDY_EXTRA_COLUMNS = {"timescale": ["t0"], "rmsd": ["linear", "particle_force"]}
 
 
 def _definition_key(table: str, row: Dict[str, Any]) -> Tuple:

@@ -348,10 +348,12 @@ def _calibrated(tables, groups, cal_runs, calibrated_dir, opts, error_bounds):
         other = _analyse(cgroups, cmono, opts)[-1]
     targets = calibrated_mod.target_labels(groups)
     n, tally = calibrated_mod.attach_calibrated(tables, other, targets)
+    where = _display_path(calibrated_dir)
+    if cmono:
+        calibrated_mod.attach_rheology(tables, other, where)
     cdepth = {id(r): surface_height(r.ds, **run_scene(r)) for r in cal_runs}
     sets = build_header(cal_runs, cdepth, error_bounds)["contact_sets"]
     materials = [s["description"] for s in sets]
-    where = _display_path(calibrated_dir)
     note = calibrated_mod.calibrated_note(n, tally, where, materials, len(cal_runs), bool(cmono))
     doc = {"results_dir": where, "n_runs": len(cal_runs), "runs": [r.name for r in cal_runs],
            "groups": [g.label for g in cgroups], "contact_sets": materials,
