@@ -72,29 +72,25 @@ def attach_calibrated(tables: Dict[str, Table], other: Dict[str, Table],
                    CALIBRATION_TARGET["thetas"]))}
 
 
-def attach_rheology(tables: Dict[str, Table], other: Dict[str, Table], where: str) -> int:
+def attach_rheology(tables: Dict[str, Table], other: Dict[str, Table], where: str) -> None:
     """The calibrated material's own mu(I), phi(I), fitted to its monodisperse runs, beside the
-    default's (``value_calibrated``); its particle force-based RMSDs use it. Returns the
-    parameters filled (0 where either material has no fit)."""
+    default's (``value_calibrated``); its particle force-based RMSDs use it. Nothing where
+    either material has no fit."""
     T, O = tables.get("rheology"), other.get("rheology")
     if T is None or O is None:
-        return 0
+        return
     by = {r.get("parameter"): r.get("value") for r in O.rows}
     if not any(isinstance(v, dict) and v.get("value") is not None for v in by.values()):
-        return 0
+        return
     names = [c for c, _ in T.columns]
     if "value" + SUFFIX not in names:
         T.columns.insert(names.index("value") + 1, ("value" + SUFFIX, f"value ({WHAT})"))
-    n = 0
     for row in T.rows:
-        v = by.get(row.get("parameter"))
-        row["value" + SUFFIX] = v
-        n += isinstance(v, dict) and v.get("value") is not None
+        row["value" + SUFFIX] = by.get(row.get("parameter"))
     used = [x for x in O.notes if x.startswith("Used:")]
     T.notes.append(f"Column 'value ({WHAT})': the same fit to the monodisperse runs under "
                    f"`{where}`" + (f" ({used[0][len('Used: '):].split('. ')[0]})" if used else "")
                    + "; the calibrated column's particle force-based RMSDs use it.")
-    return n
 
 
 def calibrated_note(n: int, tally: Dict[str, Any], where: str, materials: List[str],

@@ -9,10 +9,9 @@ from .marks import MARK_SPECS, ROW_KEYS, explain, mark
 
 
 DEFINITIONS = ("ours", "study")
-#: The columns a ``--definitions study`` analysis adds beside each compared value, besides the
-#: MARK_SPECS ones: what moves them.
-#: values shown beside ours that carry no mark of their own (no published value): the t0 a tau
-#: is fitted from, and the RMSDs of the models the study gives no number for
+#: The columns a second analysis (``--definitions study``, ``--calibrated``) adds beside ours
+#: besides the MARK_SPECS ones, unmarked (no published value): the t0 a tau is fitted from, and
+#: the RMSDs of the models the study gives no number for.
 STUDY_EXTRA_COLUMNS = {"timescale": ["t0"], "rmsd": ["linear", "particle_force"]}
 
 
